@@ -14,6 +14,9 @@ Prints, over up to --max_frames frames spread evenly over the dataset:
     future frames vs the true frame and vs copying the current frame (a model that learned nothing
     about motion can at best match the copy baseline).
 A ratio below 1 means PAD beats the baseline. --json writes the figures to a file.
+
+A LeRobot diffusion-policy checkpoint is measured the same way (its actions only: first action and its
+executed chunk of n_action_steps), on the same frames, so the two policies' action errors compare directly.
 """
 
 from __future__ import annotations
@@ -28,7 +31,8 @@ from tqdm import tqdm
 
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.policies.factory import make_pre_post_processors
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.policies.factory import get_policy_class, make_pre_post_processors
 from lerobot_pad import PadPolicy
 from lerobot_pad.model.image_encoders import resize
 
@@ -108,8 +112,57 @@ def prediction_quality(
     return out
 
 
+@torch.no_grad()
+def diffusion_action_quality(
+    checkpoint: Path,
+    root: Path,
+    repo_id: str,
+    episodes: list[int] | None = None,
+    num_inference_steps: int | None = None,
+    max_frames: int = 64,
+    batch_size: int = 16,
+    seed: int = 0,
+) -> dict[str, float | int]:
+    """The action figures of prediction_quality for a LeRobot diffusion-policy checkpoint, on the same
+    frames (the frame subset depends only on the dataset and max_frames)."""
+    config = PreTrainedConfig.from_pretrained(checkpoint)
+    if num_inference_steps is not None:
+        config.num_inference_steps = num_inference_steps
+    policy = get_policy_class(config.type).from_pretrained(checkpoint, config=config).eval()
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    dataset = LeRobotDataset(
+        repo_id, root=root, episodes=episodes, delta_timestamps=resolve_delta_timestamps(config, meta)
+    )
+    pre, post = make_pre_post_processors(config, pretrained_path=str(checkpoint))
+    stride = max(1, len(dataset) // max_frames)
+    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), stride))
+    loader = DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
+    torch.manual_seed(seed)
+    mean_action = torch.as_tensor(meta.stats["action"]["mean"]).float()
+    now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
+    sums = {"action_first_mae": 0.0, "action_chunk_mae": 0.0, "mean_action_first_mae": 0.0,
+            "mean_action_chunk_mae": 0.0}
+    n = 0
+    for raw in tqdm(loader, desc="batches", unit="batch"):
+        truth = raw["action"][:, now : now + config.n_action_steps]  # (B, n_action_steps, A)
+        obs = pre({k: v for k, v in raw.items() if isinstance(v, torch.Tensor) and k != "action"})
+        if config.image_features:  # (B, n_obs_steps, n_cameras, 3, H, W), as DiffusionPolicy.select_action
+            obs["observation.images"] = torch.stack([obs[key] for key in config.image_features], dim=-4)
+        normalized = policy.diffusion.generate_actions(obs)  # (B, n_action_steps, A)
+        chunk = torch.stack([post(normalized[:, i]) for i in range(normalized.shape[1])], 1).cpu()
+        sums["action_first_mae"] += (chunk[:, 0] - truth[:, 0]).abs().mean(-1).sum().item()
+        sums["action_chunk_mae"] += (chunk - truth).abs().mean((1, 2)).sum().item()
+        sums["mean_action_first_mae"] += (mean_action - truth[:, 0]).abs().mean(-1).sum().item()
+        sums["mean_action_chunk_mae"] += (mean_action - truth).abs().mean((1, 2)).sum().item()
+        n += truth.shape[0]
+    out: dict[str, float | int] = {"frames": n} | {name: total / n for name, total in sums.items()}
+    out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
+    out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+    return out
+
+
 def report(result: dict) -> str:
-    lines = [f"over {result['frames']} frames (ratio < 1: PAD beats the baseline)"]
+    lines = [f"over {result['frames']} frames (ratio < 1: the policy beats the baseline)"]
     if "action_first_mae" in result:
         lines.append(
             f"first action MAE {result['action_first_mae']:.4f} vs mean action {result['mean_action_first_mae']:.4f}"
@@ -123,6 +176,8 @@ def report(result: dict) -> str:
             f"{result['stay_all_cm']:.2f} cm; displacement cosine {result['displacement_cosine']:.2f}"
             + (f"; gripper opening error {result['gripper_first_abs']:.3f}" if "gripper_first_abs" in result else "")
         )
+    if "image_mse" not in result:
+        return "\n".join(lines)
     lines.append(
         "future frames MSE "
         + ", ".join(f"{p:.4f}" for p in result["image_mse"])
@@ -145,7 +200,10 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args()
     repo_id = args.repo_id or json.loads((args.checkpoint / "train_config.json").read_text())["dataset"]["repo_id"]
-    result = prediction_quality(
+    quality = prediction_quality
+    if PreTrainedConfig.from_pretrained(args.checkpoint).type == "diffusion":
+        quality = diffusion_action_quality
+    result = quality(
         args.checkpoint, args.dataset_root, repo_id, args.episodes, args.num_inference_steps, args.max_frames,
         args.batch_size,
     )

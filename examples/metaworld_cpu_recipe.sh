@@ -9,7 +9,9 @@
 #
 # Knobs (environment): TASKS, EPISODES (per task), MINUTES (training wall-clock per policy, all three
 # at once on the machine's cores), PRESET (PAD's configs/pad_<PRESET>_metaworld_cpu*.json: tiny, the
-# one a 2-core CPU trains in an hour, or small), EVAL_EPISODES (per task), OUT.
+# one a 2-core CPU trains in an hour, or small), EVAL_EPISODES (per task), EVAL_JOBS (evaluations run
+# at once: lerobot-eval's sync envs render on one core each), IMAGE_SIZE (stored camera resolution; the
+# CPU presets see 32 px, and every stored frame is decoded again for each delta timestamp), OUT.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_GL=${MUJOCO_GL:-egl}
@@ -18,7 +20,8 @@ EPISODES=${EPISODES:-20}
 MINUTES=${MINUTES:-45}
 PRESET=${PRESET:-tiny}
 EVAL_EPISODES=${EVAL_EPISODES:-5}
-IMAGE_SIZE=${IMAGE_SIZE:-128}
+EVAL_JOBS=${EVAL_JOBS:-2}
+IMAGE_SIZE=${IMAGE_SIZE:-64}
 OUT=${OUT:-outputs/metaworld_cpu}
 STAGES=${STAGES:-collect train eval diagnose table}
 BIN=${BIN:-.venv/bin}
@@ -68,15 +71,19 @@ if has eval; then
     for name in pad_action pad_pose diffusion; do
         ckpt="$OUT/train/$name/checkpoints/last/pretrained_model"
         [ -d "$ckpt" ] || { echo "no checkpoint for $name"; continue; }
-        $BIN/python examples/eval_suite.py run --policy.path="$ckpt" --tasks "$TASKS" \
+        while [ "$(jobs -rp | wc -l)" -ge "$EVAL_JOBS" ]; do wait -n || true; done
+        echo "evaluating $name on $TASKS ($EVAL_EPISODES episodes each): $OUT/eval_$name.log"
+        OMP_NUM_THREADS=1 $BIN/python examples/eval_suite.py run --policy.path="$ckpt" --tasks "$TASKS" \
             --n_episodes "$EVAL_EPISODES" --batch_size "$EVAL_EPISODES" --name "$name" \
             --output_dir "$OUT/eval/$name" --policy.device=cpu \
-            > "$OUT/eval_$name.log" 2>&1 || echo "eval of $name failed: see $OUT/eval_$name.log"
+            > "$OUT/eval_$name.log" 2>&1 || echo "eval of $name failed: see $OUT/eval_$name.log" &
     done
+    wait
 fi
 
-if has diagnose; then  # offline: predicted poses and frames on the held-out demos vs model-free baselines
-    for name in pad_action pad_pose; do
+if has diagnose; then  # offline, on the held-out demos vs model-free baselines: PAD's predicted poses and
+    # frames, the diffusion policy's actions
+    for name in pad_action pad_pose diffusion; do
         ckpt="$OUT/train/$name/checkpoints/last/pretrained_model"
         [ -d "$ckpt" ] || continue
         $BIN/python examples/evaluate_on_dataset.py --checkpoint "$ckpt" --dataset_root "$HELDOUT" \

@@ -145,3 +145,46 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     assert len(result["image_mse"]) == c.n_future_frames and all(v > 0 for v in result["image_mse"])
     assert 0 < result["action_first_mae"] and result["action_first_ratio"] > 0
     assert "over 16 frames" in module.report(result)
+
+
+def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path):
+    """The same offline action figures for a LeRobot diffusion-policy checkpoint (the baseline the README
+    compares PAD with): same frames, same mean-action baseline, its first action checked by hand."""
+    import importlib.util
+
+    from lerobot.configs.types import FeatureType
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+    from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+
+    path = Path(__file__).parents[1] / "examples" / "evaluate_on_dataset.py"
+    spec = importlib.util.spec_from_file_location("evaluate_on_dataset", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=toy_dataset_root)
+    features = dataset_to_policy_features(meta.features)
+    config = DiffusionConfig(
+        input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+        output_features={"action": features["action"]}, down_dims=(8, 16), n_groups=4,
+        diffusion_step_embed_dim=8, spatial_softmax_num_keypoints=4, num_inference_steps=2, device="cpu",
+        push_to_hub=False,
+    )
+    torch.manual_seed(0)
+    checkpoint = tmp_path / "diffusion"
+    DiffusionPolicy(config).save_pretrained(checkpoint)
+    for processor in make_pre_post_processors(config, dataset_stats=meta.stats):
+        processor.save_pretrained(checkpoint)
+
+    result = module.diffusion_action_quality(checkpoint, toy_dataset_root, TOY_REPO_ID, episodes=[1],
+                                             max_frames=100, batch_size=5)
+    plain = LeRobotDataset(TOY_REPO_ID, root=toy_dataset_root, episodes=[1])
+    assert result["frames"] == plain.num_frames == 16
+    actions = torch.stack([plain[i]["action"] for i in range(16)])
+    mean = torch.as_tensor(meta.stats["action"]["mean"]).float()
+    assert result["mean_action_first_mae"] == pytest.approx((actions - mean).abs().mean().item(), rel=1e-5)
+    # an untrained denoiser's actions are clipped noise: worse than the dataset's mean action
+    assert result["action_first_ratio"] > 1
+    assert "image_mse" not in result and "first action MAE" in module.report(result)
