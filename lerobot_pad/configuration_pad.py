@@ -33,6 +33,7 @@ CPU_PRESETS = ("small", "tiny")
 IMAGE_ENCODERS = ("sd-vae", "pixels")
 POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
+PREDICTION_TYPES = ("epsilon", "sample")
 
 # Frozen encoders the paper uses, and the offline sentence model the CPU presets use.
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
@@ -104,6 +105,8 @@ class PadConfig(PreTrainedConfig):
         num_train_timesteps: DDPM steps of the forward process.
         beta_schedule, beta_start, beta_end: DDPM noise schedule (the authors: linear 1e-4..0.02).
         num_inference_steps: DDIM steps at execution (the paper: 75).
+        prediction_type: What the denoiser predicts, as diffusers names it: "epsilon" (the noise; the paper
+            and DiT) or "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can).
         clip_sample: Clip each DDIM step's estimate of the clean sample to [-clip_sample_range,
             clip_sample_range] for the modalities that live there: `pixels` latents, extra modalities and
             MIN_MAX-normalised poses (SD-VAE latents are never clipped). Without it a noise estimate that is
@@ -171,6 +174,7 @@ class PadConfig(PreTrainedConfig):
     beta_start: float = 1e-4
     beta_end: float = 0.02
     num_inference_steps: int = 75
+    prediction_type: str = "epsilon"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
 
@@ -216,6 +220,7 @@ class PadConfig(PreTrainedConfig):
         _check_choice("image_encoder", self.image_encoder, IMAGE_ENCODERS)
         _check_choice("pose_target", self.pose_target, POSE_TARGETS)
         _check_choice("executor", self.executor, EXECUTORS)
+        _check_choice("prediction_type", self.prediction_type, PREDICTION_TYPES)
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")

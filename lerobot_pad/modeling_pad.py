@@ -6,7 +6,7 @@ Training (`forward`):
       -> frozen text encoder (cached) -> instruction embedding
       -> pose targets: action chunk | future observation.state
       -> DDPM add_noise (one timestep per sample, shared by all modalities)
-      -> JointDiT -> per-modality epsilon -> masked, weighted MSE (lambda ramp)
+      -> JointDiT -> per-modality noise (or clean-sample) estimate -> masked, weighted MSE (lambda ramp)
 Execution (`select_action`): DDIM over the JointDiT -> predicted poses (+ latents) -> executor.
 
 PadPolicy is the only place that knows LeRobot's batch keys.
@@ -107,7 +107,7 @@ class PadPolicy(PreTrainedPolicy):
             beta_schedule=config.beta_schedule,
             beta_start=config.beta_start,
             beta_end=config.beta_end,
-            prediction_type="epsilon",
+            prediction_type=config.prediction_type,
             clip_sample=False,
         )
         self.noise_scheduler = DDPMScheduler(**schedule)
@@ -207,7 +207,7 @@ class PadPolicy(PreTrainedPolicy):
             clean["extra"] = self._encode(self.encoders.extra, batch[c.extra_feature][:, 1:]).flatten(1, 2)
         noise = {k: torch.randn_like(v) for k, v in clean.items()}
         noisy = {k: self.noise_scheduler.add_noise(v, noise[k], t) for k, v in clean.items()}
-        eps_images, eps_poses, eps_extra = self.model(
+        out_images, out_poses, out_extra = self.model(
             noisy["images"],
             inputs["current_image"],
             noisy["poses"],
@@ -220,14 +220,15 @@ class PadPolicy(PreTrainedPolicy):
             inputs.get("extra_present"),
         )
 
+        target = noise if c.prediction_type == "epsilon" else clean
         w_image, w_pose, w_extra = self.loss_weights()
         per_sample = {
-            "image": _mse(eps_images, noise["images"]),
-            "pose": _mse(eps_poses, noise["poses"]) * pose_present,
+            "image": _mse(out_images, target["images"]),
+            "pose": _mse(out_poses, target["poses"]) * pose_present,
         }
         present = {"image": torch.ones_like(pose_present), "pose": pose_present}
         if c.extra_feature:
-            per_sample["extra"] = _mse(eps_extra, noise["extra"]) * inputs["extra_present"]
+            per_sample["extra"] = _mse(out_extra, target["extra"]) * inputs["extra_present"]
             present["extra"] = inputs["extra_present"]
         weights = {"image": w_image, "pose": w_pose, "extra": w_extra}
         info = {"pose_loss_weight": w_pose}
@@ -267,7 +268,7 @@ class PadPolicy(PreTrainedPolicy):
         for sampler in self.samplers.values():
             sampler.set_timesteps(num_inference_steps or c.num_inference_steps, device=device)
         for t in self.samplers["images"].timesteps:
-            eps = self.model(
+            out = self.model(  # noise or clean-sample estimates, as config.prediction_type says
                 x["images"],
                 current,
                 x["poses"],
@@ -279,8 +280,8 @@ class PadPolicy(PreTrainedPolicy):
                 inputs.get("current_extra"),
                 inputs.get("extra_present"),
             )
-            for (name, value), e in zip(list(x.items()), eps, strict=False):
-                x[name] = self.samplers[name].step(e, t, value).prev_sample
+            for (name, value), o in zip(list(x.items()), out, strict=False):
+                x[name] = self.samplers[name].step(o, t, value).prev_sample
         latent = (s.latent_channels, s.latent_size, s.latent_size)
         extra = None
         if c.extra_feature:

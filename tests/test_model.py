@@ -182,6 +182,38 @@ def test_only_bounded_modalities_are_clipped(make_policy):  # SD-VAE latents: te
     assert not mean_std.samplers["poses"].config.clip_sample  # unbounded normalisation: no clip
 
 
+class _KnowsTheAnswer(torch.nn.Module):
+    """A clean-sample denoiser that always returns the same latents and poses."""
+
+    def __init__(self, images: torch.Tensor, poses: torch.Tensor):
+        super().__init__()
+        self.images, self.poses = images, poses
+
+    def forward(self, noisy_images, current_image, noisy_poses, *rest):
+        return self.images.expand_as(noisy_images), self.poses.expand_as(noisy_poses), None
+
+
+def test_sample_prediction_targets_the_clean_values_and_samples_them(make_policy):
+    policy = make_policy(prediction_type="sample", num_inference_steps=10)
+    assert policy.noise_scheduler.config.prediction_type == "sample"
+    assert all(s.config.prediction_type == "sample" for s in policy.samplers.values())
+    batch = train_batch(policy.config)
+    # The loss compares the output with the clean targets: a model returning exactly them has zero loss.
+    images = policy._encode(policy.encoders.image, batch["observation.image"][:, 1:]).flatten(1, 2)
+    poses = batch["action"].flatten(1)
+    policy.model = _KnowsTheAnswer(images, poses)
+    policy.config.pose_loss_weight_start = 1.0
+    loss, info = policy.forward(batch)
+    assert loss.item() == pytest.approx(0.0, abs=1e-10) and info["image_loss"] == pytest.approx(0.0, abs=1e-10)
+    # DDIM with x0 predictions lands on the predicted clean sample (up to the last step's noise).
+    policy.model = _KnowsTheAnswer(images[:1] * 0.5, poses[:1] * 0.5)
+    prediction = policy.predict(observation(policy.config, batch_size=1))
+    torch.testing.assert_close(prediction.poses.flatten(1), poses[:1] * 0.5, atol=0.05, rtol=0)
+    torch.testing.assert_close(prediction.image_latents.flatten(1, 2), images[:1] * 0.5, atol=0.05, rtol=0)
+    with pytest.raises(ValueError, match="prediction_type"):
+        make_policy(prediction_type="v_prediction")
+
+
 def test_select_action_queue_replans_every_n_action_steps(make_policy):
     policy = randomize(make_policy(n_action_steps=3))
     obs = observation(policy.config)
