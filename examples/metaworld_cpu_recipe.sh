@@ -4,8 +4,12 @@
 # comparable size, all three trained at the same time for the same wall-clock budget -> lerobot-eval
 # on every task -> one success table (Markdown, CSV, bar chart).
 #
-#   bash examples/metaworld_cpu_recipe.sh            # all stages
-#   STAGES="eval table" bash examples/metaworld_cpu_recipe.sh
+#   bash examples/metaworld_cpu_recipe.sh            # all stages: ~7 + 40 + 30 + 3 min on 2 cores
+#   STAGES="eval table" EVAL_EPISODES=10 bash examples/metaworld_cpu_recipe.sh
+#
+# lerobot-eval renders every step twice at 480x480 (observation and video): on 2 cores without a GPU an
+# env step costs ~0.3 s per env, so each 500-step episode that fails takes minutes. Hence 2 episodes
+# per task by default; raise EVAL_EPISODES when you have the time or a GPU.
 #
 # Knobs (environment): TASKS, EPISODES (per task), MINUTES (training wall-clock per policy, all three
 # at once on the machine's cores), PRESET (PAD's configs/pad_<PRESET>_metaworld_cpu*.json: tiny, the
@@ -17,10 +21,10 @@ cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_GL=${MUJOCO_GL:-egl}
 TASKS=${TASKS:-button-press-topdown-v3,drawer-close-v3,door-close-v3}
 EPISODES=${EPISODES:-20}
-MINUTES=${MINUTES:-45}
+MINUTES=${MINUTES:-40}
 PRESET=${PRESET:-tiny}
-EVAL_EPISODES=${EVAL_EPISODES:-5}
-EVAL_JOBS=${EVAL_JOBS:-2}
+EVAL_EPISODES=${EVAL_EPISODES:-2}
+EVAL_JOBS=${EVAL_JOBS:-3}
 IMAGE_SIZE=${IMAGE_SIZE:-64}
 OUT=${OUT:-outputs/metaworld_cpu}
 STAGES=${STAGES:-collect train eval diagnose table}
@@ -38,12 +42,13 @@ if has collect; then
         --repo_id "$REPO"_heldout --image_size "$IMAGE_SIZE" --workers 2 --seed 100000
 fi
 
-train() {  # name, extra flags...: trains until MINUTES are spent, checkpointing every 250 steps
+train() {  # name, extra flags...: trains until MINUTES are spent, checkpointing every 100 steps
+# (LeRobot saves no checkpoint when interrupted: the steps after the last one are lost)
     local name=$1; shift
     rm -rf "$OUT/train/$name"
     OMP_NUM_THREADS=1 timeout --signal=INT "$((MINUTES * 60))" $BIN/lerobot-train \
         --dataset.repo_id="$REPO" --dataset.root="$DATA" \
-        --steps=1000000 --save_freq=250 --num_workers=1 --output_dir="$OUT/train/$name" "$@" \
+        --steps=1000000 --save_freq=100 --num_workers=1 --output_dir="$OUT/train/$name" "$@" \
         > "$OUT/train_$name.log" 2>&1 || true
     echo "$name: $(grep -o 'step:[0-9.K]*' "$OUT/train_$name.log" | tail -1), last checkpoint \
 $(readlink "$OUT/train/$name/checkpoints/last" || echo none)"

@@ -386,3 +386,20 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
         np.testing.assert_allclose(seen, observation["agent_pos"], atol=1e-5)
     finally:
         venv.close()
+
+
+def test_controller_following_the_experts_poses_solves_reach():
+    """examples/controller_oracle.py: the controller, given the poses a perfect model would predict (the
+    expert's own, frame_interval frames ahead), solves the task in LeRobot's Meta-World env."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "examples" / "controller_oracle.py"
+    spec = importlib.util.spec_from_file_location("controller_oracle", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    episode = module.run_episode(TASK, seed=3, frame_interval=4, max_steps_per_target=50, max_replans=None)
+    assert episode.expert_success and episode.oracle_success
+    assert 1 <= episode.predictions <= episode.oracle_steps
+    capped = module.run_episode(TASK, seed=3, frame_interval=4, max_steps_per_target=50, max_replans=1)
+    assert capped.predictions == 1
