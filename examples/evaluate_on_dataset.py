@@ -37,6 +37,19 @@ from lerobot_pad import PadPolicy
 from lerobot_pad.model.image_encoders import resize
 
 
+def _frames(
+    config: PreTrainedConfig, root: Path, repo_id: str, episodes: list[int] | None, max_frames: int, batch_size: int
+) -> tuple[LeRobotDatasetMetadata, DataLoader]:
+    """Up to max_frames frames spread evenly over the dataset, with the policy's delta timestamps: the same
+    frames for every policy (they depend only on the dataset and max_frames)."""
+    meta = LeRobotDatasetMetadata(repo_id, root=root)
+    dataset = LeRobotDataset(
+        repo_id, root=root, episodes=episodes, delta_timestamps=resolve_delta_timestamps(config, meta)
+    )
+    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), max(1, len(dataset) // max_frames)))
+    return meta, DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
+
+
 @torch.no_grad()
 def prediction_quality(
     checkpoint: Path,
@@ -50,14 +63,8 @@ def prediction_quality(
 ) -> dict[str, float | int | list[float]]:
     policy = PadPolicy.from_pretrained(checkpoint).eval()
     c = policy.config
-    meta = LeRobotDatasetMetadata(repo_id, root=root)
-    dataset = LeRobotDataset(
-        repo_id, root=root, episodes=episodes, delta_timestamps=resolve_delta_timestamps(c, meta)
-    )
+    meta, loader = _frames(c, root, repo_id, episodes, max_frames, batch_size)
     pre, post = make_pre_post_processors(c, pretrained_path=str(checkpoint))
-    stride = max(1, len(dataset) // max_frames)
-    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), stride))
-    loader = DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
     torch.manual_seed(seed)
     mean_action = torch.as_tensor(meta.stats["action"]["mean"]).float()
     sums: dict[str, torch.Tensor | float] = {}
@@ -124,19 +131,13 @@ def diffusion_action_quality(
     seed: int = 0,
 ) -> dict[str, float | int]:
     """The action figures of prediction_quality for a LeRobot diffusion-policy checkpoint, on the same
-    frames (the frame subset depends only on the dataset and max_frames)."""
+    frames."""
     config = PreTrainedConfig.from_pretrained(checkpoint)
     if num_inference_steps is not None:
         config.num_inference_steps = num_inference_steps
     policy = get_policy_class(config.type).from_pretrained(checkpoint, config=config).eval()
-    meta = LeRobotDatasetMetadata(repo_id, root=root)
-    dataset = LeRobotDataset(
-        repo_id, root=root, episodes=episodes, delta_timestamps=resolve_delta_timestamps(config, meta)
-    )
+    meta, loader = _frames(config, root, repo_id, episodes, max_frames, batch_size)
     pre, post = make_pre_post_processors(config, pretrained_path=str(checkpoint))
-    stride = max(1, len(dataset) // max_frames)
-    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), stride))
-    loader = DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
     torch.manual_seed(seed)
     mean_action = torch.as_tensor(meta.stats["action"]["mean"]).float()
     now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
@@ -200,9 +201,11 @@ def main() -> None:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args()
     repo_id = args.repo_id or json.loads((args.checkpoint / "train_config.json").read_text())["dataset"]["repo_id"]
-    quality = prediction_quality
-    if PreTrainedConfig.from_pretrained(args.checkpoint).type == "diffusion":
-        quality = diffusion_action_quality
+    policy_type = PreTrainedConfig.from_pretrained(args.checkpoint).type
+    quality = {"pad": prediction_quality, "diffusion": diffusion_action_quality}.get(policy_type)
+    if quality is None:
+        raise SystemExit(f"{args.checkpoint} is a {policy_type!r} checkpoint: this script measures 'pad' and "
+                         "'diffusion' checkpoints.")
     result = quality(
         args.checkpoint, args.dataset_root, repo_id, args.episodes, args.num_inference_steps, args.max_frames,
         args.batch_size,
