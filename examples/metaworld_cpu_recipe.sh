@@ -4,7 +4,7 @@
 # comparable size, all three trained at the same time for the same wall-clock budget -> lerobot-eval
 # on every task -> one success table (Markdown, CSV, bar chart).
 #
-#   bash examples/metaworld_cpu_recipe.sh            # all stages: ~7 + 40 + 30 + 3 min on 2 cores
+#   bash examples/metaworld_cpu_recipe.sh            # all stages: collect ~7 min, train 40, eval + diagnose ~23 (2 cores)
 #   STAGES="eval table" EVAL_EPISODES=10 bash examples/metaworld_cpu_recipe.sh
 #
 # lerobot-eval renders every step twice at 480x480 (observation and video): on 2 cores without a GPU an
