@@ -50,6 +50,27 @@ def _frames(
     return meta, DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
 
 
+def _action_errors(chunk: torch.Tensor, truth: torch.Tensor, mean_action: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-sample MAE of the first action and of the whole chunk, of the policy and of the mean action.
+    chunk, truth: (B, n, A) in robot units."""
+    return {
+        "action_first_mae": (chunk[:, 0] - truth[:, 0]).abs().mean(-1),
+        "action_chunk_mae": (chunk - truth).abs().mean((1, 2)),
+        "mean_action_first_mae": (mean_action - truth[:, 0]).abs().mean(-1),
+        "mean_action_chunk_mae": (mean_action - truth).abs().mean((1, 2)),
+    }
+
+
+def _add_action_ratios(out: dict) -> None:
+    out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
+    out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+
+
+def _unnormalize_chunk(post, normalized: torch.Tensor) -> torch.Tensor:
+    """(B, n, A) normalised actions -> robot units, one step at a time through the postprocessor."""
+    return torch.stack([post(normalized[:, i]) for i in range(normalized.shape[1])], 1).cpu()
+
+
 @torch.no_grad()
 def prediction_quality(
     checkpoint: Path,
@@ -82,12 +103,9 @@ def prediction_quality(
         n += b
 
         if c.pose_target == "action":
-            chunk = torch.stack([post(prediction.poses[:, i]) for i in range(prediction.poses.shape[1])], 1)
             truth = raw["action"]  # (B, horizon, A)
-            add("action_first_mae", (chunk[:, 0] - truth[:, 0]).abs().mean(-1))
-            add("action_chunk_mae", (chunk - truth).abs().mean((1, 2)))
-            add("mean_action_first_mae", (mean_action - truth[:, 0]).abs().mean(-1))
-            add("mean_action_chunk_mae", (mean_action - truth).abs().mean((1, 2)))
+            for name, value in _action_errors(_unnormalize_chunk(post, prediction.poses), truth, mean_action).items():
+                add(name, value)
         else:
             future = policy.unnormalize_state(prediction.poses.cpu())  # (B, k, S), robot units
             true_step = state[:, 1, :3] - state[:, 0, :3]
@@ -111,8 +129,7 @@ def prediction_quality(
         mean = total / n
         out[name] = mean.tolist() if mean.ndim else float(mean)
     if c.pose_target == "action":
-        out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
-        out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+        _add_action_ratios(out)
     else:
         out["state_first_ratio"] = out["state_first_cm"] / out["stay_first_cm"]
     out["image_ratio"] = [p / q for p, q in zip(out["image_mse"], out["copy_current_mse"], strict=True)]
@@ -141,8 +158,7 @@ def diffusion_action_quality(
     torch.manual_seed(seed)
     mean_action = torch.as_tensor(meta.stats["action"]["mean"]).float()
     now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
-    sums = {"action_first_mae": 0.0, "action_chunk_mae": 0.0, "mean_action_first_mae": 0.0,
-            "mean_action_chunk_mae": 0.0}
+    sums: dict[str, float] = {}
     n = 0
     for raw in tqdm(loader, desc="batches", unit="batch"):
         truth = raw["action"][:, now : now + config.n_action_steps]  # (B, n_action_steps, A)
@@ -150,15 +166,11 @@ def diffusion_action_quality(
         if config.image_features:  # (B, n_obs_steps, n_cameras, 3, H, W), as DiffusionPolicy.select_action
             obs["observation.images"] = torch.stack([obs[key] for key in config.image_features], dim=-4)
         normalized = policy.diffusion.generate_actions(obs)  # (B, n_action_steps, A)
-        chunk = torch.stack([post(normalized[:, i]) for i in range(normalized.shape[1])], 1).cpu()
-        sums["action_first_mae"] += (chunk[:, 0] - truth[:, 0]).abs().mean(-1).sum().item()
-        sums["action_chunk_mae"] += (chunk - truth).abs().mean((1, 2)).sum().item()
-        sums["mean_action_first_mae"] += (mean_action - truth[:, 0]).abs().mean(-1).sum().item()
-        sums["mean_action_chunk_mae"] += (mean_action - truth).abs().mean((1, 2)).sum().item()
+        for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action).items():
+            sums[name] = sums.get(name, 0.0) + value.sum().item()
         n += truth.shape[0]
     out: dict[str, float | int] = {"frames": n} | {name: total / n for name, total in sums.items()}
-    out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
-    out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+    _add_action_ratios(out)
     return out
 
 
