@@ -26,7 +26,7 @@ from tqdm import tqdm
 from lerobot.envs.metaworld import MetaworldEnv
 from lerobot_pad.control.executors import PadPrediction
 from lerobot_pad.control.pose_controller import PoseController
-from lerobot_pad.datasets.metaworld_tasks import resolve_tasks
+from lerobot_pad.metaworld.tasks import resolve_tasks
 
 
 class OracleEpisode(NamedTuple):

@@ -211,8 +211,8 @@ def imagine_rollout(
     from lerobot.scripts.lerobot_eval import rollout
     from lerobot.utils.random_utils import set_seed
     from lerobot_pad import PadPolicy
-    from lerobot_pad.datasets.collect_metaworld import check_rendering
-    from lerobot_pad.datasets.metaworld_tasks import resolve_tasks
+    from lerobot_pad.metaworld.rendering import check_rendering
+    from lerobot_pad.metaworld.tasks import resolve_tasks
 
     for name, value, least in (("n_episodes", n_episodes, 1), ("max_steps", max_steps, 1), ("tile", tile, 8),
                                ("fps", fps, 1), ("num_inference_steps", num_inference_steps, 1)):

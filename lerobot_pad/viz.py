@@ -179,8 +179,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"{', '.join(given)} cannot be used with {this}.")
 
     if args.env_task is not None:
-        from lerobot_pad.datasets.collect_metaworld import RenderingUnavailableError
-        from lerobot_pad.datasets.metaworld_tasks import UnknownTaskError
+        from lerobot_pad.metaworld.rendering import RenderingUnavailableError
+        from lerobot_pad.metaworld.tasks import UnknownTaskError
         from lerobot_pad.rollout_viz import (
             DEFAULT_FPS, DEFAULT_SEED, DEFAULT_TILE, RolloutSettingsError, imagine_rollout,
         )

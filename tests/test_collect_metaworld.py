@@ -39,7 +39,7 @@ from lerobot_pad.datasets.collect_metaworld import (  # noqa: E402
     main,
     resize_image,
 )
-from lerobot_pad.datasets.metaworld_tasks import (  # noqa: E402
+from lerobot_pad.metaworld.tasks import (  # noqa: E402
     ALL_TASKS,
     PAPER_INSTRUCTIONS,
     TASK_GROUPS,

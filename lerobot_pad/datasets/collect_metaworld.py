@@ -48,7 +48,9 @@ from lerobot.utils.utils import SuppressProgressBars, init_logging
 from PIL import Image
 from tqdm import tqdm
 
-from lerobot_pad.datasets.metaworld_tasks import (
+from lerobot_pad.datasets.interrupts import InterruptGuard
+from lerobot_pad.metaworld.rendering import RenderingUnavailableError, check_rendering
+from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,
     INSTRUCTION_SOURCES,
     TASK_NAME_TO_ID,
@@ -78,10 +80,6 @@ logger = logging.getLogger(__name__)
 
 class CollectionError(RuntimeError):
     """A problem with the collector's input or surroundings, with a message that says how to fix it."""
-
-
-class RenderingUnavailableError(CollectionError):
-    """MuJoCo cannot render offscreen with the OpenGL backend MUJOCO_GL selects."""
 
 
 class DatasetMismatchError(CollectionError):
@@ -118,34 +116,6 @@ def episode_seed(base_seed: int, task: str, slot: int, attempt: int) -> int:
     """
     entropy = [base_seed, TASK_NAME_TO_ID[task], slot, attempt]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
-
-
-def check_rendering() -> None:
-    """Renders a tiny scene the way LeRobot's env renders (gymnasium's MuJoCo offscreen viewer).
-
-    Runs in a subprocess because an unusable MUJOCO_GL backend can make `import mujoco` itself fail.
-
-    Raises:
-        RenderingUnavailableError: The render failed; the message says which MUJOCO_GL to set and which
-            Debian package provides it.
-    """
-    probe = (
-        "import mujoco\n"
-        "from gymnasium.envs.mujoco.mujoco_rendering import OffScreenViewer\n"
-        "model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\"1\"/></worldbody></mujoco>')\n"
-        "viewer = OffScreenViewer(model, mujoco.MjData(model), width=8, height=8)\n"
-        "viewer.render(render_mode='rgb_array')\n"
-        "viewer.close()\n"
-    )
-    run = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=False)
-    if run.returncode != 0:
-        reason = (run.stderr.strip().splitlines() or ["no error message"])[-1]
-        backend = os.environ.get("MUJOCO_GL", "")
-        raise RenderingUnavailableError(
-            f"MuJoCo cannot render offscreen with MUJOCO_GL={backend!r} ({reason}). Set MUJOCO_GL=egl "
-            "(Debian packages libegl1 and libegl-mesa0, or an NVIDIA driver) or MUJOCO_GL=osmesa (Debian "
-            "package libosmesa6), e.g. `MUJOCO_GL=egl lerobot-pad-collect-metaworld ...`."
-        )
 
 
 @dataclass(frozen=True)
@@ -357,47 +327,6 @@ def record_slots(
     finally:
         pool.terminate()
         pool.join()
-
-
-class InterruptGuard:
-    """Turns SIGINT and SIGTERM into KeyboardInterrupt, held back while a `deferred()` block runs.
-
-    Installs its handlers only in the main thread (the only one Python delivers signals to).
-    """
-
-    def __init__(self) -> None:
-        self._deferring = False
-        self._pending = False
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> InterruptGuard:
-        if threading.current_thread() is threading.main_thread():
-            for signum in (signal.SIGINT, signal.SIGTERM):
-                self._previous[signum] = signal.signal(signum, self._handle)
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._previous.clear()
-
-    def _handle(self, signum: int, frame: object) -> None:
-        if self._deferring:
-            self._pending = True
-        else:
-            raise KeyboardInterrupt
-
-    @contextmanager
-    def deferred(self) -> Iterator[None]:
-        """Runs the block to its end despite an interrupt, which is raised after it."""
-        self._deferring = True
-        try:
-            yield
-        finally:
-            self._deferring = False
-        if self._pending:
-            self._pending = False
-            raise KeyboardInterrupt
 
 
 @dataclass
@@ -882,7 +811,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         summary = collect(config)
-    except (CollectionError, UnknownTaskError) as err:
+    except (CollectionError, RenderingUnavailableError, UnknownTaskError) as err:
         print(f"lerobot-pad-collect-metaworld: error: {err}", file=sys.stderr)
         return 2
     print(summary.report())
