@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 
 # (depth, hidden size, heads, patch size). The paper's sizes (appendix table) and DiT's S sizes, plus
 # presets small enough to train on a laptop CPU. Any field can be overridden one by one. A patch token
@@ -35,10 +36,9 @@ POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
 PREDICTION_TYPES = ("epsilon", "sample")
 
-# Frozen encoders the paper uses, and the offline sentence model the CPU presets use.
+# Frozen encoders the paper uses (the CPU presets' offline sentence model: DEFAULT_SENTENCE_MODEL).
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
 DEFAULT_CLIP = "openai/clip-vit-base-patch32"
-DEFAULT_SENTENCE_MODEL = "sentence-transformers/all-MiniLM-L6-v2"
 
 
 @PreTrainedConfig.register_subclass("pad")
@@ -87,7 +87,8 @@ class PadConfig(PreTrainedConfig):
         n_action_steps: Actions executed from one prediction before replanning (1: execute the first
             and replan, as the paper).
         executor: How predictions become env actions: "action_queue" (predicted actions, replanning every
-            `n_action_steps`) or "pose_controller" (the Meta-World pose-target controller).
+            `n_action_steps`; needs pose_target="action") or "pose_controller" (the Meta-World
+            pose-target controller; needs pose_target="state"). None: the one that fits `pose_target`.
         controller_speed: Pose controller (executor="pose_controller"): hand speed toward the target, in
             Meta-World action units (1 = 1 cm of mocap motion per env step). The authors: 0.6.
         controller_slow_speed: Speed closer than `controller_slow_radius` to the target (the authors: 0.3).
@@ -117,6 +118,12 @@ class PadConfig(PreTrainedConfig):
         pose_loss_weight_start, pose_loss_weight_end: lambda_A ramps linearly between them.
         extra_loss_weight_start, extra_loss_weight_end: lambda_E ramps linearly between them.
         loss_weight_ramp_steps: Optimiser steps of the ramps (the paper: 0 -> 2 over 100k).
+        restart_loss_ramp_on_new_dataset: When a checkpoint is fine-tuned (`lerobot-train
+            --policy.path=...`) on another dataset than it was trained on, start the ramps again from
+            step 0 (the paper's adaptation stage does). Resuming (`--resume=true`) or continuing on the
+            same dataset keeps the step count either way.
+        trained_on: Set by PadPolicy, not by hand: a fingerprint of the dataset the weights were last
+            trained on (repo id, frames, state/action statistics), to tell fine-tuning from resuming.
         loss_log_freq: Every this many optimiser steps the main process logs the mean loss of each
             modality and the current weights (0: never). They also reach wandb through LeRobot's
             train loop at every log step.
@@ -136,7 +143,7 @@ class PadConfig(PreTrainedConfig):
     pose_target: str = "action"
     action_horizon: int | None = None
     n_action_steps: int = 1
-    executor: str = "action_queue"
+    executor: str | None = None
 
     # Pose-target controller (executor="pose_controller"); the authors' Meta-World values.
     controller_speed: float = 0.6
@@ -185,6 +192,8 @@ class PadConfig(PreTrainedConfig):
     extra_loss_weight_start: float = 0.0
     extra_loss_weight_end: float = 2.0
     loss_weight_ramp_steps: int = 100_000
+    restart_loss_ramp_on_new_dataset: bool = True
+    trained_on: str | None = None
     loss_log_freq: int = 100
 
     # Training presets (the paper: AdamW, lr 1e-4).
@@ -217,6 +226,7 @@ class PadConfig(PreTrainedConfig):
         self.text_encoder = self.text_encoder or (DEFAULT_SENTENCE_MODEL if cpu else DEFAULT_CLIP)
         self.image_size = self.image_size or (256 if self.image_encoder == "sd-vae" else 32)
         self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
+        self.executor = self.executor or ("action_queue" if self.pose_target == "action" else "pose_controller")
         _check_choice("image_encoder", self.image_encoder, IMAGE_ENCODERS)
         _check_choice("pose_target", self.pose_target, POSE_TARGETS)
         _check_choice("executor", self.executor, EXECUTORS)
@@ -230,6 +240,12 @@ class PadConfig(PreTrainedConfig):
             )
         if self.executor == "pose_controller" and self.pose_target != "state":
             raise ValueError("executor='pose_controller' needs pose_target='state' (it follows predicted poses).")
+        if self.executor == "action_queue" and self.pose_target != "action":
+            raise ValueError(
+                "executor='action_queue' executes predicted actions, but pose_target='state' predicts future "
+                "observation.state values, which are not actions: use --policy.executor=pose_controller "
+                "(Meta-World) or --policy.pose_target=action."
+            )
         if self.image_size % self.patch_size and self.image_encoder == "pixels":
             raise ValueError(f"image_size ({self.image_size}) must be a multiple of patch_size ({self.patch_size}).")
         if self.extra_size % self.extra_patch_size:

@@ -1,48 +1,46 @@
-"""PAD policy: LeRobot glue around the joint image-pose Diffusion Transformer.
+"""PAD policy: the LeRobot glue around PAD's joint diffusion over images and poses.
 
-Training (`forward`):
-    LeRobot batch (frames now, t+i, ..., t+k*i)
-      -> frozen image encoder -> current latent + k future latents
-      -> frozen text encoder (cached) -> instruction embedding
-      -> pose targets: action chunk | future observation.state
-      -> DDPM add_noise (one timestep per sample, shared by all modalities)
-      -> JointDiT -> per-modality noise (or clean-sample) estimate -> masked, weighted MSE (lambda ramp)
-Execution (`select_action`): DDIM over the JointDiT -> predicted poses (+ latents) -> executor.
+    training  : LeRobot batch (frames now, t+i, ..., t+k*i) -> frozen encoders -> the modality bundle
+                -> PadDiffusion.compute_loss -> weighted by the lambda ramp -> (loss, logged losses)
+    execution : observation -> PadDiffusion.sample -> PadPrediction -> executor -> (B, action_dim)
 
-PadPolicy is the only place that knows LeRobot's batch keys.
+PadPolicy is the only place that knows LeRobot's batch keys. Normalisation is LeRobot's: its processors
+normalise the batches, and the pose controller's maps to robot units are LeRobot's normaliser steps with
+the statistics kept in the checkpoint.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
 from huggingface_hub import ModelCard
 from torch import Tensor, nn
 
-from lerobot.configs.types import NormalizationMode
+from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.datasets.utils import dataset_to_policy_features
 from lerobot.policies.pretrained import PreTrainedPolicy
+from lerobot.processor import NormalizerProcessorStep, TransitionKey, UnnormalizerProcessorStep
+from lerobot.processor.converters import create_transition
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_pad.checkpoints import (
+    check_checkpoint_shapes,
+    dataset_fingerprint,
+    load_matching_tensors,
+    model_card_text,
+    summarize,
+)
 from lerobot_pad.configuration_pad import PadConfig
-from lerobot_pad.control.executors import PadPrediction, make_executor
-from lerobot_pad.model.dit import JointDiT, JointDiTSpec
+from lerobot_pad.control.executors import RobotUnits, make_executor
+from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
+from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
 
-# Per-sample modality flags a dataset may add to its batches, (B,) bool, True = present. Absent flags
-# mean "present" (an extra modality: present iff its key is in the batch). A video-only sample sets
-# POSE_PRESENT False: its pose token is padded, masked out of attention and out of the loss.
-POSE_PRESENT = "pad.pose_present"
-EXTRA_PRESENT = "pad.extra_present"
-
-PAPER = "Prediction with Action: Visual Policy Learning via Joint Denoising Process (Guo et al., NeurIPS 2024)"
-PAPER_URL = "https://arxiv.org/abs/2411.18179"
+STAT_NAMES = ("min", "max", "mean", "std", "q01", "q99", "q10", "q90")  # what LeRobot's modes may use
 
 
 @dataclass
@@ -55,6 +53,27 @@ class FrozenEncoders:
     extra: PixelEncoder | None
 
 
+class FeatureStats(nn.Module):
+    """The normalisation statistics of one feature, as buffers saved with the weights (NaN: unknown).
+
+    Only kept so that a checkpoint alone can map predictions to robot units; the maths is LeRobot's."""
+
+    def __init__(self, dim: int, stats: dict | None = None):
+        super().__init__()
+        for name in STAT_NAMES:
+            self.register_buffer(name, torch.full((dim,), float("nan")))
+        self.set(stats)
+
+    def set(self, stats: dict | None) -> None:
+        for name in STAT_NAMES:
+            value = (stats or {}).get(name)
+            if value is not None:
+                getattr(self, name).copy_(torch.as_tensor(value, dtype=torch.float32).reshape(-1))
+
+    def as_dict(self) -> dict[str, Tensor]:
+        return {n: getattr(self, n) for n in STAT_NAMES if not torch.isnan(getattr(self, n)).any()}
+
+
 class PadPolicy(PreTrainedPolicy):
     """PAD: one DiT denoising future image latents and future poses jointly (Guo et al., 2024)."""
 
@@ -63,9 +82,9 @@ class PadPolicy(PreTrainedPolicy):
 
     def __init__(self, config: PadConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
-        config.validate_features()
         if dataset_meta is not None:
-            _check_dataset_matches(config, dataset_meta)
+            _take_dataset_features(config, dataset_meta)
+        config.validate_features()
         self.config = config
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
         extra = PixelEncoder(config.extra_channels, config.extra_size) if config.extra_feature else None
@@ -87,57 +106,43 @@ class PadPolicy(PreTrainedPolicy):
             extra_patch_size=config.extra_patch_size,
             image_attends_to_other_modalities=config.image_attends_to_other_modalities,
         )
-        if image.latent_size % config.patch_size:
-            raise ValueError(f"The image latent ({image.latent_size}) is not a multiple of patch_size {config.patch_size}.")
-        patch_numbers = (config.n_future_frames + 1) * image.latent_channels * config.patch_size**2
-        if patch_numbers > config.hidden_size:
-            logging.warning(
-                "PAD: an image token carries %d numbers (k+1=%d latents x %d channels x patch %d^2) but "
-                "hidden_size is %d: the denoiser cannot pass the noise through at high noise levels and its "
-                "imagined frames stay noisy. Use a smaller patch_size or a larger hidden_size.",
-                patch_numbers, config.n_future_frames + 1, image.latent_channels, config.patch_size,
-                config.hidden_size,
-            )
-        self.model = JointDiT(self.spec)
+        _check_patch_size(config, image)
+        pose_mode = config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]
+        self.diffusion = PadDiffusion(
+            JointDiT(self.spec),
+            NoiseSchedule(
+                config.num_train_timesteps, config.beta_schedule, config.beta_start, config.beta_end,
+                config.prediction_type,
+            ),
+            clip={
+                IMAGE: config.clip_sample and config.image_encoder == "pixels",
+                POSE: config.clip_sample and NormalizationMode(pose_mode) is NormalizationMode.MIN_MAX,
+                EXTRA: config.clip_sample,
+            },
+            clip_range=config.clip_sample_range,
+        )
         # Optimiser steps taken: drives the loss-weight ramp; saved in model.safetensors so it survives
         # save / load and --resume=true.
         self.register_buffer("optimizer_steps", torch.zeros((), dtype=torch.long))
-        schedule = dict(
-            num_train_timesteps=config.num_train_timesteps,
-            beta_schedule=config.beta_schedule,
-            beta_start=config.beta_start,
-            beta_end=config.beta_end,
-            prediction_type=config.prediction_type,
-            clip_sample=False,
-        )
-        self.noise_scheduler = DDPMScheduler(**schedule)
-        # One DDIM sampler per modality (all stateless, stepped with the same timesteps): they differ only
-        # in whether the clean-sample estimate is clipped, which needs a modality bounded to [-1, 1].
-        bounded = {
-            "images": config.image_encoder == "pixels",
-            "poses": config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]
-            == NormalizationMode.MIN_MAX,
-            "extra": True,
-        }
-        self.samplers = {
-            name: DDIMScheduler(
-                **schedule | {"clip_sample": config.clip_sample and is_bounded},
-                clip_sample_range=config.clip_sample_range,
-                set_alpha_to_one=False,
-            )
-            for name, is_bounded in bounded.items()
-        }
-        # Normalisation statistics of the state and action, kept so that executors (the pose-target
-        # controller) can work in the robot's units; the processors normalise the batches themselves.
         self.state_stats = FeatureStats(config.state_dim, (dataset_stats or {}).get(OBS_STATE))
         self.action_stats = FeatureStats(config.action_dim, (dataset_stats or {}).get(ACTION))
-        self.executor = make_executor(config, policy=self)
+        # Given statistics win over a checkpoint's (fine-tuning: LeRobot normalises with the new ones).
+        self._given_stats = dataset_stats
+        self._checkpoint_dataset = config.trained_on
+        if dataset_meta is not None:
+            config.trained_on = dataset_fingerprint(dataset_meta, (OBS_STATE, ACTION))
+        self._adapting = dataset_meta is not None  # a checkpoint loaded now is fine-tuned on this dataset
+        self.executor = make_executor(config, RobotUnits(self.unnormalize_state, self.normalize_action))
         self.last_prediction: PadPrediction | None = None
         self._loss_sums: dict[str, float] = {}  # per-modality losses since the last log
         self._loss_count = 0
         self.reset()
 
-    # --- shapes --------------------------------------------------------------------------------------
+    # --- shapes and units ----------------------------------------------------------------------------
+    @property
+    def model(self) -> JointDiT:
+        return self.diffusion.model
+
     @property
     def pose_shape(self) -> tuple[int, int]:
         """(n, d) of the pose targets: the action chunk or the k future states."""
@@ -153,15 +158,28 @@ class PadPolicy(PreTrainedPolicy):
 
     def unnormalize_state(self, state: Tensor) -> Tensor:
         """observation.state (or predicted future states) from the policy's space to robot units."""
-        return self.state_stats.unnormalize(state, self.config.normalization_mapping["STATE"])
+        step = self._lerobot_step(UnnormalizerProcessorStep, OBS_STATE, self.state_stats)
+        return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
 
     def normalize_action(self, action: Tensor) -> Tensor:
         """An action in robot units to the policy's space (the postprocessor undoes it)."""
-        return self.action_stats.normalize(action, self.config.normalization_mapping["ACTION"])
+        step = self._lerobot_step(NormalizerProcessorStep, ACTION, self.action_stats)
+        return step(create_transition(action=action))[TransitionKey.ACTION]
+
+    def _lerobot_step(self, step_class, key: str, stats: FeatureStats):
+        c = self.config
+        feature = c.input_features[key] if key in c.input_features else c.output_features[key]
+        mode = NormalizationMode(c.normalization_mapping[feature.type.value])
+        if mode is not NormalizationMode.IDENTITY and not stats.as_dict():
+            raise ValueError(
+                f"This policy has no normalisation statistics for {key} (it was built without dataset_stats): "
+                "train it with lerobot-train on a dataset, or pass dataset_stats=dataset.meta.stats."
+            )
+        return step_class(features={key: feature}, norm_map=c.normalization_mapping, stats={key: stats.as_dict()})
 
     # --- LeRobot API ---------------------------------------------------------------------------------
     def get_optim_params(self) -> dict:
-        return self.model.parameters()
+        return self.diffusion.parameters()
 
     def reset(self) -> None:
         self.executor.reset()
@@ -186,110 +204,51 @@ class PadPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
-        inputs = self._conditioning(batch)
-        b = inputs["current_image"].shape[0]
+        current, present, text = self._conditioning(batch)
         frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
         if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
             raise ValueError(
                 f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got {tuple(frames.shape)}: "
                 "load the dataset with the policy's delta_timestamps (LeRobot's make_dataset does)."
             )
-        future_images = self._encode(self.encoders.image, frames[:, 1:]).flatten(1, 2)  # (B, k*C, h, w)
-        state = batch[OBS_STATE]  # (B, k+1, S)
-        targets = batch[ACTION] if c.pose_target == "action" else state[:, 1:]
-        targets = targets.flatten(1).to(future_images.dtype)  # (B, n*d)
-        pose_present = inputs["pose_present"]
-        targets = targets * pose_present[:, None]  # video-only samples: zero poses (masked anyway)
-
-        t = torch.randint(0, c.num_train_timesteps, (b,), device=future_images.device)
-        clean = {"images": future_images, "poses": targets}
+        images = _encode(self.encoders.image, frames[:, 1:]).flatten(1, 2)  # (B, k*C, h, w)
+        poses = batch[ACTION] if c.pose_target == "action" else batch[OBS_STATE][:, 1:]
+        poses = poses.flatten(1).to(images.dtype) * present[POSE][:, None]  # (B, n*d); video-only: zeros
+        clean = {IMAGE: images, POSE: poses}
         if c.extra_feature:
-            clean["extra"] = self._encode(self.encoders.extra, batch[c.extra_feature][:, 1:]).flatten(1, 2)
-        noise = {k: torch.randn_like(v) for k, v in clean.items()}
-        noisy = {k: self.noise_scheduler.add_noise(v, noise[k], t) for k, v in clean.items()}
-        out_images, out_poses, out_extra = self.model(
-            noisy["images"],
-            inputs["current_image"],
-            noisy["poses"],
-            inputs["current_pose"],
-            t,
-            inputs["text"],
-            pose_present,
-            noisy.get("extra"),
-            inputs.get("current_extra"),
-            inputs.get("extra_present"),
-        )
+            clean[EXTRA] = self._extra_targets(batch, images.dtype)  # (B, k*Ce, he, we)
 
-        target = noise if c.prediction_type == "epsilon" else clean
+        terms = self.diffusion.compute_loss(clean, current, present, text)
         w_image, w_pose, w_extra = self.loss_weights()
-        per_sample = {
-            "image": _mse(out_images, target["images"]),
-            "pose": _mse(out_poses, target["poses"]) * pose_present,
-        }
-        present = {"image": torch.ones_like(pose_present), "pose": pose_present}
-        if c.extra_feature:
-            per_sample["extra"] = _mse(out_extra, target["extra"]) * inputs["extra_present"]
-            present["extra"] = inputs["extra_present"]
-        weights = {"image": w_image, "pose": w_pose, "extra": w_extra}
-        info = {"pose_loss_weight": w_pose}
+        weights = {IMAGE: w_image, POSE: w_pose, EXTRA: w_extra}
+        info = {f"{n}_loss": v.item() for n, v in terms.means().items()} | {"pose_loss_weight": w_pose}
         if c.extra_feature:
             info["extra_loss_weight"] = w_extra
-        loss_per_sample = torch.zeros_like(per_sample["image"])
-        for name, values in per_sample.items():
-            loss_per_sample = loss_per_sample + weights[name] * values
-            # Mean over the samples that have the modality: a half video-only batch still weighs its
-            # pose loss like a full robot batch.
-            info[f"{name}_loss"] = (values.sum() / present[name].sum().clamp(min=1)).item()
         if self.training:
             for k, v in info.items():
                 self._loss_sums[k] = self._loss_sums.get(k, 0.0) + v
             self._loss_count += 1
-        if reduction == "none":
-            return loss_per_sample, info
-        loss = sum(
-            weights[n] * per_sample[n].sum() / present[n].sum().clamp(min=1) for n in per_sample
-        )
-        return loss, info
+        return terms.combine(weights, reduction), info
 
     @torch.no_grad()
     def predict(self, batch: dict[str, Tensor], num_inference_steps: int | None = None) -> PadPrediction:
         """One joint DDIM denoising from the current observation: future poses and image latents."""
-        c = self.config
-        inputs = self._conditioning(batch)
-        current = inputs["current_image"]
-        b, device, dtype = current.shape[0], current.device, current.dtype
-        s = self.spec
-        x = {
-            "images": torch.randn(b, s.n_future * s.latent_channels, s.latent_size, s.latent_size, device=device, dtype=dtype),
-            "poses": torch.randn(b, s.pose_target_dim, device=device, dtype=dtype),
+        c, s = self.config, self.spec
+        current, present, text = self._conditioning(batch)
+        shapes = {
+            IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.latent_size),
+            POSE: (s.pose_target_dim,),
         }
         if c.extra_feature:
-            x["extra"] = torch.randn(b, s.n_future * s.extra_channels, s.extra_size, s.extra_size, device=device, dtype=dtype)
-        for sampler in self.samplers.values():
-            sampler.set_timesteps(num_inference_steps or c.num_inference_steps, device=device)
-        for t in self.samplers["images"].timesteps:
-            out = self.model(  # noise or clean-sample estimates, as config.prediction_type says
-                x["images"],
-                current,
-                x["poses"],
-                inputs["current_pose"],
-                t.expand(b),
-                inputs["text"],
-                inputs["pose_present"],
-                x.get("extra"),
-                inputs.get("current_extra"),
-                inputs.get("extra_present"),
-            )
-            for (name, value), o in zip(list(x.items()), out, strict=False):
-                x[name] = self.samplers[name].step(o, t, value).prev_sample
-        latent = (s.latent_channels, s.latent_size, s.latent_size)
-        extra = None
-        if c.extra_feature:
-            extra = x["extra"].view(b, s.n_future, s.extra_channels, s.extra_size, s.extra_size)
+            shapes[EXTRA] = (s.n_future * s.extra_channels, s.extra_size, s.extra_size)
+        x = self.diffusion.sample(shapes, current, present, text, num_inference_steps or c.num_inference_steps)
+        b = text.shape[0]
         return PadPrediction(
-            poses=x["poses"].view(b, *self.pose_shape),
-            image_latents=x["images"].view(b, s.n_future, *latent),
-            extra_latents=extra,
+            poses=x[POSE].view(b, *self.pose_shape),
+            image_latents=x[IMAGE].view(b, s.n_future, s.latent_channels, s.latent_size, s.latent_size),
+            extra_latents=x[EXTRA].view(b, s.n_future, s.extra_channels, s.extra_size, s.extra_size)
+            if c.extra_feature
+            else None,
         )
 
     @torch.no_grad()
@@ -316,175 +275,144 @@ class PadPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, action_dim) normalised; replans when the executor has run out of plan."""
         self.eval()
-        if self.executor.needs_plan(batch):
+        pose = self._current_pose(batch)
+        if self.executor.needs_plan(pose):
             self.last_prediction = self.predict(batch)
-            self.executor.set_plan(self.last_prediction, batch)
-        return self.executor.next_action(batch)
+            self.executor.set_plan(self.last_prediction, pose)
+        return self.executor.next_action(pose)
 
-    # --- inputs --------------------------------------------------------------------------------------
-    def _conditioning(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
-        """Current image latent, current pose, text embedding and modality flags of a batch."""
+    # --- batch -> modality bundle --------------------------------------------------------------------
+    def _current_pose(self, batch: dict[str, Tensor]) -> Tensor:
+        """The current observation.state, (B, S): the first of the delta frames in training, the only
+        one at execution. The one place that decides which state row is "now"."""
+        if OBS_STATE not in batch:
+            raise KeyError(f"PAD needs {OBS_STATE!r} in the batch; got keys {sorted(batch)}.")
+        state = batch[OBS_STATE]
+        state = state[:, 0] if state.ndim == 3 else state
+        if state.shape[-1] != self.config.state_dim:
+            raise ValueError(
+                f"observation.state has size {state.shape[-1]} but this policy was built for {self.config.state_dim}: "
+                "use a checkpoint trained on the same robot, or fine-tune this one on that robot's data."
+            )
+        return state
+
+    def _conditioning(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
+        """(current, present, text): the clean current value and the presence (B,) of each modality,
+        and the instruction embedding (B, text_dim)."""
         c = self.config
-        for key in (c.camera_key, OBS_STATE):
-            if key not in batch:
-                raise KeyError(f"PAD needs {key!r} in the batch; got keys {sorted(batch)}.")
+        if c.camera_key not in batch:
+            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
         image = batch[c.camera_key]
         image = image[:, 0] if image.ndim == 5 else image  # (B, 3, H, W)
         if image.shape[1] != 3:
             raise ValueError(f"{c.camera_key} has {image.shape[1]} channels; PAD expects RGB (B, 3, H, W).")
-        state = batch[OBS_STATE]
-        state = state[:, 0] if state.ndim == 3 else state  # (B, S)
-        if state.shape[-1] != c.state_dim:
-            raise ValueError(
-                f"observation.state has size {state.shape[-1]} but this policy was built for {c.state_dim}: "
-                "use a checkpoint trained on the same robot, or train a new policy for this one."
-            )
-        b, device = image.shape[0], image.device
-        pose_present = batch.get(POSE_PRESENT)
-        pose_present = torch.ones(b, device=device) if pose_present is None else pose_present.to(device).float()
-        tasks = batch.get("task")
-        if tasks is None:
-            tasks = [""] * b
-        elif isinstance(tasks, str):
-            tasks = [tasks] * b
-        out = {
-            "current_image": self._encode(self.encoders.image, image[:, None])[:, 0],  # (B, C, h, w)
-            "current_pose": state.to(image.dtype) * pose_present[:, None],  # (B, S)
-            "text": self.encoders.text(list(tasks)).to(device=device, dtype=image.dtype),  # (B, text_dim)
-            "pose_present": pose_present,
+        b, device, dtype = image.shape[0], image.device, image.dtype
+        pose_present = _presence(batch.get(POSE_IS_PAD), b, device)
+        current = {
+            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0],  # (B, C, h, w)
+            POSE: self._current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
         }
+        present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
         if c.extra_feature:
-            present = batch.get(EXTRA_PRESENT)
-            if c.extra_feature in batch:
-                extra = batch[c.extra_feature]
-                extra = extra[:, :1] if extra.ndim == 5 else extra[:, None]
-                out["current_extra"] = self._encode(self.encoders.extra, extra)[:, 0]
-                present = torch.ones(b, device=device) if present is None else present.to(device).float()
+            # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
+            extra = batch.get(c.extra_feature)
+            if extra is None:
+                present[EXTRA] = torch.zeros(b, device=device)
+                current[EXTRA] = torch.zeros(b, *self._extra_latent_shape(1)[1:], device=device, dtype=dtype)
             else:
-                out["current_extra"] = torch.zeros(
-                    b, self.spec.extra_channels, c.extra_size, c.extra_size, device=device, dtype=image.dtype
-                )
-                present = torch.zeros(b, device=device)
-            out["extra_present"] = present
-        return out
+                extra = extra[:, :1] if extra.ndim == 5 else extra[:, None]
+                present[EXTRA] = _presence(batch.get(EXTRA_IS_PAD), b, device)
+                current[EXTRA] = _encode(self.encoders.extra, extra)[:, 0] * present[EXTRA][:, None, None, None]
+        tasks = batch.get("task")
+        tasks = [""] * b if tasks is None else [tasks] * b if isinstance(tasks, str) else list(tasks)
+        text = self.encoders.text(tasks).to(device=device, dtype=dtype)  # (B, text_dim)
+        return current, present, text
 
-    @staticmethod
-    def _encode(encoder: PixelEncoder | VaeEncoder, frames: Tensor) -> Tensor:
-        """(B, T, C, H, W) in [0, 1] -> (B, T, Cl, h, w) latents."""
-        latents = encoder.encode(frames.flatten(0, 1))
-        return latents.view(*frames.shape[:2], *latents.shape[1:])
+    def _extra_targets(self, batch: dict[str, Tensor], dtype: torch.dtype) -> Tensor:
+        """The k future extra latents (B, k*Ce, he, we); zeros for a batch without the extra key."""
+        extra = batch.get(self.config.extra_feature)
+        if extra is None:
+            b = batch[self.config.camera_key].shape[0]
+            return torch.zeros(b, *self._extra_latent_shape(self.config.n_future_frames), dtype=dtype,
+                               device=batch[self.config.camera_key].device).flatten(1, 2)
+        return _encode(self.encoders.extra, extra[:, 1:]).flatten(1, 2).to(dtype)
+
+    def _extra_latent_shape(self, frames: int) -> tuple[int, int, int, int]:
+        s = self.spec
+        return (frames, s.extra_channels, s.extra_size, s.extra_size)
 
     # --- checkpoints ---------------------------------------------------------------------------------
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        _check_checkpoint_shapes(model, model_file)
-        return super()._load_as_safetensor(model, model_file, map_location, strict)
+        if not model._adapting:  # evaluation: the checkpoint must fit as it is
+            check_checkpoint_shapes(model, model_file, _feature_shapes(model.config))
+            model = super()._load_as_safetensor(model, model_file, map_location, strict)
+        else:  # fine-tuning on a dataset: what fits is loaded, the rest keeps its fresh initialisation
+            loaded, initialised = load_matching_tensors(model, model_file, map_location)
+            logging.info(
+                "PAD fine-tuning from %s: %d tensors loaded, %d initialised: %s",
+                model_file, len(loaded), len(initialised), summarize(initialised),
+            )
+            model._adapt_to_dataset()
+        return model
+
+    def _adapt_to_dataset(self) -> None:
+        """After a checkpoint is loaded for fine-tuning: the dataset's statistics replace the checkpoint's,
+        and the loss ramp restarts when the dataset is another one (config.restart_loss_ramp_on_new_dataset)."""
+        self.state_stats.set((self._given_stats or {}).get(OBS_STATE))
+        self.action_stats.set((self._given_stats or {}).get(ACTION))
+        new_dataset = self._checkpoint_dataset != self.config.trained_on
+        if new_dataset and self.config.restart_loss_ramp_on_new_dataset:
+            logging.info(
+                "PAD: another dataset than the checkpoint's: the loss-weight ramp restarts at step 0 (was %d).",
+                int(self.optimizer_steps),
+            )
+            self.optimizer_steps.zero_()
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags) -> ModelCard:  # noqa: A002
         card = super().generate_model_card(dataset_repo_id, model_type, license, list(tags or []) + ["pad", "diffusion-transformer"])
-        c = self.config
-        card.text = (
-            f"\n# PAD policy ({c.model_size})\n\n"
-            f"This is a **PAD** policy: {PAPER}, {PAPER_URL}. One Diffusion Transformer denoises "
-            f"{c.n_future_frames} future image latents (every {c.frame_interval} frames) and the future "
-            f"{'actions' if c.pose_target == 'action' else 'robot poses'} jointly, conditioned on the current "
-            "image, the current pose and the language instruction.\n\n"
-            f"- DiT: depth {c.depth}, hidden {c.hidden_size}, heads {c.num_heads}, patch {c.patch_size}\n"
-            f"- Image encoder: {c.image_encoder}" + (f" ({c.vae})" if c.image_encoder == "sd-vae" else "") + "\n"
-            f"- Text encoder: {c.text_encoder} (frozen, loaded by name, not stored here)\n"
-            f"- Trained with lerobot_policy_pad (`pip install lerobot_policy_pad`); load with "
-            "`PadPolicy.from_pretrained(<repo id>)` or `lerobot-eval --policy.path=<repo id>`.\n\n"
-            "```bibtex\n@inproceedings{guo2024pad,\n  title={Prediction with Action: Visual Policy Learning via "
-            "Joint Denoising Process},\n  author={Guo, Yanjiang and Hu, Yucheng and Zhang, Jianke and Wang, "
-            "Yen-Jen and Chen, Xiaoyu and Lu, Chaochao and Chen, Jianyu},\n  booktitle={NeurIPS},\n  year={2024}\n}\n```\n"
-            + card.text
-        )
+        card.text = model_card_text(self.config) + card.text
         return card
 
 
-class FeatureStats(nn.Module):
-    """min / max / mean / std of one feature as buffers saved with the weights (NaN when unknown)."""
-
-    def __init__(self, dim: int, stats: dict | None):
-        super().__init__()
-        for name in ("min", "max", "mean", "std"):
-            value = (stats or {}).get(name)
-            value = torch.full((dim,), float("nan")) if value is None else torch.as_tensor(value).float().reshape(dim)
-            self.register_buffer(name, value)
-
-    def _check(self, *names: str) -> None:
-        if any(torch.isnan(getattr(self, n)).any() for n in names):
-            raise ValueError(
-                "This policy has no normalisation statistics for its state / action (it was built without "
-                "dataset_stats): train it with lerobot-train on a dataset, or pass dataset_stats=dataset.meta.stats."
-            )
-
-    def normalize(self, x: Tensor, mode: NormalizationMode) -> Tensor:
-        if mode is NormalizationMode.IDENTITY:
-            return x
-        if mode is NormalizationMode.MIN_MAX:
-            self._check("min", "max")
-            return (x - self.min) / (self.max - self.min).clamp(min=1e-8) * 2 - 1
-        if mode is NormalizationMode.MEAN_STD:
-            self._check("mean", "std")
-            return (x - self.mean) / (self.std + 1e-8)
-        raise NotImplementedError(f"PAD's executors support IDENTITY, MIN_MAX and MEAN_STD, not {mode}.")
-
-    def unnormalize(self, x: Tensor, mode: NormalizationMode) -> Tensor:
-        if mode is NormalizationMode.IDENTITY:
-            return x
-        if mode is NormalizationMode.MIN_MAX:
-            self._check("min", "max")
-            return (x + 1) / 2 * (self.max - self.min).clamp(min=1e-8) + self.min
-        if mode is NormalizationMode.MEAN_STD:
-            self._check("mean", "std")
-            return x * (self.std + 1e-8) + self.mean
-        raise NotImplementedError(f"PAD's executors support IDENTITY, MIN_MAX and MEAN_STD, not {mode}.")
+def _encode(encoder: PixelEncoder | VaeEncoder, frames: Tensor) -> Tensor:
+    """(B, T, C, H, W) in [0, 1] -> (B, T, Cl, h, w) latents."""
+    latents = encoder.encode(frames.flatten(0, 1))
+    return latents.view(*frames.shape[:2], *latents.shape[1:])
 
 
-def _mse(prediction: Tensor, target: Tensor) -> Tensor:
-    """Per-sample mean squared error: (B, ...) -> (B,)."""
-    return (prediction.float() - target.float()).pow(2).flatten(1).mean(1)
+def _presence(is_pad: Tensor | None, batch_size: int, device: torch.device) -> Tensor:
+    """(B,) float, 1 = present, from a dataset's `<modality>_is_pad` flags (absent: all present)."""
+    if is_pad is None:
+        return torch.ones(batch_size, device=device)
+    return (~is_pad.to(device).bool().reshape(batch_size, -1)[:, 0]).float()
 
 
-def _check_dataset_matches(config: PadConfig, dataset_meta) -> None:
-    """A config loaded from a checkpoint must fit the dataset it is fine-tuned on."""
+def _feature_shapes(config: PadConfig) -> dict[str, tuple]:
+    return {k: tuple(v.shape) for k, v in {**config.input_features, **config.output_features}.items()}
+
+
+def _take_dataset_features(config: PadConfig, dataset_meta) -> None:
+    """A config loaded from a checkpoint takes the sizes of the dataset it is fine-tuned on (LeRobot's
+    make_policy keeps a checkpoint's input features): a new state size means new pose layers."""
     features = dataset_to_policy_features(dataset_meta.features)
-    for key, expected in {**config.input_features, **config.output_features}.items():
-        if key in (config.camera_key, OBS_STATE, ACTION) and key in features:
-            if tuple(features[key].shape) != tuple(expected.shape) and key != config.camera_key:
-                raise ValueError(
-                    f"{key} has shape {tuple(features[key].shape)} in the dataset but the policy config says "
-                    f"{tuple(expected.shape)} (e.g. a checkpoint trained on another robot). Train a new policy "
-                    "(--policy.type=pad) or use a dataset with the same state and action sizes."
-                )
+    for key, feature in list(config.input_features.items()):
+        if key in features and features[key].type is feature.type and tuple(features[key].shape) != tuple(feature.shape):
+            if feature.type is not FeatureType.VISUAL:  # images are resized by the encoder anyway
+                logging.info("PAD: %s has shape %s in the dataset (the checkpoint: %s)", key,
+                             tuple(features[key].shape), tuple(feature.shape))
+            config.input_features[key] = features[key]
 
 
-def _check_checkpoint_shapes(model: PadPolicy, model_file: str) -> None:
-    """Stops with the features to blame when a checkpoint's tensors do not fit the policy built."""
-    from safetensors import safe_open
-
-    expected = model.state_dict()
-    with safe_open(model_file, framework="pt") as f:
-        bad = [
-            (key, tuple(f.get_slice(key).get_shape()), tuple(expected[key].shape))
-            for key in f.keys()  # noqa: SIM118 - safe_open has no __iter__
-            if key in expected and tuple(f.get_slice(key).get_shape()) != tuple(expected[key].shape)
-        ]
-    if not bad:
-        return
-    trained = ""
-    config_file = Path(model_file).with_name("config.json")
-    if config_file.is_file():
-        cfg = json.loads(config_file.read_text())
-        shapes = {k: v.get("shape") for k, v in {**cfg.get("input_features", {}), **cfg.get("output_features", {})}.items()}
-        trained = f" The checkpoint was trained with features {shapes}."
-    c = model.config
-    now = {k: tuple(v.shape) for k, v in {**c.input_features, **c.output_features}.items()}
-    logging.error("Checkpoint tensors that do not fit: %s", bad)
-    raise ValueError(
-        f"This checkpoint does not fit the features it is loaded for ({now}): {len(bad)} tensors differ, e.g. "
-        f"{bad[0][0]} {bad[0][1]} in the checkpoint vs {bad[0][2]} here.{trained} The state or action size of "
-        "the dataset / env differs from the one it was trained on: evaluate it on the same robot, or train a "
-        "new policy for this one."
-    )
+def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> None:
+    if image.latent_size % config.patch_size:
+        raise ValueError(f"The image latent ({image.latent_size}) is not a multiple of patch_size {config.patch_size}.")
+    patch_numbers = (config.n_future_frames + 1) * image.latent_channels * config.patch_size**2
+    if patch_numbers > config.hidden_size:
+        logging.warning(
+            "PAD: an image token carries %d numbers (k+1=%d latents x %d channels x patch %d^2) but "
+            "hidden_size is %d: the denoiser cannot pass the noise through at high noise levels and its "
+            "imagined frames stay noisy. Use a smaller patch_size or a larger hidden_size.",
+            patch_numbers, config.n_future_frames + 1, image.latent_channels, config.patch_size,
+            config.hidden_size,
+        )

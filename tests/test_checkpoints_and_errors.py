@@ -42,7 +42,7 @@ def test_checkpoint_holds_only_trained_weights(make_policy, tmp_path):
 
     with safe_open(tmp_path / "model.safetensors", "pt") as f:
         keys = set(f.keys())  # noqa: SIM118
-    assert keys and all(k.split(".")[0] in {"model", "optimizer_steps", "state_stats", "action_stats"} for k in keys)
+    assert keys and all(k.split(".")[0] in {"diffusion", "optimizer_steps", "state_stats", "action_stats"} for k in keys)
     n_trained = sum(p.numel() for p in policy.parameters())
     assert n_trained == sum(p.numel() for p in policy.model.parameters())
     config = json.loads((tmp_path / "config.json").read_text())

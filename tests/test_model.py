@@ -6,28 +6,42 @@ import pytest
 import torch
 
 from conftest import observation, randomize, train_batch
-from lerobot_pad.modeling_pad import EXTRA_PRESENT, POSE_PRESENT
+from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, Modality
 
 
-def _model_inputs(policy, batch_size=3, seed=0):
+def _model_inputs(policy, batch_size=3, seed=0) -> dict:
+    """{"x": the modality bundle, "timesteps", "text"}: keyword arguments of JointDiT.forward."""
     s = policy.spec
     g = torch.Generator().manual_seed(seed)
+
+    def image_like(channels, size):
+        noisy = torch.randn(batch_size, s.n_future * channels, size, size, generator=g)
+        return Modality(noisy, torch.randn(batch_size, channels, size, size, generator=g), torch.ones(batch_size))
+
+    x = {
+        IMAGE: image_like(s.latent_channels, s.latent_size),
+        POSE: Modality(
+            torch.randn(batch_size, s.pose_target_dim, generator=g),
+            torch.randn(batch_size, s.pose_current_dim, generator=g),
+            torch.ones(batch_size),
+        ),
+    }
+    if s.extra_channels:
+        x[EXTRA] = image_like(s.extra_channels, s.extra_size)
     return dict(
-        noisy_images=torch.randn(batch_size, s.n_future * s.latent_channels, s.latent_size, s.latent_size, generator=g),
-        current_image=torch.randn(batch_size, s.latent_channels, s.latent_size, s.latent_size, generator=g),
-        noisy_poses=torch.randn(batch_size, s.pose_target_dim, generator=g),
-        current_pose=torch.randn(batch_size, s.pose_current_dim, generator=g),
+        x=x,
         timesteps=torch.randint(0, 1000, (batch_size,), generator=g),
         text=torch.randn(batch_size, s.text_dim, generator=g),
-        pose_present=torch.ones(batch_size),
-        noisy_extra=torch.randn(batch_size, s.n_future * s.extra_channels, s.extra_size, s.extra_size, generator=g)
-        if s.extra_channels
-        else None,
-        current_extra=torch.randn(batch_size, s.extra_channels, s.extra_size, s.extra_size, generator=g)
-        if s.extra_channels
-        else None,
-        extra_present=torch.ones(batch_size) if s.extra_channels else None,
     )
+
+
+def _changed(inputs: dict, name: str, **fields) -> dict:
+    """A copy of `inputs` with some fields of one modality replaced."""
+    x = dict(inputs["x"])
+    m = x[name]
+    x[name] = Modality(**{"noisy": m.noisy, "current": m.current, "present": m.present, **fields})
+    return dict(inputs, x=x)
 
 
 def test_shapes_of_every_modality(make_policy):
@@ -36,80 +50,178 @@ def test_shapes_of_every_modality(make_policy):
     assert s.image_tokens == (16 // 4) ** 2 and s.extra_tokens == (16 // 8) ** 2
     assert s.num_tokens == s.image_tokens + 1 + s.extra_tokens
     inputs = _model_inputs(policy)
-    eps_images, eps_poses, eps_extra = policy.model(**inputs)
-    assert eps_images.shape == inputs["noisy_images"].shape == (3, c.n_future_frames * 3, 16, 16)
-    assert eps_poses.shape == inputs["noisy_poses"].shape == (3, c.action_horizon * c.action_dim)
-    assert eps_extra.shape == inputs["noisy_extra"].shape == (3, c.n_future_frames * 1, 16, 16)
+    out = policy.model(**inputs)
+    assert out[IMAGE].shape == inputs["x"][IMAGE].noisy.shape == (3, c.n_future_frames * 3, 16, 16)
+    assert out[POSE].shape == inputs["x"][POSE].noisy.shape == (3, c.action_horizon * c.action_dim)
+    assert out[EXTRA].shape == inputs["x"][EXTRA].noisy.shape == (3, c.n_future_frames * 1, 16, 16)
 
     prediction = policy.predict(observation(c, batch_size=2))
     assert prediction.poses.shape == (2, c.action_horizon, c.action_dim)
     assert prediction.image_latents.shape == (2, c.n_future_frames, 3, 16, 16)
-    assert prediction.extra_latents is None or prediction.extra_latents.shape == (2, c.n_future_frames, 1, 16, 16)
+    assert prediction.extra_latents.shape == (2, c.n_future_frames, 1, 16, 16)
     frames = policy.decode_frames(prediction)
     assert frames.shape == (2, c.n_future_frames, 3, 16, 16)
     assert 0 <= frames.min() and frames.max() <= 1
 
 
-def test_state_targets_predict_future_states(make_policy):
-    policy = make_policy(pose_target="state")
+class _Recorder(torch.nn.Module):
+    """Wraps the DiT and keeps the bundle it was called with."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.inner, self.calls = model, []
+
+    def forward(self, x, timesteps, text):
+        self.calls.append((x, timesteps, text))
+        return self.inner(x, timesteps, text)
+
+
+def test_state_targets_are_the_future_states(make_policy):
+    """pose_target=state: the pose token denoises observation.state at the k future frames, not the action."""
+    policy = make_policy(pose_target="state", executor="pose_controller", prediction_type="sample")
     c = policy.config
     assert policy.spec.pose_target_dim == c.n_future_frames * c.state_dim
-    loss, info = policy.forward(train_batch(c))
+    batch = train_batch(c)
+    dit = policy.model
+    policy.diffusion.model = recorder = _Recorder(dit)
+    loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and {"image_loss", "pose_loss"} <= set(info)
+    (x, _, _), = recorder.calls
+    torch.testing.assert_close(x[POSE].current, batch["observation.state"][:, 0])  # now = the first row
+    # With sample prediction the loss target is the clean value: a model returning the future states
+    # (and the future latents) has zero pose loss.
+    future_states = batch["observation.state"][:, 1:].flatten(1)
+    future_images = batch["observation.image"][:, 1:]
+    latents = torch.nn.functional.interpolate(future_images.flatten(0, 1), size=16, mode="bilinear", antialias=True)
+    latents = (latents * 2 - 1).view(4, -1, 16, 16)
+    policy.diffusion.model = _KnowsTheAnswer(latents, future_states)
+    _, info = policy.forward(batch)
+    assert info["pose_loss"] == pytest.approx(0.0, abs=1e-10) and info["image_loss"] < 1e-4
+    policy.diffusion.model = _KnowsTheAnswer(latents, batch["observation.state"][:, :-1].flatten(1))
+    assert policy.forward(batch)[1]["pose_loss"] > 1e-3  # the states one frame earlier: not the target
+    policy.diffusion.model = dit
     assert policy.predict(observation(c)).poses.shape == (2, c.n_future_frames, c.state_dim)
+
+
+def test_epsilon_target_is_the_added_noise(make_policy):
+    """The loss of epsilon prediction, against an independent computation of DDPM's forward process."""
+    policy = make_policy()
+    batch = train_batch(policy.config)
+    policy.diffusion.model = recorder = _Recorder(policy.model)
+    torch.manual_seed(5)
+    _, info = policy.forward(batch)
+    (x, t, _), = recorder.calls
+    clean = batch["action"].flatten(1)
+    betas = torch.linspace(1e-4, 0.02, 1000, dtype=torch.float64)
+    alpha_bar = torch.cumprod(1 - betas, 0)[t].float()[:, None]
+    noise = (x[POSE].noisy - alpha_bar.sqrt() * clean) / (1 - alpha_bar).sqrt()  # x_t = sqrt(a) x0 + sqrt(1-a) eps
+    assert noise.std().item() == pytest.approx(1.0, abs=0.35)  # it is the standard noise that was added
+    out = policy.model(x, t, recorder.calls[0][2])
+    expected = (out[POSE] - noise).pow(2).mean().item()
+    assert info["pose_loss"] == pytest.approx(expected, rel=1e-4)
+
+
+@pytest.mark.parametrize("name", ["text", "current_image", "current_pose"])
+def test_each_condition_changes_the_denoiser_output(make_policy, name):
+    policy = randomize(make_policy()).eval()
+    inputs = _model_inputs(policy)
+    base = policy.model(**inputs)
+    if name == "text":
+        changed = dict(inputs, text=inputs["text"] + 1.0)
+    elif name == "current_image":
+        changed = _changed(inputs, IMAGE, current=inputs["x"][IMAGE].current * -1)
+    else:
+        changed = _changed(inputs, POSE, current=inputs["x"][POSE].current + 2.0)
+    out = policy.model(**changed)
+    assert (out[POSE] - base[POSE]).abs().max() > 1e-4
+    if name != "current_pose":  # the authors' mask: image tokens do not see the pose token
+        assert (out[IMAGE] - base[IMAGE]).abs().max() > 1e-4
 
 
 @pytest.mark.parametrize("image_attends", [False, True])
 def test_attention_mask_blocks_missing_pose(make_policy, image_attends):
     """Changing a padded pose token's values changes no output; a present one does (control)."""
     policy = randomize(make_policy(image_attends_to_other_modalities=image_attends)).eval()
-    inputs = _model_inputs(policy)
-    inputs["pose_present"] = torch.tensor([1.0, 0.0, 1.0])
-    base_images, base_poses, _ = policy.model(**inputs)
-    changed = dict(inputs, noisy_poses=inputs["noisy_poses"] + 5.0, current_pose=inputs["current_pose"] - 3.0)
-    images, poses, _ = policy.model(**changed)
-    torch.testing.assert_close(images[1], base_images[1], rtol=0, atol=1e-6)
+    inputs = _changed(_model_inputs(policy), POSE, present=torch.tensor([1.0, 0.0, 1.0]))
+    base = policy.model(**inputs)
+    pose = inputs["x"][POSE]
+    out = policy.model(**_changed(inputs, POSE, noisy=pose.noisy + 5.0, current=pose.current - 3.0))
+    torch.testing.assert_close(out[IMAGE][1], base[IMAGE][1], rtol=0, atol=1e-6)
     if image_attends:  # the control: a present pose token does reach the image tokens
-        assert (images[0] - base_images[0]).abs().max() > 1e-4
+        assert (out[IMAGE][0] - base[IMAGE][0]).abs().max() > 1e-4
     else:  # the authors' static mask: image tokens never see the pose token
-        torch.testing.assert_close(images[0], base_images[0], rtol=0, atol=1e-6)
-    assert (poses[1] - base_poses[1]).abs().max() > 1e-4  # the padded token's own output is discarded
+        torch.testing.assert_close(out[IMAGE][0], base[IMAGE][0], rtol=0, atol=1e-6)
+    assert (out[POSE][1] - base[POSE][1]).abs().max() > 1e-4  # the padded token's own output is discarded
 
 
 def test_attention_mask_blocks_missing_extra(make_policy):
     policy = randomize(make_policy(extra=True)).eval()
-    inputs = _model_inputs(policy)
-    inputs["extra_present"] = torch.tensor([1.0, 0.0, 1.0])
-    _, base_poses, _ = policy.model(**inputs)
-    changed = dict(inputs, noisy_extra=inputs["noisy_extra"] * -2, current_extra=inputs["current_extra"] + 1)
-    _, poses, _ = policy.model(**changed)
-    torch.testing.assert_close(poses[1], base_poses[1], rtol=0, atol=1e-6)
-    assert (poses[0] - base_poses[0]).abs().max() > 1e-4  # pose tokens see a present depth map
+    inputs = _changed(_model_inputs(policy), EXTRA, present=torch.tensor([1.0, 0.0, 1.0]))
+    base = policy.model(**inputs)
+    extra = inputs["x"][EXTRA]
+    out = policy.model(**_changed(inputs, EXTRA, noisy=extra.noisy * -2, current=extra.current + 1))
+    torch.testing.assert_close(out[POSE][1], base[POSE][1], rtol=0, atol=1e-6)
+    assert (out[POSE][0] - base[POSE][0]).abs().max() > 1e-4  # pose tokens see a present depth map
+
+
+def test_video_only_samples_do_not_reach_other_samples(make_policy):
+    """In a mixed batch, a video-only sample's pose token influences nothing, and samples never see each
+    other: changing one sample changes no other sample's outputs."""
+    policy = randomize(make_policy(image_attends_to_other_modalities=True)).eval()
+    inputs = _changed(_model_inputs(policy), POSE, present=torch.tensor([0.0, 1.0, 1.0]))
+    base = policy.model(**inputs)
+    image = inputs["x"][IMAGE]
+    noisy = image.noisy.clone()
+    noisy[0] += 3.0
+    out = policy.model(**_changed(inputs, IMAGE, noisy=noisy))
+    for name in (IMAGE, POSE):
+        torch.testing.assert_close(out[name][1:], base[name][1:], rtol=0, atol=1e-6)
+    assert (out[IMAGE][0] - base[IMAGE][0]).abs().max() > 1e-4
 
 
 def test_missing_modalities_drop_their_loss_and_gradient(make_policy):
     policy = randomize(make_policy(extra=True))
     batch = train_batch(policy.config)
-    batch[POSE_PRESENT] = torch.zeros(4, dtype=torch.bool)
-    batch[EXTRA_PRESENT] = torch.tensor([True, False, True, False])
+    batch[POSE_IS_PAD] = torch.ones(4, 1, dtype=torch.bool)  # as LeRobot's dataloader gives a (1,) feature
+    batch[EXTRA_IS_PAD] = torch.tensor([[False], [True], [False], [True]])
     loss, info = policy.forward(batch)
     assert info["pose_loss"] == 0.0 and info["image_loss"] > 0 and info["extra_loss"] > 0
     loss.backward()
     assert policy.model.pose_head.linear.weight.grad.abs().max() == 0
     assert policy.model.image_head.linear.weight.grad.abs().max() > 0
 
+
+def test_per_sample_losses_are_divided_like_the_mean(make_policy):
+    """reduction="none": each sample's loss, weighted and divided like the mean, so that their batch mean
+    is the mean loss, and video-only samples carry no pose loss."""
+    policy = randomize(make_policy(extra=True))
+    batch = train_batch(policy.config)
+    batch[POSE_IS_PAD] = torch.tensor([[True], [False], [False], [True]])
+    torch.manual_seed(3)
     per_sample, _ = policy.forward(batch, reduction="none")
+    torch.manual_seed(3)
+    mean, info = policy.forward(batch)
     assert per_sample.shape == (4,)
+    torch.testing.assert_close(per_sample.mean(), mean)
+    # The image and extra losses alone (their weights 1) for the video-only samples 0 and 3.
+    policy.config.pose_loss_weight_start = policy.config.pose_loss_weight_end = 0.0
+    torch.manual_seed(3)
+    no_pose, _ = policy.forward(batch, reduction="none")
+    torch.testing.assert_close(no_pose[[0, 3]], per_sample[[0, 3]])
+    assert (per_sample[[1, 2]] > no_pose[[1, 2]]).all()
 
 
 def test_batch_without_extra_key_treats_it_as_missing(make_policy):
-    policy = make_policy(extra=True)
+    """Bug: a configured extra modality whose key the batch lacks raised KeyError in training."""
+    policy = randomize(make_policy(extra=True))
     batch = train_batch(policy.config)
     depth = batch.pop("observation.depth")
     assert depth.shape[2] == 1
-    with pytest.raises(KeyError):  # training targets need the key ...
-        policy.forward(batch)
-    policy.predict(observation(policy.config))  # ... execution without depth pads it
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and info["extra_loss"] == 0.0 and info["image_loss"] > 0
+    loss.backward()
+    assert policy.model.extra_head.linear.weight.grad.abs().max() == 0
+    policy.predict(observation(policy.config))  # execution without depth pads it too
 
 
 def test_loss_falls_when_overfitting_one_batch(make_policy):
@@ -158,14 +270,14 @@ def test_loss_weight_ramp(make_policy):
 class _ShrunkIdentity(torch.nn.Module):
     """A denoiser that is 10% off at high noise (eps ~ x_t there), like an under-capacity DiT."""
 
-    def forward(self, noisy_images, current_image, noisy_poses, *rest):
-        return 0.9 * noisy_images, 0.9 * noisy_poses, None
+    def forward(self, x, timesteps, text):
+        return {name: 0.9 * m.noisy for name, m in x.items()}
 
 
 @pytest.mark.parametrize("clip", [True, False])
 def test_sampling_with_an_imperfect_denoiser_stays_in_range_when_clipped(make_policy, clip):
     policy = make_policy(clip_sample=clip, num_inference_steps=20)
-    policy.model = _ShrunkIdentity()
+    policy.diffusion.model = _ShrunkIdentity()
     torch.manual_seed(0)
     prediction = policy.predict(observation(policy.config))
     largest = max(prediction.image_latents.abs().max().item(), prediction.poses.abs().max().item())
@@ -177,9 +289,10 @@ def test_sampling_with_an_imperfect_denoiser_stays_in_range_when_clipped(make_po
 
 def test_only_bounded_modalities_are_clipped(make_policy):  # SD-VAE latents: tests/test_encoders.py
     policy = make_policy()
-    assert policy.samplers["images"].config.clip_sample and policy.samplers["poses"].config.clip_sample
+    samplers = policy.diffusion.samplers
+    assert samplers[IMAGE].config.clip_sample and samplers[POSE].config.clip_sample
     mean_std = make_policy(normalization_mapping={"VISUAL": "IDENTITY", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"})
-    assert not mean_std.samplers["poses"].config.clip_sample  # unbounded normalisation: no clip
+    assert not mean_std.diffusion.samplers[POSE].config.clip_sample  # unbounded normalisation: no clip
 
 
 class _KnowsTheAnswer(torch.nn.Module):
@@ -189,24 +302,24 @@ class _KnowsTheAnswer(torch.nn.Module):
         super().__init__()
         self.images, self.poses = images, poses
 
-    def forward(self, noisy_images, current_image, noisy_poses, *rest):
-        return self.images.expand_as(noisy_images), self.poses.expand_as(noisy_poses), None
+    def forward(self, x, timesteps, text):
+        return {IMAGE: self.images.expand_as(x[IMAGE].noisy), POSE: self.poses.expand_as(x[POSE].noisy)}
 
 
 def test_sample_prediction_targets_the_clean_values_and_samples_them(make_policy):
     policy = make_policy(prediction_type="sample", num_inference_steps=10)
-    assert policy.noise_scheduler.config.prediction_type == "sample"
-    assert all(s.config.prediction_type == "sample" for s in policy.samplers.values())
+    assert policy.diffusion.noise_scheduler.config.prediction_type == "sample"
+    assert all(s.config.prediction_type == "sample" for s in policy.diffusion.samplers.values())
     batch = train_batch(policy.config)
     # The loss compares the output with the clean targets: a model returning exactly them has zero loss.
-    images = policy._encode(policy.encoders.image, batch["observation.image"][:, 1:]).flatten(1, 2)
+    images = policy.encoders.image.encode(batch["observation.image"][:, 1:].flatten(0, 1)).view(4, -1, 16, 16)
     poses = batch["action"].flatten(1)
-    policy.model = _KnowsTheAnswer(images, poses)
+    policy.diffusion.model = _KnowsTheAnswer(images, poses)
     policy.config.pose_loss_weight_start = 1.0
     loss, info = policy.forward(batch)
     assert loss.item() == pytest.approx(0.0, abs=1e-10) and info["image_loss"] == pytest.approx(0.0, abs=1e-10)
     # DDIM with x0 predictions lands on the predicted clean sample (up to the last step's noise).
-    policy.model = _KnowsTheAnswer(images[:1] * 0.5, poses[:1] * 0.5)
+    policy.diffusion.model = _KnowsTheAnswer(images[:1] * 0.5, poses[:1] * 0.5)
     prediction = policy.predict(observation(policy.config, batch_size=1))
     torch.testing.assert_close(prediction.poses.flatten(1), poses[:1] * 0.5, atol=0.05, rtol=0)
     torch.testing.assert_close(prediction.image_latents.flatten(1, 2), images[:1] * 0.5, atol=0.05, rtol=0)
@@ -269,7 +382,7 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target):
     meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=toy_dataset_root)
     features = dataset_to_policy_features(meta.features)
     config = tiny_config(
-        pose_target=pose_target,  # executor: the action queue (the pose controller drives Meta-World only)
+        pose_target=pose_target,  # executor: the one that fits (training needs none)
         input_features={k: v for k, v in features.items() if k.startswith("observation")},
         output_features={"action": features["action"]},
     )

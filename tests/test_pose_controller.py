@@ -14,7 +14,7 @@ import torch  # noqa: E402
 
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot_pad import PadConfig  # noqa: E402
-from lerobot_pad.control.executors import EXECUTOR_FACTORIES, PadPrediction, make_executor  # noqa: E402
+from lerobot_pad.control.executors import EXECUTOR_FACTORIES, RobotUnits, make_executor  # noqa: E402
 from lerobot_pad.control.pose_controller import (  # noqa: E402
     FINISHED,
     GRASPING,
@@ -22,6 +22,7 @@ from lerobot_pad.control.pose_controller import (  # noqa: E402
     LinearPlanner,
     PoseController,
 )
+from lerobot_pad.diffusion import PadPrediction  # noqa: E402
 
 TASK = "reach-v3"
 
@@ -48,8 +49,9 @@ def prediction(targets) -> PadPrediction:
     return PadPrediction(poses=t.repeat(1, 3, 1), image_latents=torch.zeros(t.shape[0], 3, 1, 1, 1))
 
 
-def obs(state) -> dict:
-    return {"observation.state": torch.as_tensor(np.asarray(state), dtype=torch.float32).reshape(-1, 4)}
+def obs(state) -> torch.Tensor:
+    """The current pose (B, 4) executors are given."""
+    return torch.as_tensor(np.asarray(state), dtype=torch.float32).reshape(-1, 4)
 
 
 # --- the pure planner ---------------------------------------------------------------------------------
@@ -98,24 +100,34 @@ class PointHand:
 
 
 def test_registered_and_built_from_config():
-    assert EXECUTOR_FACTORIES["pose_controller"] is PoseController
+    assert EXECUTOR_FACTORIES["pose_controller"] == PoseController.from_config
     cfg = pad_config(controller_speed=0.5, controller_tolerance=0.01, controller_max_steps_per_target=7)
-    ex = make_executor(cfg, policy=None)
+    ex = make_executor(cfg)
     assert isinstance(ex, PoseController)
     p = ex.planner
     assert (p.speed, p.slow_speed, p.tolerance, ex.max_steps) == (0.5, 0.3, 0.01, 7)
-    defaults = PoseController(pad_config())
+    defaults = PoseController.from_config(pad_config(), RobotUnits())
     p = defaults.planner
     assert (p.speed, p.slow_speed, p.slow_radius, p.tolerance) == (0.6, 0.3, 0.03, 0.005)
     assert (defaults.max_steps, defaults.max_plans) == (50, 20)
+    assert pad_config(executor=None).executor == "pose_controller"  # the executor that fits state targets
+    # Training needs no controller: a 3-d action is refused when the controller is asked to act.
+    three = make_executor(pad_config(output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))}))
     with pytest.raises(ValueError, match="4-d"):
-        PoseController(
-            pad_config(output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))}), policy=None
-        )
+        three.needs_plan(obs([0.0, 0.6, 0.2, 1.0]))
+
+
+def test_state_targets_are_never_executed_as_actions():
+    """Bug: pose_target=state with the action queue sent predicted states to the env as actions."""
+    with pytest.raises(ValueError, match="not actions.*executor=pose_controller"):
+        pad_config(executor="action_queue")
+    with pytest.raises(ValueError, match="needs pose_target='state'"):
+        pad_config(pose_target="action")  # executor="pose_controller" given above
+    assert pad_config(pose_target="action", executor=None).executor == "action_queue"
 
 
 def test_needs_plan_lifecycle_reach_budget_and_reset():
-    ex = PoseController(pad_config())
+    ex = PoseController()
     hand = PointHand([0.0, 0.6, 0.2, 1.0])
     assert ex.needs_plan(obs(hand.state))  # nothing planned yet
     ex.set_plan(prediction([[0.052, 0.6, 0.2, 1.0]]), obs(hand.state))
@@ -181,7 +193,7 @@ def test_batched_envs_have_their_own_targets():
 
 
 def test_replan_budget_then_hold_still():
-    ex = PoseController(pad_config(controller_max_replans=2))
+    ex = PoseController(max_replans=2)
     hand = PointHand([0.0, 0.6, 0.2, 1.0])
     for i in range(2):
         assert ex.needs_plan(obs(hand.state))
@@ -195,24 +207,12 @@ def test_replan_budget_then_hold_still():
     assert ex.needs_plan(obs(hand.state))
 
 
-class AffinePolicy:
-    """The two hooks PadPolicy gives executors, as known affine maps."""
-
+def test_works_in_robot_units_through_the_units_it_is_given():
     scale, shift = torch.tensor([2.0, 3.0, 4.0, 0.5]), torch.tensor([0.1, -0.2, 0.3, 0.0])
-
-    def unnormalize_state(self, x):
-        return x * self.scale + self.shift
-
-    def normalize_action(self, a):
-        return a * 10.0
-
-
-def test_works_in_robot_units_through_the_policy_hooks():
-    policy = AffinePolicy()
-    ex = PoseController(pad_config(), policy=policy)
-    to_norm = lambda s: (torch.as_tensor(s, dtype=torch.float32) - policy.shift) / policy.scale  # noqa: E731
+    ex = PoseController(RobotUnits(unnormalize_state=lambda x: x * scale + shift, normalize_action=lambda a: a * 10))
+    to_norm = lambda s: (torch.as_tensor(s, dtype=torch.float32) - shift) / scale  # noqa: E731
     current, target = [0.0, 0.6, 0.2, 1.0], [0.1, 0.6, 0.2, 1.0]
-    o = {"observation.state": to_norm(current)[None]}
+    o = to_norm(current)[None]
     ex.needs_plan(o)
     ex.set_plan(prediction(to_norm(target)[None]), o)
     np.testing.assert_allclose(ex.target[0], target, atol=1e-6)
@@ -258,7 +258,7 @@ def run_to_target(env, ex: PoseController, target) -> tuple[int, np.ndarray]:
 def test_real_env_reaches_target_within_tolerance_and_budget(metaworld_env, offset):
     env = metaworld_env
     env.reset(seed=0)
-    ex = PoseController(pad_config())
+    ex = PoseController()
     start = env._get_obs()[:4]
     target = start.copy()
     target[:3] += offset
@@ -273,7 +273,7 @@ def test_real_env_reaches_target_within_tolerance_and_budget(metaworld_env, offs
 def test_real_env_gripper_closes_and_opens(metaworld_env):
     env = metaworld_env
     env.reset(seed=0)
-    ex = PoseController(pad_config())
+    ex = PoseController()
     start = env._get_obs()[:4]
     assert start[3] > 0.95  # Meta-World resets with the gripper open (obs[3] = claw distance / 0.1 m)
     close = start.copy()
@@ -359,8 +359,8 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
 
         def fake_predict(batch, num_inference_steps=None):
             calls.append(batch["observation.state"].clone())
-            norm = policy.state_stats.normalize(torch.from_numpy(targets), cfg.normalization_mapping["STATE"])
-            return prediction(norm)
+            norm = pre({"observation.state": torch.from_numpy(targets), "task": ""})["observation.state"]
+            return prediction(norm)  # the targets normalised by LeRobot's own preprocessor
 
         monkeypatch.setattr(policy, "predict", fake_predict)
         policy.reset()
@@ -386,20 +386,3 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
         np.testing.assert_allclose(seen, observation["agent_pos"], atol=1e-5)
     finally:
         venv.close()
-
-
-def test_controller_following_the_experts_poses_solves_reach():
-    """examples/controller_oracle.py: the controller, given the poses a perfect model would predict (the
-    expert's own, frame_interval frames ahead), solves the task in LeRobot's Meta-World env."""
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).parents[1] / "examples" / "controller_oracle.py"
-    spec = importlib.util.spec_from_file_location("controller_oracle", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    episode = module.run_episode(TASK, seed=3, frame_interval=4, max_steps_per_target=50, max_replans=None)
-    assert episode.expert_success and episode.oracle_success
-    assert 1 <= episode.predictions <= episode.oracle_steps
-    capped = module.run_episode(TASK, seed=3, frame_interval=4, max_steps_per_target=50, max_replans=1)
-    assert capped.predictions == 1

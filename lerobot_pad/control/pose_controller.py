@@ -31,19 +31,14 @@ here, not copied), per env of the batch:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
 from torch import Tensor
 
 from lerobot_pad.configuration_pad import PadConfig
-from lerobot_pad.control.executors import PadPrediction, register_executor
-
-if TYPE_CHECKING:
-    from lerobot_pad.modeling_pad import PadPolicy
-
-OBS_STATE = "observation.state"
+from lerobot_pad.control.executors import RobotUnits, register_executor
+from lerobot_pad.diffusion import PadPrediction
 
 # Per-env phases.
 MOVING, GRASPING, NEEDS_PLAN, FINISHED = 0, 1, 2, 3
@@ -106,46 +101,46 @@ class PoseController:
     bookkeeping is kept in numpy (robot units, float64), so it works in and out of `torch.inference_mode`.
 
     Args:
-        config: a PadConfig (its `controller_*` fields), or None for the authors' values.
-        policy: the PadPolicy whose `unnormalize_state` / `normalize_action` map between the policy's
-            normalised space and robot units; None: observations, predictions and actions are already in
+        units: maps between the policy's normalised space and robot units (LeRobot's normalisation with
+            the policy's statistics); the default identity: poses, predictions and actions are already in
             robot units.
-        planner: overrides the LinearPlanner built from `config`.
+        planner: the motion rule (default: the authors' values).
+        max_steps_per_target: env steps per predicted target before replanning (the authors: 50).
+        max_replans: predictions per episode, then the hand is held still (the authors: 20; None:
+            unlimited).
     """
 
     def __init__(
         self,
-        config: PadConfig | None = None,
-        policy: PadPolicy | None = None,
+        units: RobotUnits | None = None,
         planner: LinearPlanner | None = None,
-        **_context,
+        max_steps_per_target: int = 50,
+        max_replans: int | None = 20,
     ):
-        if config is not None and (config.state_dim != 4 or config.action_dim != 4):
+        if max_steps_per_target < 1 or (max_replans is not None and max_replans < 1):
             raise ValueError(
-                "executor='pose_controller' drives Meta-World: it needs a 4-d observation.state (hand xyz "
-                f"+ gripper opening) and a 4-d action, got state {config.state_dim} and action "
-                f"{config.action_dim}."
+                f"controller_max_steps_per_target ({max_steps_per_target}) and controller_max_replans "
+                f"({max_replans}) must be >= 1 (controller_max_replans may be None: unlimited)."
             )
-        if planner is None and config is not None:
-            planner = LinearPlanner(
-                speed=config.controller_speed,
-                slow_speed=config.controller_slow_speed,
-                slow_radius=config.controller_slow_radius,
-                tolerance=config.controller_tolerance,
-            )
+        self.units = units or RobotUnits()
         self.planner = planner or LinearPlanner()
-        self.max_steps = config.controller_max_steps_per_target if config is not None else 50
-        self.max_plans = config.controller_max_replans if config is not None else 20
-        if self.max_steps < 1 or (self.max_plans is not None and self.max_plans < 1):
-            raise ValueError(
-                f"controller_max_steps_per_target ({self.max_steps}) and controller_max_replans "
-                f"({self.max_plans}) must be >= 1 (controller_max_replans may be None: unlimited)."
-            )
-        self._unnormalize: Callable[[Tensor], Tensor] = _identity
-        self._normalize: Callable[[Tensor], Tensor] = _identity
-        if policy is not None:
-            self._unnormalize, self._normalize = policy.unnormalize_state, policy.normalize_action
+        self.max_steps = max_steps_per_target
+        self.max_plans = max_replans
+        self.action_dim = 4  # of the env it drives; checked at execution (training needs no controller)
         self.reset()
+
+    @classmethod
+    def from_config(cls, config: PadConfig, units: RobotUnits) -> PoseController:
+        """The controller of `--policy.executor=pose_controller`, with the config's `controller_*` values."""
+        planner = LinearPlanner(
+            speed=config.controller_speed,
+            slow_speed=config.controller_slow_speed,
+            slow_radius=config.controller_slow_radius,
+            tolerance=config.controller_tolerance,
+        )
+        controller = cls(units, planner, config.controller_max_steps_per_target, config.controller_max_replans)
+        controller.action_dim = config.action_dim
+        return controller
 
     # --- Executor protocol ---------------------------------------------------------------------------
     def reset(self) -> None:
@@ -157,14 +152,14 @@ class PoseController:
         self.plans: np.ndarray | None = None  # (B,) predictions received this episode
         self.last_grip: np.ndarray | None = None  # (B,) last gripper command
 
-    def needs_plan(self, observation: dict[str, Tensor]) -> bool:
-        self._update(self._pose(observation))
+    def needs_plan(self, pose: Tensor) -> bool:
+        self._update(self._robot_pose(pose))
         return bool((self.phase == NEEDS_PLAN).any())
 
-    def set_plan(self, prediction: PadPrediction, observation: dict[str, Tensor]) -> None:
-        pose = self._pose(observation)
+    def set_plan(self, prediction: PadPrediction, pose: Tensor) -> None:
+        pose = self._robot_pose(pose)
         self._update(pose)
-        target = _numpy(self._unnormalize(prediction.poses[:, 0]))[:, :4]
+        target = _numpy(self.units.unnormalize_state(prediction.poses[:, 0]))[:, :4]
         new = self.phase == NEEDS_PLAN
         self.target[new] = target[new]
         self.steps[new] = 0
@@ -173,9 +168,9 @@ class PoseController:
         self.plans[new] += 1
         self.phase[new] = MOVING
 
-    def next_action(self, observation: dict[str, Tensor]) -> Tensor:
-        state = observation[OBS_STATE]
-        pose = self._pose(observation)
+    def next_action(self, pose: Tensor) -> Tensor:
+        state = pose
+        pose = self._robot_pose(pose)
         self._update(pose)
         moving, grasping = self.phase == MOVING, self.phase == GRASPING
         action = np.zeros((pose.shape[0], 4))
@@ -185,14 +180,18 @@ class PoseController:
         self.steps[moving | grasping] += 1
         self.grasp_count[grasping] += 1
         self.last_grip = action[:, 3].copy()
-        return self._normalize(torch.as_tensor(action, dtype=state.dtype, device=state.device))
+        return self.units.normalize_action(torch.as_tensor(action, dtype=state.dtype, device=state.device))
 
     # --- internals -----------------------------------------------------------------------------------
-    def _pose(self, observation: dict[str, Tensor]) -> np.ndarray:
-        """(B, 4) hand xyz + opening in robot units."""
-        state = observation[OBS_STATE]
-        state = state[:, -1] if state.ndim == 3 else state  # (B, T, 4) -> the latest
-        return _numpy(self._unnormalize(state))[:, :4]
+    def _robot_pose(self, pose: Tensor) -> np.ndarray:
+        """(B, 4) normalised state -> hand xyz + opening in robot units."""
+        if pose.ndim != 2 or pose.shape[-1] != 4 or self.action_dim != 4:
+            raise ValueError(
+                "executor='pose_controller' drives Meta-World: it needs a 4-d observation.state (hand xyz "
+                f"+ gripper opening) and a 4-d action, got a state of shape {tuple(pose.shape)} and a "
+                f"{self.action_dim}-d action."
+            )
+        return _numpy(self.units.unnormalize_state(pose))
 
     def _update(self, pose: np.ndarray) -> None:
         """Advances each env's phase from the latest observation (idempotent for one observation)."""
@@ -218,12 +217,8 @@ class PoseController:
             self.phase[(self.phase == NEEDS_PLAN) & (self.plans >= self.max_plans)] = FINISHED
 
 
-def _identity(x: Tensor) -> Tensor:
-    return x
-
-
 def _numpy(x: Tensor) -> np.ndarray:
     return x.detach().to("cpu", torch.float64).numpy()
 
 
-register_executor("pose_controller", PoseController)
+register_executor("pose_controller", PoseController.from_config)

@@ -7,7 +7,9 @@ One DiT with adaLN-Zero blocks denoises three modalities at once:
 The conditioning vector of every block is timestep embedding + projected text embedding. Tokens of a
 modality a sample lacks are padded: nobody attends to them and their predictions are discarded.
 
-The module knows tensors and masks only, no LeRobot batches.
+The network takes one bundle, {modality name: Modality(noisy, current, present)}, and returns the
+per-modality estimate (noise or clean sample) shaped like each noisy input. The module knows tensors
+and masks only, no LeRobot batches.
 """
 
 from __future__ import annotations
@@ -18,6 +20,18 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
+
+
+IMAGE, POSE, EXTRA = "image", "pose", "extra"  # the modality names of a bundle
+
+
+@dataclass
+class Modality:
+    """One modality of a denoiser input: what is denoised, what it is conditioned on, who has it."""
+
+    noisy: Tensor  # image/extra (B, k*C, h, w); pose (B, pose_target_dim)
+    current: Tensor  # image/extra (B, C, h, w); pose (B, pose_current_dim)
+    present: Tensor  # (B,) float, 1 = the sample has this modality, 0 = padded (masked, no loss)
 
 
 @dataclass(frozen=True)
@@ -203,7 +217,7 @@ class JointDiT(nn.Module):
         nn.init.zeros_(self.text_proj.weight)
         nn.init.zeros_(self.pose_embed[-1].weight)
 
-    def attention_mask(self, pose_present: Tensor, extra_present: Tensor | None) -> Tensor:
+    def attention_mask(self, pose_present: Tensor, extra_present: Tensor | None = None) -> Tensor:
         """(B, 1, L, L) bool, True where query token i may attend to key token j.
 
         Keys of a missing modality are blocked for every query; image queries may not attend to pose
@@ -222,38 +236,29 @@ class JointDiT(nn.Module):
             mask[:, :n_img, n_img:] = False
         return mask[:, None]
 
-    def forward(
-        self,
-        noisy_images: Tensor,  # (B, k*C, h, w)
-        current_image: Tensor,  # (B, C, h, w)
-        noisy_poses: Tensor,  # (B, pose_target_dim)
-        current_pose: Tensor,  # (B, pose_current_dim)
-        timesteps: Tensor,  # (B,)
-        text: Tensor,  # (B, text_dim)
-        pose_present: Tensor,  # (B,) bool
-        noisy_extra: Tensor | None = None,  # (B, k*Ce, he, we)
-        current_extra: Tensor | None = None,  # (B, Ce, he, we)
-        extra_present: Tensor | None = None,  # (B,) bool
-    ) -> tuple[Tensor, Tensor, Tensor | None]:
-        """Returns the predicted noise of each modality, shaped like its noisy input."""
+    def forward(self, x: dict[str, Modality], timesteps: Tensor, text: Tensor) -> dict[str, Tensor]:
+        """x: {IMAGE, POSE[, EXTRA]: Modality}; timesteps (B,); text (B, text_dim). Returns the estimate of
+        each modality, shaped like its noisy input."""
         s = self.spec
+        image, pose = x[IMAGE], x[POSE]
+        extra = x.get(EXTRA) if s.extra_channels else None
         # Channel order as the authors: the noisy futures first, the clean current frame last.
-        tokens = [self.image_embed(torch.cat([noisy_images, current_image], dim=1))]  # (B, T_I, D)
-        tokens.append(self.pose_embed(torch.cat([noisy_poses, current_pose], dim=1))[:, None])  # (B, 1, D)
+        tokens = [self.image_embed(torch.cat([image.noisy, image.current], dim=1))]  # (B, T_I, D)
+        tokens.append(self.pose_embed(torch.cat([pose.noisy, pose.current], dim=1))[:, None])  # (B, 1, D)
         if s.extra_channels:
-            tokens.append(self.extra_embed(torch.cat([noisy_extra, current_extra], dim=1)))  # (B, T_E, D)
-            extra_present = torch.ones_like(pose_present) if extra_present is None else extra_present
-        x = torch.cat(tokens, dim=1)  # (B, L, D)
+            tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
+        h = torch.cat(tokens, dim=1)  # (B, L, D)
         c = self.t_embed(timesteps) + self.text_proj(text)  # (B, D)
-        mask = self.attention_mask(pose_present, extra_present)
+        mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None)
         for block in self.blocks:
-            x = block(x, c, mask)
+            h = block(h, c, mask)
         n_img = s.image_tokens
-        eps_images = unpatchify(self.image_head(x[:, :n_img], c), s.n_future * s.latent_channels, s.patch_size)
-        eps_poses = self.pose_head(x[:, n_img : n_img + 1], c)[:, 0]
-        eps_extra = None
+        out = {
+            IMAGE: unpatchify(self.image_head(h[:, :n_img], c), s.n_future * s.latent_channels, s.patch_size),
+            POSE: self.pose_head(h[:, n_img : n_img + 1], c)[:, 0],
+        }
         if s.extra_channels:
-            eps_extra = unpatchify(
-                self.extra_head(x[:, n_img + 1 :], c), s.n_future * s.extra_channels, s.extra_patch_size
+            out[EXTRA] = unpatchify(
+                self.extra_head(h[:, n_img + 1 :], c), s.n_future * s.extra_channels, s.extra_patch_size
             )
-        return eps_images, eps_poses, eps_extra
+        return out
