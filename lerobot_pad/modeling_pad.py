@@ -394,14 +394,16 @@ def _feature_shapes(config: PadConfig) -> dict[str, tuple]:
 
 def _take_dataset_features(config: PadConfig, dataset_meta) -> None:
     """A config loaded from a checkpoint takes the sizes of the dataset it is fine-tuned on (LeRobot's
-    make_policy keeps a checkpoint's input features): a new state size means new pose layers."""
+    make_policy keeps a checkpoint's input features): a new state or action size means new pose layers."""
     features = dataset_to_policy_features(dataset_meta.features)
-    for key, feature in list(config.input_features.items()):
-        if key in features and features[key].type is feature.type and tuple(features[key].shape) != tuple(feature.shape):
-            if feature.type is not FeatureType.VISUAL:  # images are resized by the encoder anyway
-                logging.info("PAD: %s has shape %s in the dataset (the checkpoint: %s)", key,
-                             tuple(features[key].shape), tuple(feature.shape))
-            config.input_features[key] = features[key]
+    for own in (config.input_features, config.output_features):
+        for key, feature in list(own.items()):
+            new = features.get(key)
+            if new is not None and new.type is feature.type and tuple(new.shape) != tuple(feature.shape):
+                if feature.type is not FeatureType.VISUAL:  # images are resized by the encoder anyway
+                    logging.info("PAD: %s has shape %s in the dataset (the checkpoint: %s)", key,
+                                 tuple(new.shape), tuple(feature.shape))
+                own[key] = new
 
 
 def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> None:
