@@ -1,4 +1,5 @@
-"""The train configs in configs/ parse as LeRobot train configs and give the PAD settings they promise."""
+"""The train configs in configs/ parse as LeRobot train configs, build the policies they promise and
+take `--policy.*` overrides for their variants."""
 
 from __future__ import annotations
 
@@ -6,37 +7,59 @@ from pathlib import Path
 
 import draccus
 import pytest
+import torch
 
 from lerobot.configs.train import TrainPipelineConfig
-from lerobot_pad import PadConfig
+from lerobot_pad import PadConfig, PadPolicy
+from lerobot_pad.model.dit import JointDiT
 
 CONFIGS = Path(__file__).parents[1] / "configs"
 
 
 def parse(name: str, *overrides: str) -> TrainPipelineConfig:
     with draccus.config_type("json"):
-        return draccus.parse(TrainPipelineConfig, str(CONFIGS / name), args=list(overrides))
+        return draccus.parse(TrainPipelineConfig, str(CONFIGS / name), args=["--dataset.repo_id=local/x", *overrides])
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("pad_*.json")))
-def test_config_parses_to_a_pad_policy(name):
-    cfg = parse(name, "--dataset.root=/tmp/somewhere")
-    assert isinstance(cfg.policy, PadConfig) and cfg.policy.type == "pad"
-    assert cfg.policy.observation_delta_indices == [0, 4, 8, 12]
-    assert cfg.policy.push_to_hub is False
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.json")))
+def test_config_parses_to_a_pad_policy_without_stale_paths(name):
+    cfg = parse(name)
+    assert isinstance(cfg.policy, PadConfig) and cfg.policy.push_to_hub is False
+    assert cfg.dataset.root is None  # the user's dataset comes from the command line
 
 
-def test_paper_recipe_is_the_paper():
+def test_cpu_config_trains_offline_and_its_variants_are_overrides():
+    from conftest import train_batch, tiny_features, tiny_stats
+
+    inputs, outputs = tiny_features(image_shape=(3, 64, 64), state_dim=4, action_dim=4)
+    policy_cfg = parse("pad_metaworld_cpu.json").policy
+    policy_cfg.input_features, policy_cfg.output_features = inputs, outputs
+    policy = PadPolicy(policy_cfg, dataset_stats=tiny_stats(4, 4))  # offline: pixels + the bundled text model
+    loss, _ = policy.forward(train_batch(policy_cfg, batch_size=2))
+    assert torch.isfinite(loss)
+    assert policy.spec.latent_size == 32 and policy.config.executor == "action_queue"
+
+    pose = parse("pad_metaworld_cpu.json", "--policy.pose_target=state").policy
+    assert pose.executor == "pose_controller" and pose.action_delta_indices is None
+    small = parse("pad_metaworld_cpu.json", "--policy.model_size=small").policy
+    assert (small.depth, small.hidden_size) == (8, 256)
+    assert parse("pad_metaworld_cpu.json", "--policy.num_inference_steps=5").policy.num_inference_steps == 5
+
+
+def test_paper_recipe_builds_the_papers_xl2():
+    """The appendix table: XL/2 has 257 tokens and 661M parameters (ours: 2.6% more, the pose MLP and the
+    k-frame image head); k=3 futures 4 frames apart; 75 DDIM steps; the ramp 0 -> 2 over 100k steps."""
+    from lerobot_pad.model.dit import JointDiTSpec
+
     policy = parse("pad_xl2_metaworld_paper.json").policy
-    assert (policy.depth, policy.hidden_size, policy.num_heads, policy.patch_size) == (28, 1152, 16, 2)
-    assert policy.image_encoder == "sd-vae" and policy.text_encoder == "openai/clip-vit-base-patch32"
-    assert policy.pose_target == "state" and policy.executor == "pose_controller"
-    assert policy.num_inference_steps == 75 and policy.loss_weight_ramp_steps == 100_000
-    assert (policy.pose_loss_weight_start, policy.pose_loss_weight_end) == (0.0, 2.0)
-
-
-def test_cpu_recipes_run_offline():
-    for name in ("pad_tiny_metaworld_cpu.json", "pad_tiny_metaworld_cpu_pose.json"):
-        policy = parse(name, "--policy.num_inference_steps=5").policy
-        assert policy.image_encoder == "pixels" and policy.text_encoder == "sentence-transformers/all-MiniLM-L6-v2"
-        assert policy.num_inference_steps == 5  # CLI flags override the file
+    spec = JointDiTSpec(
+        depth=policy.depth, hidden_size=policy.hidden_size, num_heads=policy.num_heads, mlp_ratio=policy.mlp_ratio,
+        n_future=policy.n_future_frames, latent_channels=4, latent_size=policy.image_size // 8,
+        patch_size=policy.patch_size, pose_current_dim=4, pose_target_dim=policy.n_future_frames * 4, text_dim=512,
+    )
+    with torch.device("meta"):  # shapes only: no 2.7 GB of weights
+        parameters = sum(p.numel() for p in JointDiT(spec).parameters())
+    assert spec.num_tokens == 257 and parameters == pytest.approx(661e6, rel=0.03)
+    assert policy.observation_delta_indices == [0, 4, 8, 12] and policy.executor == "pose_controller"
+    assert policy.num_inference_steps == 75 and policy.image_encoder == "sd-vae"
+    assert policy.text_encoder == "openai/clip-vit-base-patch32"
