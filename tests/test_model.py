@@ -394,3 +394,19 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target):
     policy = PadPolicy(config, dataset_stats=meta.stats)
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and info["pose_loss"] > 0
+
+
+def test_depth_tokens_of_the_paper_are_16_and_share_the_image_positions():
+    """The paper's depth: 32x32x1 at patch 8 -> 16 tokens; each takes the position of the image patch at
+    its top-left corner (image latent 32x32 at patch 2: a 16x16 grid, every 4th row and column)."""
+    from lerobot_pad.model.dit import JointDiT, JointDiTSpec
+
+    spec = JointDiTSpec(depth=1, hidden_size=64, num_heads=2, mlp_ratio=1.0, n_future=3, latent_channels=4,
+                        latent_size=32, patch_size=2, pose_current_dim=4, pose_target_dim=12, text_dim=8,
+                        extra_channels=1, extra_size=32, extra_patch_size=8)
+    model = JointDiT(spec)
+    assert spec.extra_tokens == 16 and spec.num_tokens == 256 + 1 + 16
+    image_pos = model.image_embed.pos[0].view(16, 16, 64)
+    extra_pos = model.extra_embed.pos[0].view(4, 4, 64)
+    torch.testing.assert_close(extra_pos, image_pos[::4, ::4])
+    assert not torch.equal(extra_pos[0, 1], extra_pos[1, 0])  # rows and columns differ

@@ -89,12 +89,12 @@ class TimestepEmbedder(nn.Module):
 
 
 class PatchEmbed(nn.Module):
-    """(B, C, H, W) -> (B, (H/p)*(W/p), D) plus a fixed 2-D sin-cos position embedding."""
+    """(B, C, H, W) -> (B, (H/p)*(W/p), D) plus a fixed position embedding `pos` ((H/p)*(W/p), D)."""
 
-    def __init__(self, channels: int, size: int, patch: int, hidden_size: int):
+    def __init__(self, channels: int, patch: int, hidden_size: int, pos: Tensor):
         super().__init__()
         self.proj = nn.Conv2d(channels, hidden_size, kernel_size=patch, stride=patch)
-        self.register_buffer("pos", sincos_2d(hidden_size, size // patch)[None], persistent=False)
+        self.register_buffer("pos", pos[None], persistent=False)
 
     def forward(self, x: Tensor) -> Tensor:
         return self.proj(x).flatten(2).transpose(1, 2) + self.pos
@@ -110,6 +110,15 @@ def sincos_2d(dim: int, grid: int) -> Tensor:
         return torch.cat([torch.sin(out), torch.cos(out)], dim=1)
 
     return torch.cat([one_axis(ys, dim // 2), one_axis(xs, dim - dim // 2)], dim=1).float()
+
+
+def aligned_positions(table: Tensor, grid: int, coarse: int) -> Tensor:
+    """Rows of a grid x grid position table for a coarser coarse x coarse patch map of the same picture:
+    each coarse patch takes the position of the fine cell at its top-left corner, so an extra-modality
+    (depth) patch and the image patches it covers share positions (the authors subsample the image table
+    the same way). table (grid*grid, D) -> (coarse*coarse, D)."""
+    cells = torch.arange(coarse) * grid // coarse
+    return table.view(grid, grid, -1)[cells][:, cells].reshape(coarse * coarse, -1)
 
 
 class Attention(nn.Module):
@@ -176,7 +185,9 @@ class JointDiT(nn.Module):
         self.spec = spec
         s = spec
         d = s.hidden_size
-        self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.latent_size, s.patch_size, d)
+        grid = s.latent_size // s.patch_size
+        image_pos = sincos_2d(d, grid)
+        self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.patch_size, d, image_pos)
         self.pose_embed = nn.Sequential(
             nn.Linear(s.pose_target_dim + s.pose_current_dim, d), nn.SiLU(), nn.Linear(d, d)
         )
@@ -186,7 +197,8 @@ class JointDiT(nn.Module):
         self.image_head = FinalLayer(d, s.patch_size**2 * s.n_future * s.latent_channels)
         self.pose_head = FinalLayer(d, s.pose_target_dim)
         if s.extra_channels:
-            self.extra_embed = PatchEmbed((s.n_future + 1) * s.extra_channels, s.extra_size, s.extra_patch_size, d)
+            extra_pos = aligned_positions(image_pos, grid, s.extra_size // s.extra_patch_size)
+            self.extra_embed = PatchEmbed((s.n_future + 1) * s.extra_channels, s.extra_patch_size, d, extra_pos)
             self.extra_head = FinalLayer(d, s.extra_patch_size**2 * s.n_future * s.extra_channels)
         self.initialize_weights()
 
