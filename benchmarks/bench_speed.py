@@ -48,6 +48,7 @@ from lerobot.policies.utils import get_output_shape  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from lerobot_pad.configuration_pad import PadConfig  # noqa: E402
+from lerobot_pad.model.dit import IMAGE, POSE, Modality  # noqa: E402
 from lerobot_pad.modeling_pad import PadPolicy  # noqa: E402
 
 STATE_DIM = 4  # Meta-World: hand xyz + gripper
@@ -344,17 +345,17 @@ def bench_pad(policy: PadPolicy, args, equal_steps: int) -> Result:
         policy.config.num_inference_steps = r.default_steps
 
     with torch.no_grad():
-        inputs = policy._conditioning(obs)
+        current, present, text = policy._conditioning(obs)
         s = policy.spec
-        noisy_images = torch.randn(1, s.n_future * s.latent_channels, s.latent_size, s.latent_size)
-        noisy_poses = torch.randn(1, s.pose_target_dim)
+        noisy = {
+            IMAGE: torch.randn(1, s.n_future * s.latent_channels, s.latent_size, s.latent_size),
+            POSE: torch.randn(1, s.pose_target_dim),
+        }
+        bundle = {n: Modality(v, current[n], present[n]) for n, v in noisy.items()}
         t = torch.tensor([500])
 
         def call():
-            policy.model(
-                noisy_images, inputs["current_image"], noisy_poses, inputs["current_pose"], t,
-                inputs["text"], inputs["pose_present"],
-            )
+            policy.model(bundle, t, text)
 
         r.call_s = measure(call, 3, args.repeats, inner=args.call_inner)
     r.disturbed = len(DISTURBED) > n_disturbed
@@ -452,7 +453,7 @@ def profile_pad(policy: PadPolicy, args, rows: int = 20) -> None:
         return wrapper
 
     policy.model.forward = timed("model", model_forward)
-    for sampler in policy.samplers.values():
+    for sampler in policy.diffusion.samplers.values():
         sampler.step = timed("sampler.step", sampler.step)
     try:
         policy.reset()
@@ -466,7 +467,7 @@ def profile_pad(policy: PadPolicy, args, rows: int = 20) -> None:
             totals.append((time.perf_counter() - t0, spent["model"], spent["sampler.step"]))
     finally:
         del policy.model.forward
-        for sampler in policy.samplers.values():
+        for sampler in policy.diffusion.samplers.values():
             del sampler.step
     total, in_model, in_sampler = sorted(totals)[len(totals) // 2]
     steps = policy.config.num_inference_steps

@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_pad.features import DEPTH
 from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 
 # (depth, hidden size, heads, patch size). The paper's sizes (appendix table) and DiT's S sizes, plus
@@ -97,8 +98,10 @@ class PadConfig(PreTrainedConfig):
         controller_max_steps_per_target: Env steps per predicted target before replanning (the authors: 50).
         controller_max_replans: Predictions per episode; afterwards the hand is held still until the env
             resets (the authors: 20, with 50-step budgets in 1000-step episodes). None: unlimited.
-        extra_feature: Dataset key of an extra image-like modality (e.g. depth), values in [0, 1]; None
-            disables it. Samples whose batch flags it missing are padded and masked.
+        extra_feature: Dataset key of an extra image-like modality, values in [0, 1], e.g. the depth our
+            Meta-World collector records ("observation.images.depth", never taken for an RGB camera);
+            None disables it. Frames flagged `extra_is_pad`, and batches without the key (LeRobot's
+            Meta-World env gives no depth), have it padded and masked.
         extra_size: Side the extra modality is resized to (the paper: 32).
         extra_patch_size: Patch size of the extra modality (the paper: 8, giving 16 tokens).
         image_attends_to_other_modalities: Whether image tokens may attend to pose / extra tokens. The
@@ -288,8 +291,12 @@ class PadConfig(PreTrainedConfig):
         """The `observation.image*` key PAD sees (validated by `validate_features`)."""
         if self.image_feature is not None:
             return self.image_feature
-        cameras = [k for k in self.image_features if k != self.extra_feature]
+        cameras = self._cameras()
         return cameras[0] if cameras else ""
+
+    def _cameras(self) -> list[str]:
+        """The RGB cameras among the image features: not the extra modality, never a depth image."""
+        return [k for k in self.image_features if k not in (self.extra_feature, DEPTH)]
 
     @property
     def state_dim(self) -> int:
@@ -300,7 +307,7 @@ class PadConfig(PreTrainedConfig):
         return self.output_features[ACTION].shape[0]
 
     def validate_features(self) -> None:
-        cameras = [k for k in self.image_features if k != self.extra_feature]
+        cameras = self._cameras()
         fix = "PAD needs one RGB camera (observation.image*), observation.state and action."
         if not cameras:
             raise ValueError(f"The dataset has no camera image feature. {fix} Features: {self._feature_names()}")

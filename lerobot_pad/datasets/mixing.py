@@ -1,0 +1,771 @@
+"""One co-training LeRobotDataset from a robot dataset and action-free video datasets, for PAD.
+
+PAD co-trains one denoiser on robot demonstrations and on video without actions (the authors sample
+robot:video 70:30 and multiply the pose loss of video samples by 0). `lerobot-train` takes one dataset,
+samples its frames uniformly and has no weighted sampler, and LeRobot's `merge_datasets` keeps only the
+features all inputs share, so this module writes the mixture as one dataset:
+
+    lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
+        --root data/mix --repo_id local/mix --robot_fraction 0.7 --image_size 64
+
+What the output holds, per frame:
+    - `observation.image`: the robot's camera or a video source's camera, resized to S x S (antialiased
+      bilinear, aspect ratio not kept);
+    - `observation.state`, `action`: the robot's, with its sizes and names; zeros on video frames;
+    - `pose_is_pad` (`features.POSE_IS_PAD`): False on robot frames, True on video frames;
+    - when the robot dataset has a depth camera (`features.DEPTH`): that camera resized to S x S and
+      `extra_is_pad` (False on robot frames; video frames get a black depth image and True);
+    - the frame's own task string.
+  Every other robot feature (observation.environment_state, next.reward, next.success, task_id, other
+  cameras) is dropped; the plan lists them.
+
+Sampling ratio. Since LeRobot samples frames uniformly, the share of robot frames in the file IS the
+robot sampling ratio. The plan reaches `robot_fraction` with whole episodes: each robot episode is
+written k times (1 <= k <= max_robot_repeats) and video episodes are taken in a seeded shuffled order
+until the video share k * robot_frames * (1 - f) / f is reached (the episode that crosses it is kept when
+that lands closer). Among the k that land within `FRACTION_TOLERANCE` of the best achievable fraction, the
+one that uses the most video wins (then the smallest). Robot and video episodes are interleaved in
+proportion, so any prefix of the file (an interrupted run) is already close to the requested mixture.
+
+Frame rates. The output has the robot's fps and a video frame becomes one output step, so PAD's
+`frame_interval` counts source frames, not seconds: 4 steps are 0.05 s of an 80 fps Meta-World demo and
+0.8 s of 5 fps BridgeData-v2. This is the lead's decision, as in the authors' code, which indexes frames.
+`video_stride` N keeps every N-th frame of the video sources that are faster than wanted; for a slow
+video source, record the robot data at a lower fps instead. The plan prints the seconds per output step
+of each source.
+
+Normalisation statistics. LeRobot computes stats over all frames, and the video frames' zeros would
+widen the min/max of observation.state and action (PAD normalises them min-max to [-1, 1]). After
+writing, `meta/stats.json` is rewritten (atomically) from LeRobot's own per-episode stats with
+`aggregate_stats`: state, action and depth over the robot episodes only, everything else over all
+episodes. Repeating robot episodes changes only the counts, not min/max/mean/std.
+
+Resuming. `meta/pad_mix.json` records the request (sources, their sizes, the settings) and the plan:
+which source episode (and repeat) each output episode is. The plan is deterministic given the seed, so
+rerunning the same command continues after the last complete episode; another request for an existing
+output is refused with the differences named. Ctrl-C or SIGTERM stops after the episode being written
+and leaves a dataset that loads; only SIGKILL can leave a broken one.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import time
+import warnings
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+from lerobot.datasets.compute_stats import aggregate_stats
+from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
+from lerobot.datasets.utils import DEFAULT_FEATURES, load_info, serialize_dict
+from lerobot.datasets.video_utils import decode_video_frames
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+from lerobot.utils.utils import SuppressProgressBars
+from PIL import Image
+from tqdm import tqdm
+
+from lerobot_pad.datasets.interrupts import InterruptGuard
+from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
+
+MIX_INFO = Path("meta") / "pad_mix.json"
+STATS = Path("meta") / "stats.json"
+FRACTION_TOLERANCE = 0.01  # repeat counts this close to the best fraction compete on the video they use
+READ_CHUNK = 64  # frames decoded at a time: bounds memory on long 480x480 episodes
+ROBOT = 0  # source index of the robot dataset in a plan; video sources are 1, 2, ...
+PLAN_COLUMNS = ["source", "source_episode", "repeat", "frames"]
+
+logger = logging.getLogger(__name__)
+
+
+class MixingError(RuntimeError):
+    """A problem with the mixer's input or output folder, with a message that says how to fix it."""
+
+
+class PlanMismatchError(MixingError):
+    """The output folder holds a mixture made from other sources or settings."""
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """One input dataset: its folder, the repo id to open it with, the camera and the frame stride."""
+
+    root: Path
+    repo_id: str
+    camera: str | None = None  # None: the dataset's only non-depth camera
+    stride: int = 1  # keep every stride-th frame (video sources)
+
+    @classmethod
+    def parse(cls, text: str, camera: str | None = None, stride: int = 1) -> SourceSpec:
+        """`<root>[=<repo_id>]`; the repo id defaults to local/<folder name>."""
+        root, sep, repo_id = text.rpartition("=")
+        if not sep:
+            root, repo_id = text, ""
+        root = root.strip()
+        if not root:
+            raise MixingError(f"Source {text!r} names no folder: write <root> or <root>=<repo_id>.")
+        return cls(Path(root), repo_id.strip() or f"local/{Path(root).name}", camera, stride)
+
+
+@dataclass(frozen=True)
+class MixConfig:
+    """A mixing run; see the CLI (`lerobot_pad.cli.mix_datasets`) for what each field means."""
+
+    robot: SourceSpec
+    videos: tuple[SourceSpec, ...]
+    root: Path
+    repo_id: str
+    robot_fraction: float = 0.7
+    image_size: int | None = None  # None: the robot camera's size
+    max_robot_repeats: int = 10
+    seed: int = 0
+    video_backend: str = "pyav"  # torchcodec, LeRobot's default, cannot load FFmpeg on some machines
+    image_writer_threads: int = 4
+    progress: bool = True
+
+    def validate(self) -> None:
+        """Raises MixingError naming the bad value."""
+        if not 0 < self.robot_fraction < 1:
+            raise MixingError(
+                f"--robot_fraction must be between 0 and 1 (exclusive), got {self.robot_fraction}; for "
+                "robot data alone, train on the robot dataset directly."
+            )
+        if not self.videos:
+            raise MixingError("Give at least one --video source.")
+        if self.max_robot_repeats < 1:
+            raise MixingError(f"--max_robot_repeats must be at least 1, got {self.max_robot_repeats}.")
+        if self.image_size is not None and self.image_size < 8:
+            raise MixingError(f"--image_size must be at least 8, got {self.image_size}.")
+        for spec in self.videos:
+            if spec.stride < 1:
+                raise MixingError(f"--video_stride must be at least 1, got {spec.stride} for {spec.root}.")
+        out = self.root.resolve()
+        for spec in (self.robot, *self.videos):
+            if spec.root.resolve() == out:
+                raise MixingError(f"--root {self.root} is also a source; write the mixture elsewhere.")
+
+
+# ---- sources --------------------------------------------------------------------------------------
+
+
+def _open_dataset(spec: SourceSpec, video_backend: str) -> LeRobotDataset:
+    if not (spec.root / "meta" / "info.json").is_file():
+        raise MixingError(f"{spec.root} is not a LeRobot dataset (no meta/info.json); check the path.")
+    try:
+        return LeRobotDataset(spec.repo_id, root=spec.root, video_backend=video_backend)
+    except Exception as err:
+        cause = err
+        while cause.__context__ is not None:  # LeRobot tries the Hub when the local files fail to load
+            cause = cause.__context__
+        raise MixingError(
+            f"The LeRobot dataset at {spec.root} does not load ({type(cause).__name__}: {cause}); repair or "
+            "re-create it."
+        ) from err
+
+
+def _pick_camera(meta: Any, spec: SourceSpec, role: str, flag: str) -> str:
+    cameras = list(meta.camera_keys)
+    if spec.camera is not None:
+        if spec.camera not in cameras:
+            raise MixingError(f"{role} source {spec.root} has no camera {spec.camera!r}; it has {cameras}.")
+        return spec.camera
+    colour = [key for key in cameras if "depth" not in key]
+    if len(colour) != 1:
+        raise MixingError(
+            f"{role} source {spec.root} has {len(colour) or 'no'} colour cameras {colour}; "
+            + (f"pick one with {flag}." if colour else "a source needs one.")
+        )
+    return colour[0]
+
+
+class Source:
+    """An input dataset read episode by episode: the camera (and, for the robot, state, action, depth)."""
+
+    def __init__(self, spec: SourceSpec, role: Literal["robot", "video"], video_backend: str):
+        self.spec, self.role, self.video_backend = spec, role, video_backend
+        self.dataset = _open_dataset(spec, video_backend)
+        meta = self.meta = self.dataset.meta
+        flag = "--robot_camera" if role == "robot" else "--video_camera"
+        self.camera = _pick_camera(meta, spec, role, flag)
+        self.image_keys = [self.camera]
+        self.vector_keys: list[str] = []
+        if role == "robot":
+            missing = [key for key in (OBS_STATE, ACTION) if key not in meta.features]
+            if missing:
+                raise MixingError(f"The robot source {spec.root} has no {missing}: it must hold robot demos.")
+            if POSE_IS_PAD in meta.features:
+                raise MixingError(
+                    f"The robot source {spec.root} is already a co-training mixture (it has {POSE_IS_PAD}); "
+                    "mix from the original robot dataset."
+                )
+            self.vector_keys = [OBS_STATE, ACTION] + [k for k in (EXTRA_IS_PAD,) if k in meta.features]
+            if DEPTH in meta.features and self.camera != DEPTH:
+                self.image_keys.append(DEPTH)
+        self.tasks = {
+            int(i): str(task) for task, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
+        }
+        episodes = meta.episodes
+        self.ranges = list(zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True))
+        columns = ["index", "timestamp", "task_index", *self.vector_keys]
+        columns += [key for key in self.image_keys if meta.features[key]["dtype"] == "image"]
+        self._table = self.dataset.hf_dataset.with_format(None).select_columns(columns)
+
+    @property
+    def fps(self) -> int:
+        return self.meta.fps
+
+    @property
+    def seconds_per_step(self) -> float:
+        return self.spec.stride / self.fps
+
+    def lengths(self) -> list[int]:
+        """Frames each episode contributes (after the stride)."""
+        return [len(range(start, end, self.spec.stride)) for start, end in self.ranges]
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What identifies this source in `meta/pad_mix.json`."""
+        return {
+            "root": str(self.spec.root.resolve()),
+            "repo_id": self.spec.repo_id,
+            "camera": self.camera,
+            "stride": self.spec.stride,
+            "fps": self.fps,
+            "episodes": len(self.ranges),
+            "frames": int(self.meta.total_frames),
+        }
+
+    def frames(self, episode: int) -> Iterator[dict[str, Any]]:
+        """The frames of `episode` (every stride-th): PIL images, numpy vectors and the task string."""
+        start, end = self.ranges[episode]
+        indices = list(range(start, end, self.spec.stride))
+        video_keys = [key for key in self.image_keys if self.meta.features[key]["dtype"] == "video"]
+        for offset in range(0, len(indices), READ_CHUNK):
+            chunk = indices[offset : offset + READ_CHUNK]
+            rows = self._table[chunk]
+            if rows["index"] != chunk:
+                raise MixingError(
+                    f"{self.spec.root}: its frames are not stored in index order; re-create it."
+                )
+            images = {key: rows[key] for key in self.image_keys if key not in video_keys}
+            for key in video_keys:
+                images[key] = self._decode(key, episode, rows["timestamp"])
+            for t in range(len(chunk)):
+                frame = {key: images[key][t] for key in self.image_keys}
+                frame.update({key: self._vector(key, rows[key][t]) for key in self.vector_keys})
+                frame["task"] = self.tasks[int(rows["task_index"][t])]
+                yield frame
+
+    def _vector(self, key: str, value: Any) -> np.ndarray:
+        feature = self.meta.features[key]  # (1,) features are stored as scalars
+        return np.asarray(value, dtype=feature["dtype"]).reshape(feature["shape"])
+
+    def _decode(self, key: str, episode: int, timestamps: list[float]) -> list[Image.Image]:
+        start = self.meta.episodes[episode][f"videos/{key}/from_timestamp"]
+        path = self.dataset.root / self.meta.get_video_file_path(episode, key)
+        frames = decode_video_frames(
+            path, [start + ts for ts in timestamps], self.dataset.tolerance_s, self.video_backend
+        )
+        pixels = (frames.clamp(0, 1) * 255).round().to(torch.uint8)
+        return [Image.fromarray(image.permute(1, 2, 0).numpy()) for image in pixels]
+
+    def dropped_features(self) -> list[str]:
+        """Features of this source the mixture does not carry."""
+        kept = {*self.image_keys, *(self.vector_keys if self.role == "robot" else ())}
+        return [key for key in self.meta.features if key not in kept and key not in DEFAULT_FEATURES]
+
+
+# ---- the plan -------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    """Output episode = episode `episode` of source `source` (0: robot), its `repeat`-th copy."""
+
+    source: int
+    episode: int
+    repeat: int
+    frames: int
+
+
+@dataclass(frozen=True)
+class MixPlan:
+    """Which source episode each output episode is, and what the mixture adds up to."""
+
+    episodes: tuple[PlannedEpisode, ...]
+    robot_repeats: int
+    robot_episodes: int
+    robot_frames: int  # in the output, repeats included
+    video_episodes_taken: int
+    video_episodes_available: int
+    video_frames: int
+    video_frames_available: int
+
+    @property
+    def robot_fraction(self) -> float:
+        return self.robot_frames / (self.robot_frames + self.video_frames)
+
+
+def _take_video(lengths: Sequence[int], target: Fraction) -> int:
+    """How many of `lengths` (in order) to take for `target` frames: until the next one overshoots, that
+    one included when it lands closer."""
+    total = 0
+    for taken, length in enumerate(lengths):
+        if total >= target:
+            return taken
+        if total + length > target:
+            return taken + int(total + length - target <= target - total)
+        total += length
+    return len(lengths)
+
+
+def plan_mix(
+    robot_lengths: Sequence[int],
+    video_lengths: Sequence[Sequence[int]],
+    robot_fraction: float,
+    max_robot_repeats: int = 10,
+    seed: int = 0,
+) -> MixPlan:
+    """The mixture of whole episodes whose robot frame share is closest to `robot_fraction` (see the module
+    docstring for the rule). `video_lengths[i]` are the episode lengths of video source i + 1."""
+    if not robot_lengths or not any(video_lengths):
+        raise MixingError("The robot source and the video sources need at least one episode each.")
+    pool = [
+        (source + 1, ep, n) for source, lengths in enumerate(video_lengths) for ep, n in enumerate(lengths)
+    ]
+    order = [pool[i] for i in np.random.default_rng(seed).permutation(len(pool))]
+    order_lengths = [n for _, _, n in order]
+    robot_total = sum(robot_lengths)
+    share = Fraction(robot_fraction).limit_denominator(10**6)
+    candidates = []  # (repeats, video episodes taken, video frames, fraction)
+    for repeats in range(1, max_robot_repeats + 1):
+        taken = _take_video(order_lengths, repeats * robot_total * (1 - share) / share)
+        frames = sum(order_lengths[:taken])
+        candidates.append((repeats, taken, frames, repeats * robot_total / (repeats * robot_total + frames)))
+    best_error = min(abs(fraction - robot_fraction) for *_, fraction in candidates)
+    close = [c for c in candidates if abs(c[3] - robot_fraction) <= best_error + FRACTION_TOLERANCE]
+    repeats, taken, video_total, _ = max(close, key=lambda c: (c[2], -c[0]))
+
+    robot_stream = [
+        PlannedEpisode(ROBOT, ep, r, n) for r in range(repeats) for ep, n in enumerate(robot_lengths)
+    ]
+    video_stream = [PlannedEpisode(source, ep, 0, n) for source, ep, n in order[:taken]]
+    episodes: list[PlannedEpisode] = []
+    i = j = robot_done = video_done = 0
+    while i < len(robot_stream) or j < len(video_stream):  # interleave in proportion, robot first on ties
+        robot_next = j == len(video_stream) or (
+            i < len(robot_stream) and robot_done * max(video_total, 1) <= video_done * repeats * robot_total
+        )
+        if robot_next:
+            episodes.append(robot_stream[i])
+            robot_done += robot_stream[i].frames
+            i += 1
+        else:
+            episodes.append(video_stream[j])
+            video_done += video_stream[j].frames
+            j += 1
+    return MixPlan(
+        episodes=tuple(episodes),
+        robot_repeats=repeats,
+        robot_episodes=len(robot_lengths),
+        robot_frames=repeats * robot_total,
+        video_episodes_taken=taken,
+        video_episodes_available=len(pool),
+        video_frames=video_total,
+        video_frames_available=sum(order_lengths),
+    )
+
+
+# ---- output features and statistics ---------------------------------------------------------------
+
+
+def _square(shape: Sequence[int], size: int) -> tuple[int, int, int]:
+    channels = shape[2] if len(shape) == 3 else 3
+    return (size, size, channels)
+
+
+def mix_features(robot: Source, image_size: int) -> dict[str, dict[str, Any]]:
+    """The features of the mixture: one square camera, the robot's state and action, the modality flags."""
+    features = {
+        OBS_IMAGE: {
+            "dtype": "image",
+            "shape": (image_size, image_size, 3),
+            "names": ["height", "width", "channels"],
+        },
+        OBS_STATE: dict(robot.meta.features[OBS_STATE]),
+        ACTION: dict(robot.meta.features[ACTION]),
+        POSE_IS_PAD: {"dtype": "bool", "shape": (1,), "names": None},
+    }
+    if DEPTH in robot.image_keys:
+        depth = robot.meta.features[DEPTH]
+        features[DEPTH] = {
+            "dtype": "image",
+            "shape": _square(depth["shape"], image_size),
+            "names": depth["names"],
+        }
+        features[EXTRA_IS_PAD] = {"dtype": "bool", "shape": (1,), "names": None}
+    for key in (OBS_STATE, ACTION):
+        features[key]["shape"] = tuple(features[key]["shape"])
+        features[key].pop("info", None)
+    return features
+
+
+def _episode_stats(root: Path) -> list[dict[str, dict[str, np.ndarray]]]:
+    """LeRobot's per-episode stats of the dataset at `root`, in episode order (from meta/episodes)."""
+    table = pq.read_table(sorted(str(p) for p in (root / "meta" / "episodes").glob("*/*.parquet")))
+    columns = [name for name in table.column_names if name.startswith("stats/")]
+    rows = table.select(["episode_index", *columns]).to_pylist()
+    rows.sort(key=lambda row: row["episode_index"])
+    stats = []
+    for row in rows:
+        episode: dict[str, dict[str, np.ndarray]] = {}
+        for name in columns:
+            _, feature, stat = name.split("/")
+            episode.setdefault(feature, {})[stat] = np.asarray(row[name])
+        stats.append(episode)
+    return stats
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    """Writes a temporary file, then moves it over `path`: readers see the old or the new file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _record_json(record: dict[str, Any]) -> str:
+    """`meta/pad_mix.json`: indented, one planned episode per line."""
+    episodes = record["plan"]["episodes"]
+    text = json.dumps(record, indent=2)
+    if episodes:
+        indented = json.dumps(episodes, indent=2).replace("\n", "\n    ")
+        rows = ",\n      ".join(json.dumps(row) for row in episodes)
+        text = text.replace(indented, f"[\n      {rows}\n    ]")
+    return text
+
+
+def write_robot_only_stats(root: Path, keys: Sequence[str] = (OBS_STATE, ACTION, DEPTH)) -> dict[str, Any]:
+    """Rewrites `root`/meta/stats.json: `keys` aggregated over the robot episodes (`pose_is_pad` never
+    True), every other feature over all episodes, with LeRobot's `aggregate_stats`. Returns the stats."""
+    per_episode = _episode_stats(root)
+    stats = aggregate_stats(per_episode)
+    robot = [ep for ep in per_episode if float(np.max(ep[POSE_IS_PAD]["max"])) == 0.0]
+    if robot:
+        robot_stats = aggregate_stats(robot)
+        stats.update({key: robot_stats[key] for key in keys if key in robot_stats})
+    _write_atomic(root / STATS, json.dumps(serialize_dict(stats), indent=4, ensure_ascii=False))
+    return stats
+
+
+# ---- the run --------------------------------------------------------------------------------------
+
+
+@dataclass
+class MixSummary:
+    """What a mixing run did."""
+
+    root: Path
+    plan: MixPlan
+    episodes_before: int = 0
+    episodes_written: int = 0
+    frames_written: int = 0
+    seconds: float = 0.0
+    interrupted: bool = False
+    robot_frames_in_file: int = 0
+    frames_in_file: int = 0
+
+    @property
+    def achieved_fraction(self) -> float:
+        return self.robot_frames_in_file / self.frames_in_file if self.frames_in_file else float("nan")
+
+    def report(self) -> str:
+        rate = self.frames_written / self.seconds if self.seconds > 0 else 0.0
+        done = self.episodes_before + self.episodes_written
+        lines = [
+            (
+                f"{'Interrupted' if self.interrupted else 'Done'}: {self.episodes_written} episodes "
+                f"({self.frames_written} frames) written to {self.root} in {self.seconds:.1f} s ({rate:.1f} frames/s); "
+                f"{done}/{len(self.plan.episodes)} episodes of the plan, {self.episodes_before} were there before."
+            ),
+            (
+                f"Robot fraction of the file: {self.achieved_fraction:.4f} ({self.robot_frames_in_file} of "
+                f"{self.frames_in_file} frames; planned {self.plan.robot_fraction:.4f})."
+            ),
+        ]
+        if done < len(self.plan.episodes):
+            lines.append("Run the same command again to write the missing episodes.")
+        return "\n".join(lines)
+
+
+def _signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:
+    return {
+        key: (ft["dtype"], tuple(ft["shape"]), ft.get("names"))
+        for key, ft in features.items()
+        if key not in DEFAULT_FEATURES
+    }
+
+
+def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
+    """Readable differences between two JSON-like values."""
+    if isinstance(recorded, dict) and isinstance(now, dict):
+        return [
+            diff
+            for key in sorted(set(recorded) | set(now))
+            for diff in _differences(recorded.get(key), now.get(key), f"{path}.{key}" if path else key)
+        ]
+    if isinstance(recorded, list) and isinstance(now, list) and len(recorded) == len(now):
+        return [
+            diff
+            for i, (a, b) in enumerate(zip(recorded, now, strict=True))
+            for diff in _differences(a, b, f"{path}[{i}]")
+        ]
+    if isinstance(recorded, list) and isinstance(now, list):
+        return [f"{path}: {len(recorded)} recorded, {len(now)} now"]
+    return [] if recorded == now else [f"{path}: {recorded!r} recorded, {now!r} now"]
+
+
+class MixJob:
+    """A checked mixing run: sources opened, plan made, output folder examined; nothing written yet."""
+
+    def __init__(self, config: MixConfig):
+        config.validate()
+        self.config = config
+        self.robot = Source(config.robot, "robot", config.video_backend)
+        self.videos = [Source(spec, "video", config.video_backend) for spec in config.videos]
+        self.sources = [self.robot, *self.videos]
+        height, width = self.robot.meta.features[self.robot.camera]["shape"][:2]
+        if config.image_size is None and height != width:
+            raise MixingError(
+                f"The robot camera {self.robot.camera} is {height}x{width}, not square: pass --image_size."
+            )
+        self.image_size = config.image_size or height
+        self.features = mix_features(self.robot, self.image_size)
+        self.plan = plan_mix(
+            self.robot.lengths(),
+            [video.lengths() for video in self.videos],
+            config.robot_fraction,
+            config.max_robot_repeats,
+            config.seed,
+        )
+        self.record = {
+            "request": {
+                "robot": self.robot.fingerprint(),
+                "videos": [video.fingerprint() for video in self.videos],
+                "robot_fraction": config.robot_fraction,
+                "max_robot_repeats": config.max_robot_repeats,
+                "seed": config.seed,
+                "image_size": self.image_size,
+            },
+            "plan": {
+                "fps": self.robot.fps,
+                "robot_repeats": self.plan.robot_repeats,
+                "robot_frames": self.plan.robot_frames,
+                "video_frames": self.plan.video_frames,
+                "robot_fraction": self.plan.robot_fraction,
+                "robot_only_stats": [key for key in (OBS_STATE, ACTION, DEPTH) if key in self.features],
+                "episode_columns": PLAN_COLUMNS,
+                "episodes": [[e.source, e.episode, e.repeat, e.frames] for e in self.plan.episodes],
+            },
+        }
+        self.episodes_done = self._examine_output()
+
+    def _examine_output(self) -> int:
+        """Episodes the output already holds of this plan (0: none, or no dataset yet).
+
+        Raises:
+            PlanMismatchError: The output holds something else, or a mixture of another request.
+        """
+        root = self.config.root
+        if not root.exists() or (root.is_dir() and not any(root.iterdir())):
+            return 0
+        if not (root / "meta" / "info.json").is_file():
+            raise MixingError(
+                f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new --root."
+            )
+        info = load_info(root)
+        if info["total_episodes"] == 0:
+            return 0  # left by a run killed before its first episode: written anew
+        if not (root / MIX_INFO).is_file():
+            raise PlanMismatchError(
+                f"{root} holds a LeRobot dataset that lerobot-pad-mix-datasets did not write (no {MIX_INFO}); "
+                "nothing was written. Pick another --root."
+            )
+        recorded = json.loads((root / MIX_INFO).read_text())
+        differences = _differences(recorded.get("request"), self.record["request"])
+        differences += _differences(_signature(info["features"]), _signature(self.features), "features")
+        if not differences and recorded.get("plan") != self.record["plan"]:
+            differences.append(
+                "the plan computed from the same request differs (another version of the mixer)"
+            )
+        if differences:
+            raise PlanMismatchError(
+                f"{root} holds a mixture of another request, so this run will not continue it and wrote nothing "
+                f"({'; '.join(differences)}). Rerun with the sources and settings recorded in {root / MIX_INFO}, "
+                "or pick another --root."
+            )
+        done = int(info["total_episodes"])
+        lengths = list(LeRobotDatasetMetadata(self.config.repo_id, root=root).episodes["length"])
+        if lengths != [e.frames for e in self.plan.episodes[:done]]:
+            raise PlanMismatchError(
+                f"The episodes in {root} do not have the planned lengths; the dataset was changed after "
+                "mixing. Pick another --root."
+            )
+        return done
+
+    def describe(self) -> str:
+        """The plan, as printed before writing."""
+        plan, lines = self.plan, []
+        for index, source in enumerate(self.sources):
+            name = "robot" if index == ROBOT else f"video {index}"
+            lengths = source.lengths()
+            stride = f", stride {source.spec.stride}" if source.spec.stride > 1 else ""
+            lines.append(
+                f"  {name} {source.spec.root} ({source.camera}): {len(lengths)} episodes, {sum(lengths)} frames "
+                f"at {source.fps} fps{stride} -> {source.seconds_per_step:.4g} s per output step"
+            )
+        robot_out = plan.robot_frames / plan.robot_repeats
+        lines = [
+            f"Mixing into {self.config.root} ({self.robot.fps} fps, {self.image_size}x{self.image_size} images):",
+            *lines,
+            (
+                f"  plan: {plan.robot_episodes} robot episodes x {plan.robot_repeats} repeats = {plan.robot_frames} "
+                f"frames ({robot_out:.0f} per repeat); {plan.video_episodes_taken} of {plan.video_episodes_available} "
+                f"video episodes = {plan.video_frames} of {plan.video_frames_available} frames"
+            ),
+            (
+                f"  robot fraction: {plan.robot_fraction:.4f} (requested {self.config.robot_fraction}), "
+                f"{len(plan.episodes)} episodes, {plan.robot_frames + plan.video_frames} frames"
+            ),
+        ]
+        if abs(plan.robot_fraction - self.config.robot_fraction) > FRACTION_TOLERANCE:
+            lines.append(
+                "  note: whole episodes cannot reach the requested fraction; add video (or allow more "
+                "--max_robot_repeats) to lower it."
+                if plan.robot_fraction > self.config.robot_fraction
+                else "  note: whole episodes cannot reach the requested fraction."
+            )
+        dropped = self.robot.dropped_features()
+        if dropped:
+            lines.append(f"  robot features not carried over: {', '.join(dropped)}")
+        if self.episodes_done:
+            lines.append(f"  resuming: {self.episodes_done} of {len(plan.episodes)} episodes are written")
+        return "\n".join(lines)
+
+    def run(self) -> MixSummary:
+        """Writes the missing episodes of the plan, one whole episode at a time, then fixes the stats.
+
+        An interrupt (SIGINT, SIGTERM, KeyboardInterrupt) stops after the episode being written; the
+        dataset then holds every complete episode, loads, and has consistent stats.
+        """
+        config, root = self.config, self.config.root
+        summary = MixSummary(root=root, plan=self.plan, episodes_before=self.episodes_done)
+        if self.episodes_done == len(self.plan.episodes):
+            self._finish(summary)
+            return summary
+        if self.episodes_done:
+            dataset = LeRobotDataset(config.repo_id, root=root)
+            dataset.start_image_writer(num_processes=0, num_threads=config.image_writer_threads)
+        else:
+            shutil.rmtree(root, ignore_errors=True)
+            dataset = LeRobotDataset.create(
+                config.repo_id,
+                fps=self.robot.fps,
+                features=self.features,
+                root=root,
+                robot_type=self.robot.meta.robot_type,
+                use_videos=False,
+                image_writer_threads=config.image_writer_threads,
+            )
+            _write_atomic(root / MIX_INFO, _record_json(self.record))
+        start = time.perf_counter()
+        todo = self.plan.episodes[self.episodes_done :]
+        with (
+            InterruptGuard() as guard,
+            warnings.catch_warnings(),
+            tqdm(
+                total=len(self.plan.episodes),
+                initial=self.episodes_done,
+                desc="episodes",
+                unit="ep",
+                disable=not config.progress,
+            ) as bar,
+        ):
+            # LeRobot's stats of the bool flags warn at every episode.
+            warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
+            try:
+                for entry in todo:
+                    with guard.deferred():
+                        self._write_episode(dataset, entry)
+                    summary.episodes_written += 1
+                    summary.frames_written += entry.frames
+                    bar.update(1)
+            except KeyboardInterrupt:
+                summary.interrupted = True
+            finally:
+                with guard.deferred():
+                    _close_dataset(dataset)
+                    if self.episodes_done + summary.episodes_written == 0:
+                        shutil.rmtree(root, ignore_errors=True)  # leave no dataset without episodes
+                    else:
+                        self._finish(summary)
+                summary.seconds = time.perf_counter() - start
+        return summary
+
+    def _finish(self, summary: MixSummary) -> None:
+        write_robot_only_stats(self.config.root, self.record["plan"]["robot_only_stats"])
+        done = self.plan.episodes[: summary.episodes_before + summary.episodes_written]
+        summary.robot_frames_in_file = sum(e.frames for e in done if e.source == ROBOT)
+        summary.frames_in_file = sum(e.frames for e in done)
+
+    def _write_episode(self, dataset: LeRobotDataset, entry: PlannedEpisode) -> None:
+        size, robot = self.image_size, entry.source == ROBOT
+        depth = DEPTH in self.features
+        blank_depth = np.zeros(self.features[DEPTH]["shape"], np.uint8) if depth else None
+        zeros = {
+            key: np.zeros(self.features[key]["shape"], self.features[key]["dtype"])
+            for key in (OBS_STATE, ACTION)
+        }
+        pad = np.array([not robot])
+        for source_frame in self.sources[entry.source].frames(entry.episode):
+            frame = {
+                OBS_IMAGE: _resize(source_frame[self.sources[entry.source].camera], size),
+                POSE_IS_PAD: pad,
+            }
+            frame.update({key: source_frame[key] for key in (OBS_STATE, ACTION)} if robot else zeros)
+            if depth:
+                frame[DEPTH] = _resize(source_frame[DEPTH], size) if robot else blank_depth
+                frame[EXTRA_IS_PAD] = source_frame.get(EXTRA_IS_PAD, pad) if robot else pad
+            frame["task"] = source_frame["task"]
+            dataset.add_frame(frame)
+        with SuppressProgressBars():  # the per-episode "Map" bars of `datasets` would garble ours
+            dataset.save_episode()
+
+
+def _resize(image: Image.Image, size: int) -> Image.Image:
+    """`image` as a size x size RGB picture, antialiased bilinear (as the collector and PAD resize)."""
+    if image.mode != "RGB":
+        image = image.convert("RGB")
+    if image.size == (size, size):
+        return image
+    return image.resize((size, size), Image.Resampling.BILINEAR)
+
+
+def _close_dataset(dataset: LeRobotDataset) -> None:
+    """Finishes the image writes, closes the parquet files and drops unsaved frames' temporary images."""
+    dataset.stop_image_writer()
+    dataset.finalize()
+    shutil.rmtree(dataset.root / "images", ignore_errors=True)
+
+
+def mix_datasets(config: MixConfig) -> MixSummary:
+    """Checks everything, then writes (or continues) the mixture; see the module docstring."""
+    job = MixJob(config)
+    logger.info(job.describe())
+    return job.run()

@@ -1,0 +1,428 @@
+"""lerobot-pad-mix-datasets: the plan arithmetic, the co-training dataset it writes (features, modality
+flags, zeros, resized images, tasks, robot-only stats), resuming after an interrupt, refusing another
+plan, and a PAD training batch whose `pose_is_pad` survives LeRobot's preprocessor."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from lerobot.configs.types import FeatureType
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.utils import dataset_to_policy_features
+
+from lerobot_pad.cli.mix_datasets import main
+from lerobot_pad.datasets.mixing import (
+    MIX_INFO,
+    MixConfig,
+    MixingError,
+    MixJob,
+    PlanMismatchError,
+    SourceSpec,
+    mix_datasets,
+    plan_mix,
+)
+from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
+
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
+
+ROBOT_LENGTHS, VIDEO_LENGTHS = [9, 10, 11], [8, 10, 12, 9]
+ROBOT_TASKS, VIDEO_TASKS = (
+    ["press the button", "open the drawer"],
+    ["put the spoon in the pot", "fold the cloth"],
+)
+ROBOT_COLOUR, VIDEO_COLOUR, DEPTH_LEVEL = (200, 30, 30), (30, 60, 220), 120
+
+
+def make_source(
+    root: Path,
+    *,
+    fps: int,
+    size: int,
+    dim: int,
+    lengths: list[int],
+    tasks: list[str],
+    colour: tuple[int, int, int],
+    depth: bool = False,
+    video: bool = False,
+) -> Path:
+    """A LeRobotDataset of uniform images (green channel = frame index) and states away from zero."""
+    camera = {
+        "dtype": "video" if video else "image",
+        "shape": (size, size, 3),
+        "names": ["height", "width", "channels"],
+    }
+    features = {
+        "observation.image": camera,
+        "observation.state": {"dtype": "float32", "shape": (dim,), "names": [f"s{i}" for i in range(dim)]},
+        "action": {"dtype": "float32", "shape": (dim,), "names": [f"a{i}" for i in range(dim)]},
+        "observation.environment_state": {"dtype": "float32", "shape": (3,), "names": None},
+    }
+    if depth:
+        features[DEPTH] = dict(camera)
+    dataset = LeRobotDataset.create(f"local/{root.name}", fps, features, root=root, use_videos=video)
+    for episode, length in enumerate(lengths):
+        for t in range(length):
+            frame = {
+                "observation.image": np.full((size, size, 3), (colour[0], 10 * t, colour[2]), np.uint8),
+                "observation.state": np.full(dim, 0.5 + 0.1 * episode + 0.01 * t, np.float32),
+                "action": np.full(dim, -0.5 - 0.02 * t, np.float32),
+                "observation.environment_state": np.ones(3, np.float32),
+                "task": tasks[episode % len(tasks)],
+            }
+            if depth:
+                frame[DEPTH] = np.full((size, size, 3), DEPTH_LEVEL + t, np.uint8)
+            dataset.add_frame(frame)
+        dataset.save_episode()
+    dataset.finalize()
+    return root
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("sources")
+    robot = make_source(
+        base / "robot", fps=80, size=24, dim=4, lengths=ROBOT_LENGTHS, tasks=ROBOT_TASKS, colour=ROBOT_COLOUR
+    )
+    video = make_source(
+        base / "bridge", fps=5, size=32, dim=7, lengths=VIDEO_LENGTHS, tasks=VIDEO_TASKS, colour=VIDEO_COLOUR
+    )
+    return robot, video
+
+
+def config(robot_root: Path, video_roots: list[Path], root: Path, **overrides) -> MixConfig:
+    settings = {
+        "robot": SourceSpec(robot_root, "local/robot"),
+        "videos": tuple(SourceSpec(v, "local/video") for v in video_roots),
+        "root": root,
+        "repo_id": "local/mix",
+        "progress": False,
+        "image_writer_threads": 2,
+    }
+    return MixConfig(**{**settings, **overrides})
+
+
+@pytest.fixture(scope="module")
+def mixed(sources, tmp_path_factory) -> Path:
+    robot, video = sources
+    root = tmp_path_factory.mktemp("mix") / "mix"
+    summary = mix_datasets(config(robot, [video], root))
+    assert not summary.interrupted and summary.episodes_written == len(summary.plan.episodes)
+    return root
+
+
+def plan_of(root: Path) -> list[list[int]]:
+    return json.loads((root / MIX_INFO).read_text())["plan"]["episodes"]
+
+
+def frames_of(root: Path) -> dict[str, list]:
+    """Every column of the dataset at `root`, images as arrays."""
+    rows = LeRobotDataset("local/mix", root=root).hf_dataset.with_format(None)[:]
+    return {key: [np.asarray(v) if hasattr(v, "mode") else v for v in values] for key, values in rows.items()}
+
+
+# ---- the plan ------------------------------------------------------------------------------------
+
+
+def test_plan_repeats_the_robot_episodes_to_reach_the_fraction():
+    plan = plan_mix([10, 10, 10], [[10, 10, 10, 10]], robot_fraction=0.7)
+    # k=1: 30 robot / 10 video = 0.75; k=2: 60/30 = 0.667; k=3: 90/40 = 0.692 (closest); k>=4: all 40 video, >= 0.75.
+    assert (plan.robot_repeats, plan.video_episodes_taken, plan.video_frames) == (3, 4, 40)
+    assert plan.robot_frames == 90 and plan.robot_fraction == pytest.approx(90 / 130)
+    assert len(plan.episodes) == 13 and sum(e.frames for e in plan.episodes) == 130
+    assert sorted((e.episode, e.repeat) for e in plan.episodes if e.source == 0) == [
+        (ep, r) for ep in range(3) for r in range(3)
+    ]
+
+
+def test_plan_uses_the_most_video_among_the_close_fractions():
+    plan = plan_mix([10, 10, 10], [[10] * 100], robot_fraction=0.7, max_robot_repeats=10)
+    # k=7 hits 0.7 exactly (210/300); k=10 is within 0.01 (300/430 = 0.698) and uses 130 video frames.
+    assert (plan.robot_repeats, plan.video_frames, plan.video_episodes_taken) == (10, 130, 13)
+    assert abs(plan.robot_fraction - 0.7) < 0.01
+    first = plan.episodes[:10]  # interleaved in proportion: any prefix is already a mixture
+    assert sum(e.frames for e in first if e.source == 0) / sum(e.frames for e in first) == pytest.approx(0.7)
+
+
+def test_plan_is_seeded_and_says_when_video_is_scarce():
+    lengths = [[3, 4, 5, 6, 7, 8]]
+    assert plan_mix([20], lengths, 0.7, seed=1) == plan_mix([20], lengths, 0.7, seed=1)
+    orders = {
+        tuple(e.episode for e in plan_mix([20], lengths, 0.7, seed=s).episodes if e.source) for s in range(4)
+    }
+    assert len(orders) > 1
+    scarce = plan_mix([10, 10, 10], [[5]], 0.7)
+    assert (scarce.robot_repeats, scarce.video_frames) == (1, 5) and scarce.robot_fraction == pytest.approx(
+        30 / 35
+    )
+
+
+def test_plan_of_the_fixture_sources(mixed):
+    plan = plan_mix(ROBOT_LENGTHS, [VIDEO_LENGTHS], 0.7)
+    assert [[e.source, e.episode, e.repeat, e.frames] for e in plan.episodes] == plan_of(mixed)
+    robot = sum(f for s, _, _, f in plan_of(mixed) if s == 0)
+    total = sum(f for *_, f in plan_of(mixed))
+    assert robot / total == pytest.approx(plan.robot_fraction) and abs(plan.robot_fraction - 0.7) < 0.02
+
+
+# ---- the dataset ---------------------------------------------------------------------------------
+
+
+def test_features_flags_zeros_images_and_tasks(mixed, sources):
+    meta = LeRobotDataset("local/mix", root=mixed).meta
+    assert meta.fps == 80
+    assert meta.features["observation.image"]["shape"] == (24, 24, 3)
+    assert meta.features["observation.state"]["shape"] == (4,)
+    assert meta.features["observation.state"]["names"] == ["s0", "s1", "s2", "s3"]
+    assert meta.features["action"]["shape"] == (4,)
+    assert meta.features[POSE_IS_PAD] == {"dtype": "bool", "shape": (1,), "names": None}
+    assert "observation.environment_state" not in meta.features and DEPTH not in meta.features
+
+    frames, plan = frames_of(mixed), plan_of(mixed)
+    robot_src = frames_of(sources[0])
+    assert len(frames["index"]) == meta.total_frames == sum(f for *_, f in plan)
+    for i, episode in enumerate(frames["episode_index"]):
+        source, source_episode, _, _ = plan[episode]
+        t = frames["frame_index"][i]
+        image, pad = frames["observation.image"][i], frames[POSE_IS_PAD][i]
+        assert image.shape == (24, 24, 3) and image[0, 0, 1] == 10 * t
+        if source == 0:
+            assert pad is False and tuple(image[0, 0, [0, 2]]) == ROBOT_COLOUR[::2]
+            j = sum(ROBOT_LENGTHS[:source_episode]) + t
+            assert frames["observation.state"][i] == robot_src["observation.state"][j]
+            assert frames["action"][i] == robot_src["action"][j]
+            assert meta.tasks.iloc[frames["task_index"][i]].name == ROBOT_TASKS[source_episode % 2]
+        else:  # resized from 32x32, uniform colours survive exactly
+            assert pad is True and tuple(image[0, 0, [0, 2]]) == VIDEO_COLOUR[::2]
+            assert frames["observation.state"][i] == [0.0] * 4 and frames["action"][i] == [0.0] * 4
+            assert meta.tasks.iloc[frames["task_index"][i]].name == VIDEO_TASKS[source_episode % 2]
+    assert frames["timestamp"][:3] == pytest.approx([0.0, 1 / 80, 2 / 80])
+
+
+def test_state_and_action_stats_come_from_the_robot_frames(mixed, sources):
+    stats = LeRobotDataset("local/mix", root=mixed).meta.stats
+    robot_stats = LeRobotDataset("local/robot", root=sources[0]).meta.stats
+    for key in ("observation.state", "action"):
+        for stat in ("min", "max", "mean", "std", "q01", "q99"):
+            np.testing.assert_allclose(stats[key][stat], robot_stats[key][stat], rtol=1e-5, atol=1e-6)
+    assert stats["observation.state"]["min"].min() >= 0.5  # not widened by the video frames' zeros
+    assert stats["action"]["max"].max() <= -0.5
+    plan = plan_of(mixed)
+    robot_frames = sum(f for s, _, _, f in plan if s == 0)
+    assert stats["observation.state"]["count"][0] == robot_frames  # repeats counted
+    assert stats[POSE_IS_PAD]["mean"][0] == pytest.approx(1 - robot_frames / sum(f for *_, f in plan))
+    assert stats["observation.image"]["mean"].shape == (3, 1, 1)
+
+
+def test_resume_after_an_interrupt_equals_an_uninterrupted_run(mixed, sources, tmp_path, monkeypatch):
+    robot, video = sources
+    root = tmp_path / "mix"
+    calls = {"n": 0}
+    original = LeRobotDataset.save_episode
+
+    def interrupted_save(self, *args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:  # the third episode's frames are added, its save is cut
+            raise KeyboardInterrupt
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(LeRobotDataset, "save_episode", interrupted_save)
+    first = mix_datasets(config(robot, [video], root))
+    monkeypatch.undo()
+    assert first.interrupted and first.episodes_written == 2
+    partial = LeRobotDataset("local/mix", root=root)
+    assert partial.meta.total_episodes == 2 and not (root / "images").exists()
+    assert LeRobotDataset("local/mix", root=root).meta.stats["observation.state"]["min"].min() >= 0.5
+
+    second = mix_datasets(config(robot, [video], root))
+    assert not second.interrupted and second.episodes_before == 2
+    assert second.episodes_written == len(second.plan.episodes) - 2
+    resumed, reference = frames_of(root), frames_of(mixed)
+    assert resumed.keys() == reference.keys()
+    for key in reference:
+        assert len(resumed[key]) == len(reference[key])
+        for a, b in zip(resumed[key], reference[key], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=key)
+    assert (root / MIX_INFO).read_text() == (mixed / MIX_INFO).read_text()
+    a, b = (LeRobotDataset("local/mix", root=r).meta.stats for r in (root, mixed))
+    for key in b:
+        for stat in b[key]:
+            np.testing.assert_allclose(a[key][stat], b[key][stat], rtol=1e-6, err_msg=f"{key}/{stat}")
+
+    again = mix_datasets(config(robot, [video], root))  # complete: nothing to do
+    assert again.episodes_written == 0 and again.episodes_before == len(again.plan.episodes)
+
+
+def test_another_plan_for_an_existing_root_is_refused(mixed, sources, tmp_path):
+    robot, video = sources
+    with pytest.raises(PlanMismatchError, match=r"robot_fraction: 0\.7 recorded, 0\.5 now.*pad_mix\.json"):
+        MixJob(config(robot, [video], mixed, robot_fraction=0.5))
+    other = make_source(
+        tmp_path / "other", fps=5, size=32, dim=7, lengths=[5, 6], tasks=VIDEO_TASKS, colour=VIDEO_COLOUR
+    )
+    with pytest.raises(PlanMismatchError, match=r"videos: 1 recorded, 2 now"):
+        MixJob(config(robot, [video, other], mixed))
+    with pytest.raises(PlanMismatchError, match=r"videos\[0\]\.episodes: 4 recorded, 2 now"):
+        MixJob(config(robot, [other], mixed))
+
+
+def test_bad_input_is_named(sources, tmp_path):
+    robot, video = sources
+    with pytest.raises(MixingError, match="is not a LeRobot dataset"):
+        MixJob(config(tmp_path / "missing", [video], tmp_path / "out"))
+    with pytest.raises(MixingError, match="--robot_fraction must be between 0 and 1"):
+        MixJob(config(robot, [video], tmp_path / "out", robot_fraction=1.0))
+    with pytest.raises(MixingError, match="has no camera 'observation.images.top'"):
+        MixJob(
+            config(
+                robot,
+                [video],
+                tmp_path / "out",
+                robot=SourceSpec(robot, "r", camera="observation.images.top"),
+            )
+        )
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "file").write_text("x")
+    with pytest.raises(MixingError, match="exists and is not a LeRobot dataset"):
+        MixJob(config(robot, [video], tmp_path / "junk"))
+
+
+def test_cli_prints_the_plan_and_the_achieved_fraction(sources, tmp_path, capsys):
+    robot, video = sources
+    out = tmp_path / "cli"
+    argv = [
+        "--robot",
+        f"{robot}=local/robot",
+        "--video",
+        str(video),
+        "--root",
+        str(out),
+        "--repo_id",
+        "local/mix",
+        "--image_size",
+        "16",
+        "--video_stride",
+        "2",
+        "--no_progress",
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    plan = plan_mix(ROBOT_LENGTHS, [[(n + 1) // 2 for n in VIDEO_LENGTHS]], 0.7)
+    assert f"robot fraction: {plan.robot_fraction:.4f}" in printed
+    assert f"Robot fraction of the file: {plan.robot_fraction:.4f}" in printed
+    assert (
+        "0.0125 s per output step" in printed and "0.4 s per output step" in printed
+    )  # 80 fps; 5 fps, stride 2
+    assert "robot features not carried over: observation.environment_state" in printed
+    meta = LeRobotDataset("local/mix", root=out).meta
+    assert meta.features["observation.image"]["shape"] == (16, 16, 3)
+    assert (
+        main(
+            [
+                "--robot",
+                str(tmp_path / "nothing"),
+                "--video",
+                str(video),
+                "--root",
+                str(tmp_path / "o"),
+                "--repo_id",
+                "x/y",
+            ]
+        )
+        == 2
+    )
+    assert "no meta/info.json" in capsys.readouterr().err
+
+
+def test_depth_is_resized_and_flagged(sources, tmp_path):
+    _, video = sources
+    robot = make_source(
+        tmp_path / "robot_depth",
+        fps=80,
+        size=24,
+        dim=4,
+        lengths=[6, 7],
+        tasks=ROBOT_TASKS,
+        colour=ROBOT_COLOUR,
+        depth=True,
+    )
+    root = tmp_path / "mix"
+    mix_datasets(config(robot, [video], root, image_size=16))
+    meta = LeRobotDataset("local/mix", root=root).meta
+    assert meta.features[DEPTH]["shape"] == (16, 16, 3) and meta.features[EXTRA_IS_PAD]["shape"] == (1,)
+    frames = frames_of(root)
+    for depth, extra, pose, t in zip(
+        frames[DEPTH], frames[EXTRA_IS_PAD], frames[POSE_IS_PAD], frames["frame_index"], strict=True
+    ):
+        assert depth.shape == (16, 16, 3) and extra == pose
+        assert (depth == 0).all() if pose else (depth == DEPTH_LEVEL + t).all()
+    assert meta.stats[DEPTH]["min"].min() >= DEPTH_LEVEL / 255 - 1e-6  # robot-only, like state and action
+
+
+def test_video_stored_source_with_a_stride(sources, tmp_path):
+    robot, _ = sources
+    video = make_source(
+        tmp_path / "encoded",
+        fps=5,
+        size=32,
+        dim=7,
+        lengths=[8, 9],
+        tasks=VIDEO_TASKS,
+        colour=VIDEO_COLOUR,
+        video=True,
+    )
+    root = tmp_path / "mix"
+    summary = mix_datasets(config(robot, [video], root, videos=(SourceSpec(video, "local/enc", stride=2),)))
+    frames = frames_of(root)
+    video_rows = [i for i, pad in enumerate(frames[POSE_IS_PAD]) if pad]
+    assert len(video_rows) == summary.plan.video_frames and summary.plan.video_frames_available == 4 + 5
+    for i in video_rows:  # every 2nd source frame: green channel 10 * 2t (AV1 is lossy)
+        assert abs(int(frames["observation.image"][i][8, 8, 1]) - 20 * frames["frame_index"][i]) <= 8
+        assert abs(int(frames["observation.image"][i][8, 8, 2]) - VIDEO_COLOUR[2]) <= 8
+
+
+# ---- a PAD training batch ------------------------------------------------------------------------
+
+
+def test_pose_is_pad_reaches_the_policy_through_the_preprocessor(mixed):
+    from lerobot_pad import PadConfig, PadPolicy, make_pad_pre_post_processors
+
+    meta = LeRobotDataset("local/mix", root=mixed).meta
+    features = dataset_to_policy_features(meta.features)
+    assert POSE_IS_PAD not in features  # not a policy input: it rides along as complementary data
+    cfg = PadConfig(
+        input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+        output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION},
+        device="cpu",
+        model_size="tiny",
+        depth=2,
+        hidden_size=32,
+        num_heads=2,
+        image_size=16,
+        n_future_frames=2,
+        frame_interval=2,
+        num_inference_steps=2,
+    )
+    dataset = LeRobotDataset("local/mix", root=mixed, delta_timestamps=resolve_delta_timestamps(cfg, meta))
+    plan = plan_of(mixed)
+    starts = np.cumsum([0] + [f for *_, f in plan])
+    robot_frame = int(starts[[s for s, *_ in plan].index(0)])
+    video_frame = int(starts[[s for s, *_ in plan].index(1)])
+    loader = torch.utils.data.DataLoader(
+        torch.utils.data.Subset(dataset, [robot_frame, video_frame]), batch_size=2
+    )
+    batch = next(iter(loader))
+    policy = PadPolicy(cfg, dataset_stats=meta.stats)
+    preprocessor, _ = make_pad_pre_post_processors(cfg, dataset_stats=meta.stats)
+    processed = preprocessor(batch)
+    assert POSE_IS_PAD in processed
+    assert processed[POSE_IS_PAD].flatten().tolist() == [False, True]
+    assert processed["observation.image"].shape == (2, 3, 3, 24, 24)
+    state = processed["observation.state"]
+    assert state[0].abs().max() <= 1 + 1e-5  # robot state min-max normalised with robot-only stats
+    assert processed["task"][1] in VIDEO_TASKS and processed["task"][0] in ROBOT_TASKS
+    assert policy.config.input_features.keys() == {"observation.image", "observation.state"}
