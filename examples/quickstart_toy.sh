@@ -24,7 +24,7 @@ $BIN/lerobot-train --policy.type=pad --policy.model_size=tiny --policy.device=cp
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
 echo "== 3/4 predicted actions and frames vs the demonstrations on held-out episodes 14, 15"
-$BIN/python examples/evaluate_on_dataset.py --checkpoint "$CKPT" --dataset_root "$OUT/data" --episodes 14 15 \
+$BIN/lerobot-pad-evaluate-dataset --checkpoint "$CKPT" --dataset_root "$OUT/data" --episodes 14 15 \
     --num_inference_steps 20 --max_frames 24 | tee "$OUT/prediction_quality.txt"
 
 echo "== 4/4 what the model imagines on held-out episode 14"

@@ -41,7 +41,7 @@ def _env() -> dict[str, str]:
 
 
 def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    result = subprocess.run(cmd, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=600)
+    result = subprocess.run(cmd, check=False, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, f"{' '.join(cmd)}\n--- stdout\n{result.stdout[-3000:]}\n--- stderr\n{result.stderr[-6000:]}"
     return result
 
@@ -112,16 +112,12 @@ def test_lerobot_train_under_accelerate_with_two_cpu_processes(toy_dataset_root,
 
 
 def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_root):
-    """examples/evaluate_on_dataset.py: PAD's figures and its model-free baselines, the latter checked
-    against the dataset directly."""
-    import importlib.util
-
+    """lerobot_pad.evaluation.offline (lerobot-pad-evaluate-dataset): PAD's figures and its model-free
+    baselines, the latter checked against the dataset directly."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    path = Path(__file__).parents[1] / "examples" / "evaluate_on_dataset.py"
-    spec = importlib.util.spec_from_file_location("evaluate_on_dataset", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    from lerobot_pad.evaluation import offline as module
+
     pretrained = trained_run[0] / "checkpoints" / "last" / "pretrained_model"
     result = module.prediction_quality(pretrained, toy_dataset_root, TOY_REPO_ID, episodes=[1], max_frames=100,
                                        batch_size=5)
@@ -150,8 +146,6 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
 def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path):
     """The same offline action figures for a LeRobot diffusion-policy checkpoint (the baseline the README
     compares PAD with): same frames, same mean-action baseline, its first action checked by hand."""
-    import importlib.util
-
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.datasets.utils import dataset_to_policy_features
@@ -159,10 +153,7 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
-    path = Path(__file__).parents[1] / "examples" / "evaluate_on_dataset.py"
-    spec = importlib.util.spec_from_file_location("evaluate_on_dataset", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    from lerobot_pad.evaluation import offline as module
 
     meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=toy_dataset_root)
     features = dataset_to_policy_features(meta.features)
@@ -188,3 +179,50 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     # an untrained denoiser's actions are clipped noise: worse than the dataset's mean action
     assert result["action_first_ratio"] > 1
     assert "image_mse" not in result and "first action MAE" in module.report(result)
+
+
+def test_load_policy_and_open_dataset_read_the_training_run(trained_run, toy_dataset_root):
+    """lerobot_pad.loading: the policy and its saved processors from the checkpoint; the dataset with the
+    policy's delta timestamps, its repo id read from the checkpoint's train_config.json."""
+    from lerobot_pad.loading import load_policy, open_dataset, train_repo_id
+
+    pretrained = trained_run[0] / "checkpoints" / "last" / "pretrained_model"
+    policy, preprocessor, postprocessor = load_policy(pretrained, device="cpu")
+    c = policy.config
+    assert isinstance(policy, PadPolicy) and not policy.training and int(policy.optimizer_steps) == 6
+    assert c.pretrained_path == pretrained and train_repo_id(pretrained) == TOY_REPO_ID
+    dataset = open_dataset(c, toy_dataset_root, episodes=[2])
+    assert dataset.repo_id == TOY_REPO_ID and dataset.num_frames == 16
+    item = dataset[0]
+    assert item[c.camera_key].shape[0] == c.n_future_frames + 1  # now and the k future frames
+    batch = preprocessor({k: v[None] for k, v in item.items() if isinstance(v, torch.Tensor)} | {"task": [item["task"]]})
+    torch.manual_seed(0)
+    prediction = policy.predict(batch, num_inference_steps=1)  # the first action, unnormalised, in robot units
+    assert postprocessor(prediction.poses[:, 0]).shape == (1, 2)
+    with pytest.raises(ValueError, match="episode 9 does not exist: the dataset has 4 episodes"):
+        open_dataset(c, toy_dataset_root, episodes=[9])
+
+
+def test_evaluate_dataset_console_script(trained_run, toy_dataset_root, tmp_path):
+    """lerobot-pad-evaluate-dataset: the figures printed and written as JSON, the dataset's repo id taken
+    from the checkpoint when --repo_id is not given."""
+    import json
+
+    pretrained = trained_run[0] / "checkpoints" / "last" / "pretrained_model"
+    figures = tmp_path / "figures" / "quality.json"
+    result = _run([str(BIN / "lerobot-pad-evaluate-dataset"), "--checkpoint", str(pretrained), "--dataset_root",
+                   str(toy_dataset_root), "--episodes", "1", "--max_frames", "4", "--batch_size", "4",
+                   "--num_inference_steps", "1", "--json", str(figures)], cwd=tmp_path)
+    assert "over 4 frames" in result.stdout and "future frames MSE" in result.stdout
+    written = json.loads(figures.read_text())
+    assert written["frames"] == 4 and len(written["image_mse"]) == PadPolicy.from_pretrained(pretrained).config.n_future_frames
+
+
+def test_evaluate_dataset_refuses_other_policy_types(toy_dataset_root, tmp_path):
+    from lerobot.policies.act.configuration_act import ACTConfig
+
+    from lerobot_pad.cli.evaluate_dataset import main
+
+    ACTConfig(device="cpu", push_to_hub=False).save_pretrained(tmp_path / "act")
+    with pytest.raises(SystemExit, match="'act' checkpoint: these figures measure 'pad' and 'diffusion'"):
+        main(["--checkpoint", str(tmp_path / "act"), "--dataset_root", str(toy_dataset_root)])

@@ -61,10 +61,10 @@ def test_lerobot_eval_one_metaworld_episode(tmp_path, overrides):
     assert overall["n_episodes"] == 1 and 0.0 <= overall["pc_success"] <= 100.0
     assert list((out / "videos").rglob("*.mp4"))
 
-    # the suite table of examples/eval_suite.py reads the same eval_info.json
+    # the suite table of lerobot-pad-eval-suite reads the same eval_info.json
     table = tmp_path / "table"
-    suite = Path(__file__).parents[1] / "examples" / "eval_suite.py"
-    subprocess.run([sys.executable, str(suite), "table", "--results", f"PAD={out}", "--output_dir", str(table)],
+    suite = Path(sys.executable).with_name("lerobot-pad-eval-suite")
+    subprocess.run([str(suite), "table", "--results", f"PAD={out}", "--output_dir", str(table)],
                    check=True, capture_output=True, text=True, timeout=300)
     md = (table / "success.md").read_text()
     assert "| reach-v3 | 1 |" in md and "**average**" in md

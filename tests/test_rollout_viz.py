@@ -13,16 +13,17 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from PIL import Image
-
 from conftest import tiny_config
 from lerobot.configs.types import FeatureType, PolicyFeature
+from PIL import Image
+from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
+
 from lerobot_pad import PadPolicy
+from lerobot_pad.cli.imagine import main
 from lerobot_pad.datasets.toy import TOY_REPO_ID
 from lerobot_pad.processor_pad import make_pad_pre_post_processors
-from lerobot_pad.rollout_viz import RolloutSettingsError, imagine_rollout
-from lerobot_pad.viz import SEPARATOR, main
-from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
+from lerobot_pad.viz.drawing import SEPARATOR
+from lerobot_pad.viz.rollout import RolloutSettingsError, imagine_rollout
 
 STEPS, K, INTERVAL, N_ACTION_STEPS, TILE = 20, 3, 4, 4, 128
 SEED = 1000
@@ -86,7 +87,7 @@ def test_rollout_is_the_episode_lerobot_eval_runs(checkpoint, tmp_path):
     cmd = [sys.executable, str(SHORT_EVAL), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
            "--env.task=reach-v3", "--eval.n_episodes=1", "--eval.batch_size=1", f"--seed={SEED}", f"--output_dir={out}"]
     env = dict(os.environ, HF_HUB_OFFLINE="1", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), MAX_STEPS=str(steps))
-    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    result = subprocess.run(cmd, check=False, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-5000:]
     info = json.loads((out / "eval_info.json").read_text())["overall"]
     assert info["avg_sum_reward"] == pytest.approx(results[0].sum_reward, rel=1e-9)

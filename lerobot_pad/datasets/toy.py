@@ -1,16 +1,15 @@
 """A tiny generated LeRobotDataset for smoke runs and tests: a point robot reaching a named corner.
 
-The camera sees the robot (a red disc) on a grey table with four coloured corner marks; the instruction
+The camera sees the robot (a white disc) on a grey table with four coloured corner marks; the instruction
 ("reach the blue corner", ...) names the goal, which the image alone does not tell. observation.state is
 the robot's (x, y) in [-1, 1], action the clipped velocity it is commanded, so both the image and the
 language matter, and the future frames are predictable from the current one and the instruction.
 
-    lerobot-pad-make-toy-dataset --root /tmp/pad_toy --episodes 8
+    lerobot-pad-make-toy-dataset --root /tmp/pad_toy --episodes 8   (lerobot_pad.cli.make_toy_dataset)
 """
 
 from __future__ import annotations
 
-import argparse
 import shutil
 from pathlib import Path
 
@@ -38,7 +37,7 @@ def render(position: np.ndarray, size: int) -> np.ndarray:
     """(size, size, 3) uint8 picture of the table with the robot at `position` in [-1, 1]^2."""
     image = np.full((size, size, 3), 120, dtype=np.uint8)
     ys, xs = np.mgrid[0:size, 0:size]
-    to_pixel = lambda p: ((np.asarray(p) + 1) / 2 * (size - 1))  # noqa: E731
+    to_pixel = lambda p: ((np.asarray(p) + 1) / 2 * (size - 1))
     for name, corner in CORNERS.items():
         cx, cy = to_pixel(corner)
         image[(np.abs(xs - cx) < size / 12) & (np.abs(ys - cy) < size / 12)] = COLOURS[name]
@@ -96,22 +95,3 @@ def make_toy_dataset(
     dataset.finalize()
     return dataset
 
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--root", required=True, help="output folder of the dataset")
-    parser.add_argument("--repo_id", default=TOY_REPO_ID)
-    parser.add_argument("--episodes", type=int, default=8)
-    parser.add_argument("--length", type=int, default=24, help="frames per episode")
-    parser.add_argument("--image_size", type=int, default=48)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --root")
-    args = parser.parse_args(argv)
-    dataset = make_toy_dataset(
-        args.root, args.repo_id, args.episodes, args.length, args.image_size, seed=args.seed, overwrite=args.overwrite
-    )
-    print(f"wrote {dataset.meta.total_episodes} episodes, {dataset.meta.total_frames} frames to {args.root}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,0 +1,56 @@
+"""Offline check of a PAD checkpoint on LeRobotDataset frames (e.g. held-out demos): how good are its
+predictions, each against the baseline that needs no model?
+
+    lerobot-pad-evaluate-dataset --checkpoint outputs/.../pretrained_model \\
+        --dataset_root outputs/metaworld_cpu/heldout --repo_id local/metaworld_cpu_heldout --num_inference_steps 20
+
+Prints, over up to --max_frames frames spread evenly over the dataset:
+  - poses, with action targets: mean absolute error of the first predicted action and of the whole
+    chunk (robot units) vs always predicting the dataset's mean action;
+  - poses, with state targets: distance in cm between the first predicted future hand position and the
+    true one vs the "stay where you are" baseline (the true displacement), the cosine between predicted
+    and true displacement (what the pose controller executes), and the gripper-opening error;
+  - images: mean squared error, pixels in [0, 1] at the model's resolution, of each of the k predicted
+    future frames vs the true frame and vs copying the current frame (a model that learned nothing
+    about motion can at best match the copy baseline).
+A ratio below 1 means PAD beats the baseline. --json writes the figures to a file.
+
+A LeRobot diffusion-policy checkpoint is measured the same way (its actions only: first action and its
+executed chunk of n_action_steps), on the same frames, so the two policies' action errors compare directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from lerobot_pad.evaluation.offline import UnsupportedCheckpointError, checkpoint_quality, report
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", type=Path, required=True)
+    parser.add_argument("--dataset_root", type=Path, required=True)
+    parser.add_argument("--repo_id", default=None, help="default: the checkpoint's training dataset")
+    parser.add_argument("--episodes", type=int, nargs="*", default=None, help="e.g. held-out episodes")
+    parser.add_argument("--num_inference_steps", type=int, default=None)
+    parser.add_argument("--max_frames", type=int, default=64)
+    parser.add_argument("--batch_size", type=int, default=16)
+    parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    args = parser.parse_args(argv)
+    try:
+        result = checkpoint_quality(
+            args.checkpoint, args.dataset_root, args.repo_id, args.episodes, args.num_inference_steps,
+            args.max_frames, args.batch_size,
+        )
+    except UnsupportedCheckpointError as e:
+        raise SystemExit(str(e)) from None
+    print(report(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

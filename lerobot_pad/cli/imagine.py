@@ -1,0 +1,98 @@
+"""Pictures of what PAD imagines: the current frame beside the k predicted future frames (and the true
+ones where known), as PNG grids and MP4 videos.
+
+Dataset mode, for the frames of a dataset episode (true future frames in the second row):
+
+    lerobot-pad-imagine --checkpoint outputs/train/pad/checkpoints/last/pretrained_model \\
+        --dataset_root data/pad_toy --episode 0 --output_dir outputs/imagined
+
+Rollout mode, while the policy acts in LeRobot's Meta-World env (lerobot-eval's own rollout; one MP4 per
+episode with the env frame beside the imagined ones, a PNG grid per replan; see lerobot_pad.viz.rollout):
+
+    lerobot-pad-imagine --checkpoint <pretrained_model> --env.task=reach-v3 [--n_episodes 1] [--max_steps N]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+DATASET_ONLY = ("repo_id", "episode", "every")
+ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="a PAD pretrained_model folder")
+    mode = parser.add_argument_group("what to imagine on (exactly one)")
+    mode.add_argument("--dataset_root", default=None, help="dataset mode: a LeRobotDataset folder")
+    mode.add_argument("--env.task", dest="env_task", default=None,
+                      help="rollout mode: Meta-World task(s) as lerobot-eval takes them, e.g. reach-v3")
+    dataset = parser.add_argument_group("dataset mode")
+    dataset.add_argument("--repo_id", default=None, help="dataset repo id (default: read from the checkpoint's train config)")
+    dataset.add_argument("--episode", type=int, default=None, help="dataset episode (default 0)")
+    dataset.add_argument("--every", type=int, default=None, help="frames between two pictures (default k * interval)")
+    rollout = parser.add_argument_group("rollout mode")
+    rollout.add_argument("--env.type", dest="env_type", default=None, choices=["metaworld"],
+                         help="LeRobot's env (Meta-World, the default and only one)")
+    rollout.add_argument("--n_episodes", type=int, default=None, help="episodes per task (default 1)")
+    rollout.add_argument("--max_steps", type=int, default=None, help="cut episodes after N steps (default: the env's 500)")
+    rollout.add_argument("--tile", type=int, default=None, help="side of each picture in pixels (default 128)")
+    rollout.add_argument("--fps", type=int, default=None, help="video frame rate (default 20; lerobot-eval uses 80)")
+    parser.add_argument("--num_inference_steps", type=int, default=None)
+    parser.add_argument("--output_dir", default="outputs/imagined")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="default 0 (dataset mode), 1000 as lerobot-eval (rollout mode: episode i gets seed + i)")
+    parser.add_argument("--device", default="cpu")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if (args.dataset_root is None) == (args.env_task is None):
+        parser.error(
+            "give exactly one of --dataset_root <dir> (pictures for a dataset episode) or --env.task=<task> "
+            "(a rollout in LeRobot's Meta-World env)"
+            + (", not both." if args.dataset_root is not None else ".")
+        )
+    wrong = ROLLOUT_ONLY if args.dataset_root is not None else DATASET_ONLY
+    given = [f"--{name.replace('env_', 'env.')}" for name in wrong if getattr(args, name) is not None]
+    if given:
+        this = "--dataset_root" if args.dataset_root is not None else "--env.task"
+        parser.error(f"{', '.join(given)} cannot be used with {this}.")
+
+    if args.env_task is not None:
+        from lerobot_pad.metaworld.rendering import RenderingUnavailableError
+        from lerobot_pad.metaworld.tasks import UnknownTaskError
+        from lerobot_pad.viz.rollout import (
+            DEFAULT_FPS,
+            DEFAULT_SEED,
+            DEFAULT_TILE,
+            RolloutSettingsError,
+            imagine_rollout,
+        )
+
+        try:
+            results = imagine_rollout(
+                args.checkpoint, args.env_task, n_episodes=1 if args.n_episodes is None else args.n_episodes,
+                output_dir=args.output_dir, seed=DEFAULT_SEED if args.seed is None else args.seed,
+                max_steps=args.max_steps, num_inference_steps=args.num_inference_steps, device=args.device,
+                tile=DEFAULT_TILE if args.tile is None else args.tile, fps=DEFAULT_FPS if args.fps is None else args.fps,
+            )
+        except (RolloutSettingsError, UnknownTaskError, RenderingUnavailableError) as e:
+            parser.exit(2, f"{parser.prog}: error: {e}\n")
+        successes = sum(r.success for r in results)
+        print(f"imagined rollouts: {successes}/{len(results)} successful; videos and PNG grids in {args.output_dir}")
+        return
+
+    from lerobot_pad.viz.episode import imagine_episode
+
+    paths = imagine_episode(
+        args.checkpoint, args.dataset_root, args.repo_id, 0 if args.episode is None else args.episode,
+        args.output_dir, args.every, args.num_inference_steps, 0 if args.seed is None else args.seed, args.device,
+    )
+    print(f"imagined futures: {len(paths) - 1} PNG grids and {paths[-1]}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,242 @@
+"""Offline prediction quality of a checkpoint on LeRobotDataset frames (e.g. held-out demos): each of its
+predictions against the baseline that needs no model. A ratio below 1 means the policy beats the baseline.
+
+  - PAD, poses as action targets: mean absolute error of the first predicted action and of the whole
+    chunk (robot units) vs always predicting the dataset's mean action;
+  - PAD, poses as state targets: distance in cm between the first predicted future hand position and the
+    true one vs the "stay where you are" baseline (the true displacement), the cosine between predicted
+    and true displacement (what the pose controller executes), and the gripper-opening error;
+  - PAD, images: mean squared error, pixels in [0, 1] at the model's resolution, of each of the k
+    predicted future frames vs the true frame and vs copying the current frame (a model that learned
+    nothing about motion can at best match the copy baseline);
+  - a LeRobot diffusion-policy checkpoint: its action figures only (first action and its executed chunk
+    of n_action_steps), on the same frames, so the two policies' action errors compare directly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from lerobot_pad.loading import load_policy, open_dataset
+from lerobot_pad.model.image_encoders import resize
+
+if TYPE_CHECKING:
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.processor import PolicyProcessorPipeline
+
+Figures = dict[str, float | int | list[float]]
+
+
+class UnsupportedCheckpointError(ValueError):
+    """A checkpoint of a policy type these figures are not defined for (only 'pad' and 'diffusion')."""
+
+
+def _frames(
+    config: PreTrainedConfig, root: Path, repo_id: str | None, episodes: list[int] | None, max_frames: int, batch_size: int
+) -> tuple[dict, DataLoader]:
+    """(the dataset's stats, a loader of up to max_frames frames spread evenly over the dataset), with the
+    policy's delta timestamps: the same frames for every policy (they depend only on the dataset and
+    max_frames)."""
+    dataset = open_dataset(config, root, repo_id, episodes)
+    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), max(1, len(dataset) // max_frames)))
+    return dataset.meta.stats, DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
+
+
+def _require(config: PreTrainedConfig, policy_type: str, checkpoint: Path) -> None:
+    if config.type != policy_type:
+        raise UnsupportedCheckpointError(f"{checkpoint} is a {config.type!r} checkpoint, not a {policy_type!r} one.")
+
+
+def _action_errors(chunk: torch.Tensor, truth: torch.Tensor, mean_action: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per-sample MAE of the first action and of the whole chunk, of the policy and of the mean action.
+    chunk, truth: (B, n, A) in robot units."""
+    return {
+        "action_first_mae": (chunk[:, 0] - truth[:, 0]).abs().mean(-1),
+        "action_chunk_mae": (chunk - truth).abs().mean((1, 2)),
+        "mean_action_first_mae": (mean_action - truth[:, 0]).abs().mean(-1),
+        "mean_action_chunk_mae": (mean_action - truth).abs().mean((1, 2)),
+    }
+
+
+def _add_action_ratios(out: dict) -> None:
+    out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
+    out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+
+
+def _unnormalize_chunk(post: PolicyProcessorPipeline, normalized: torch.Tensor) -> torch.Tensor:
+    """(B, n, A) normalised actions -> robot units, one step at a time through the postprocessor."""
+    return torch.stack([post(normalized[:, i]) for i in range(normalized.shape[1])], 1).cpu()
+
+
+@torch.no_grad()
+def prediction_quality(
+    checkpoint: Path,
+    root: Path,
+    repo_id: str | None = None,
+    episodes: list[int] | None = None,
+    num_inference_steps: int | None = None,
+    max_frames: int = 64,
+    batch_size: int = 16,
+    seed: int = 0,
+    device: str | None = None,
+) -> Figures:
+    """PAD's pose and image figures and their model-free baselines (see the module docstring), averaged
+    over up to max_frames frames of the dataset at `root` (only `episodes`, if given).
+
+    Args:
+        repo_id: The dataset's repo id (None: the checkpoint's training dataset).
+        num_inference_steps: DDIM steps per prediction (default: the checkpoint's).
+        device: Where the policy runs (None: the checkpoint's device).
+    """
+    policy, pre, post = load_policy(checkpoint, device)
+    c = policy.config
+    _require(c, "pad", checkpoint)
+    stats, loader = _frames(c, root, repo_id, episodes, max_frames, batch_size)
+    torch.manual_seed(seed)
+    mean_action = torch.as_tensor(stats["action"]["mean"]).float()
+    sums: dict[str, torch.Tensor | float] = {}
+
+    def add(name: str, value: torch.Tensor) -> None:  # value: per-sample figures, summed over the batch
+        sums[name] = sums.get(name, 0.0) + value.sum(0)
+
+    n = 0
+    for raw in tqdm(loader, desc="batches", unit="batch"):
+        frames = raw[c.camera_key]  # (B, k+1, 3, H, W) in [0, 1]
+        state = raw["observation.state"]  # (B, k+1, S), robot units
+        batch = pre({k: v for k, v in raw.items() if isinstance(v, torch.Tensor)} | {"task": list(raw["task"])})
+        prediction = policy.predict(batch, num_inference_steps)
+        b = frames.shape[0]
+        n += b
+
+        if c.pose_target == "action":
+            truth = raw["action"]  # (B, horizon, A)
+            for name, value in _action_errors(_unnormalize_chunk(post, prediction.poses), truth, mean_action).items():
+                add(name, value)
+        else:
+            future = policy.unnormalize_state(prediction.poses.cpu())  # (B, k, S), robot units
+            true_step = state[:, 1, :3] - state[:, 0, :3]
+            pred_step = future[:, 0, :3] - state[:, 0, :3]
+            add("state_first_cm", 100 * (future[:, 0, :3] - state[:, 1, :3]).norm(dim=-1))
+            add("stay_first_cm", 100 * true_step.norm(dim=-1))
+            add("state_all_cm", 100 * (future[..., :3] - state[:, 1:, :3]).norm(dim=-1).mean(-1))
+            add("stay_all_cm", 100 * (state[:, 1:, :3] - state[:, :1, :3]).norm(dim=-1).mean(-1))
+            add("displacement_cosine", torch.nn.functional.cosine_similarity(pred_step, true_step, dim=-1))
+            if state.shape[-1] > 3:
+                add("gripper_first_abs", (future[:, 0, 3] - state[:, 1, 3]).abs())
+
+        predicted = policy.decode_frames(prediction).cpu()  # (B, k, 3, s, s)
+        size = predicted.shape[-1]
+        true = resize(frames.flatten(0, 1), size).view(b, -1, 3, size, size).clamp(0, 1)
+        add("image_mse", ((predicted - true[:, 1:]) ** 2).mean((2, 3, 4)))
+        add("copy_current_mse", ((true[:, :1] - true[:, 1:]) ** 2).mean((2, 3, 4)))
+
+    out: Figures = {"frames": n}
+    for name, total in sums.items():
+        mean = total / n
+        out[name] = mean.tolist() if mean.ndim else float(mean)
+    if c.pose_target == "action":
+        _add_action_ratios(out)
+    else:
+        out["state_first_ratio"] = out["state_first_cm"] / out["stay_first_cm"]
+    out["image_ratio"] = [p / q for p, q in zip(out["image_mse"], out["copy_current_mse"], strict=True)]
+    return out
+
+
+@torch.no_grad()
+def diffusion_action_quality(
+    checkpoint: Path,
+    root: Path,
+    repo_id: str | None = None,
+    episodes: list[int] | None = None,
+    num_inference_steps: int | None = None,
+    max_frames: int = 64,
+    batch_size: int = 16,
+    seed: int = 0,
+    device: str | None = None,
+) -> dict[str, float | int]:
+    """The action figures of prediction_quality for a LeRobot diffusion-policy checkpoint, on the same
+    frames (num_inference_steps, if given, replaces the checkpoint's before the policy is built)."""
+    overrides = {} if num_inference_steps is None else {"num_inference_steps": num_inference_steps}
+    policy, pre, post = load_policy(checkpoint, device, overrides)
+    config = policy.config
+    _require(config, "diffusion", checkpoint)
+    stats, loader = _frames(config, root, repo_id, episodes, max_frames, batch_size)
+    torch.manual_seed(seed)
+    mean_action = torch.as_tensor(stats["action"]["mean"]).float()
+    now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
+    sums: dict[str, float] = {}
+    n = 0
+    for raw in tqdm(loader, desc="batches", unit="batch"):
+        truth = raw["action"][:, now : now + config.n_action_steps]  # (B, n_action_steps, A)
+        obs = pre({k: v for k, v in raw.items() if isinstance(v, torch.Tensor) and k != "action"})
+        if config.image_features:  # (B, n_obs_steps, n_cameras, 3, H, W), as DiffusionPolicy.select_action
+            obs["observation.images"] = torch.stack([obs[key] for key in config.image_features], dim=-4)
+        normalized = policy.diffusion.generate_actions(obs)  # (B, n_action_steps, A)
+        for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action).items():
+            sums[name] = sums.get(name, 0.0) + value.sum().item()
+        n += truth.shape[0]
+    out: dict[str, float | int] = {"frames": n} | {name: total / n for name, total in sums.items()}
+    _add_action_ratios(out)
+    return out
+
+
+def report(result: dict) -> str:
+    """The figures of prediction_quality or diffusion_action_quality as a few lines of text."""
+    lines = [f"over {result['frames']} frames (ratio < 1: the policy beats the baseline)"]
+    if "action_first_mae" in result:
+        lines.append(
+            f"first action MAE {result['action_first_mae']:.4f} vs mean action {result['mean_action_first_mae']:.4f}"
+            f" (ratio {result['action_first_ratio']:.2f}); whole chunk {result['action_chunk_mae']:.4f} vs "
+            f"{result['mean_action_chunk_mae']:.4f} (ratio {result['action_chunk_ratio']:.2f})"
+        )
+    else:
+        lines.append(
+            f"first future hand position off by {result['state_first_cm']:.2f} cm vs {result['stay_first_cm']:.2f} cm "
+            f"for staying put (ratio {result['state_first_ratio']:.2f}); all k: {result['state_all_cm']:.2f} vs "
+            f"{result['stay_all_cm']:.2f} cm; displacement cosine {result['displacement_cosine']:.2f}"
+            + (f"; gripper opening error {result['gripper_first_abs']:.3f}" if "gripper_first_abs" in result else "")
+        )
+    if "image_mse" not in result:
+        return "\n".join(lines)
+    lines.append(
+        "future frames MSE "
+        + ", ".join(f"{p:.4f}" for p in result["image_mse"])
+        + " vs copying the current frame "
+        + ", ".join(f"{q:.4f}" for q in result["copy_current_mse"])
+        + " (ratios " + ", ".join(f"{r:.2f}" for r in result["image_ratio"]) + ")"
+    )
+    return "\n".join(lines)
+
+
+QUALITY: dict[str, Callable[..., dict]] = {"pad": prediction_quality, "diffusion": diffusion_action_quality}
+
+
+def checkpoint_quality(
+    checkpoint: Path,
+    root: Path,
+    repo_id: str | None = None,
+    episodes: list[int] | None = None,
+    num_inference_steps: int | None = None,
+    max_frames: int = 64,
+    batch_size: int = 16,
+    seed: int = 0,
+) -> Figures:
+    """prediction_quality of a PAD checkpoint, diffusion_action_quality of a diffusion-policy one.
+
+    Raises:
+        UnsupportedCheckpointError: Any other policy type.
+    """
+    from lerobot.configs.policies import PreTrainedConfig
+
+    policy_type = PreTrainedConfig.from_pretrained(checkpoint).type
+    if policy_type not in QUALITY:
+        raise UnsupportedCheckpointError(
+            f"{checkpoint} is a {policy_type!r} checkpoint: these figures measure 'pad' and 'diffusion' checkpoints."
+        )
+    return QUALITY[policy_type](checkpoint, root, repo_id, episodes, num_inference_steps, max_frames, batch_size, seed)

@@ -1,0 +1,74 @@
+"""Drawing and saving pictures of imagined futures: tiles, the current | imagined (| true) grid, PNG and
+MP4 files written atomically."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from torch import Tensor
+
+SEPARATOR = 4  # pixels between tiles
+GREY = 200  # a true future frame that does not exist (past the end of an episode)
+
+
+def to_uint8(images: Tensor, size: int) -> np.ndarray:
+    """(N, 3, H, W) in [0, 1] -> (N, size, size, 3) uint8, resized to a common tile size."""
+    from lerobot_pad.model.image_encoders import resize
+
+    images = resize(images.float().cpu(), size).clamp(0, 1)
+    return (images.permute(0, 2, 3, 1).numpy() * 255).round().astype(np.uint8)
+
+
+def imagination_grid(
+    current: Tensor, predicted: Tensor, truth: Tensor | None = None, truth_valid: Tensor | None = None, tile: int = 128
+) -> np.ndarray:
+    """One sample as a picture. current (3, H, W); predicted (k, 3, h, w); truth (k, 3, H, W) or None;
+    truth_valid (k,) bool: which true frames exist (False past the end of an episode).
+
+    Row 1: the current frame, then the k imagined future frames. Row 2 (with truth): blank, then the
+    true future frames (grey where the episode had ended). Always the same size for the same k.
+    Returns (rows*tile + gaps, (k+1)*tile + gaps, 3) uint8 on a white background.
+    """
+    k = predicted.shape[0]
+    rows = [[to_uint8(current[None], tile)[0], *to_uint8(predicted, tile)]]
+    if truth is not None:
+        true_tiles = to_uint8(truth, tile)
+        if truth_valid is not None:
+            true_tiles[~truth_valid.cpu().numpy().astype(bool)] = GREY
+        rows.append([np.full((tile, tile, 3), 255, np.uint8), *true_tiles])
+    step = tile + SEPARATOR
+    grid = np.full((len(rows) * step - SEPARATOR, (k + 1) * step - SEPARATOR, 3), 255, np.uint8)
+    for r, row in enumerate(rows):
+        for c, image in enumerate(row):
+            grid[r * step : r * step + tile, c * step : c * step + tile] = image
+    return grid
+
+
+def save_png(image: np.ndarray, path: str | Path) -> Path:
+    """Writes (H, W, 3) uint8 as a PNG (never a half-written picture); returns the path."""
+    from PIL import Image
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    Image.fromarray(image).save(tmp, format="PNG")
+    tmp.replace(path)
+    return path
+
+
+def save_mp4(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> Path:
+    """Writes (H, W, 3) uint8 frames as an H.264 MP4 (cropped to even sizes, atomically); returns the path."""
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.mp4")
+    # even sizes for yuv420p
+    h, w = (frames[0].shape[0] // 2) * 2, (frames[0].shape[1] // 2) * 2
+    with imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=1, quality=8) as writer:
+        for frame in frames:
+            writer.append_data(frame[:h, :w])
+    tmp.replace(path)
+    return path

@@ -1,0 +1,63 @@
+"""What PAD imagines on a dataset episode: for frames of the episode, the current frame, the k imagined
+future frames and the true ones below, as PNG grids and one MP4."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from lerobot_pad.loading import load_policy, open_dataset
+from lerobot_pad.viz.drawing import imagination_grid, save_mp4, save_png
+
+logger = logging.getLogger(__name__)
+
+
+@torch.no_grad()
+def imagine_episode(
+    checkpoint: str | Path,
+    dataset_root: str | Path,
+    repo_id: str | None,
+    episode: int,
+    output_dir: str | Path,
+    every: int | None = None,
+    num_inference_steps: int | None = None,
+    seed: int = 0,
+    device: str = "cpu",
+) -> list[Path]:
+    """Writes, for frames of one dataset episode, the current frame / imagined / true futures as PNGs
+    and all of them as one MP4. Returns the written paths (PNGs then the MP4).
+
+    Args:
+        checkpoint: A PAD pretrained_model folder.
+        repo_id: The dataset's repo id (None: the checkpoint's training dataset, see `open_dataset`).
+        every: Frames between two pictures (default k * frame_interval).
+    """
+    policy, preprocessor, _ = load_policy(checkpoint, device)
+    c = policy.config
+    if c.type != "pad":
+        raise ValueError(f"{checkpoint} holds a {c.type!r} policy, not a PAD one: it imagines no frames.")
+    dataset = open_dataset(c, dataset_root, repo_id, episodes=[episode])
+    every = every or c.frame_interval * c.n_future_frames
+    output_dir = Path(output_dir)
+    grids, written = [], []
+    torch.manual_seed(seed)
+    for index in tqdm(range(0, len(dataset), every), desc=f"imagining episode {episode}", unit="frame"):
+        item = dataset[index]
+        frames = item[c.camera_key]  # (k+1, 3, H, W)
+        # a batch of one sample with its delta frames (LeRobot's batch step adds no dimension to those)
+        batch = {k: v[None] for k, v in item.items() if isinstance(v, Tensor)}
+        batch["task"] = [item["task"]]
+        batch = preprocessor(batch)
+        prediction = policy.predict(batch, num_inference_steps=num_inference_steps)
+        imagined = policy.decode_frames(prediction)[0]
+        pad = item.get(f"{c.camera_key}_is_pad")
+        grid = imagination_grid(frames[0], imagined, frames[1:], None if pad is None else ~pad[1:])
+        grids.append(grid)
+        written.append(save_png(grid, output_dir / f"episode_{episode:04d}_frame_{index:05d}.png"))
+    written.append(save_mp4(grids, output_dir / f"episode_{episode:04d}.mp4", fps=2))
+    logger.info("wrote %d pictures and %s", len(grids), written[-1])
+    return written
