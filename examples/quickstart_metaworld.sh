@@ -21,7 +21,7 @@ $BIN/lerobot-pad-collect-metaworld --tasks "$TASK" --episodes_per_task "$EPISODE
 
 echo "== 2/4 train PAD (tiny preset, $STEPS steps) with LeRobot's own train loop"
 rm -rf "$OUT/train"
-$BIN/lerobot-train --config_path=configs/pad_tiny_metaworld_cpu.json \
+$BIN/lerobot-train --config_path=configs/pad_metaworld_cpu.json \
     --dataset.repo_id=local/quickstart_metaworld --dataset.root="$OUT/data" \
     --steps="$STEPS" --save_freq="$STEPS" --num_workers=2 --output_dir="$OUT/train"
 CKPT="$OUT/train/checkpoints/last/pretrained_model"

@@ -29,7 +29,7 @@ proportion, so any prefix of the file (an interrupted run) is already close to t
 
 Frame rates. The output has the robot's fps and a video frame becomes one output step, so PAD's
 `frame_interval` counts source frames, not seconds: 4 steps are 0.05 s of an 80 fps Meta-World demo and
-0.8 s of 5 fps BridgeData-v2. This is the lead's decision, as in the authors' code, which indexes frames.
+0.8 s of 5 fps BridgeData-v2. Frames are the unit by choice, as in the authors' code, which indexes frames.
 `video_stride` N keeps every N-th frame of the video sources that are faster than wanted; for a slow
 video source, record the robot data at a lower fps instead. The plan prints the seconds per output step
 of each source.
