@@ -1,5 +1,6 @@
 """The Meta-World expert-demo collector: task names, the dataset it writes (loadable with PAD's delta
-timestamps, the pixels and state lerobot-eval shows a policy), resuming, interruptions and bad input.
+timestamps, the pixels and state lerobot-eval shows a policy, the depth of the same camera), resuming,
+interruptions, bad input and the package's import boundary.
 
 Episodes are cut short (--max_episode_steps) and images small (64 px) to keep this to a few minutes.
 """
@@ -11,35 +12,39 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
-import json  # noqa: E402
-import shutil  # noqa: E402
-import signal  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import ast
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from lerobot.configs.types import FeatureType  # noqa: E402
-from lerobot.datasets.factory import resolve_delta_timestamps  # noqa: E402
-from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
-from lerobot.datasets.utils import dataset_to_policy_features  # noqa: E402
-from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig  # noqa: E402
+import numpy as np
+import pytest
+from lerobot.configs.types import FeatureType
+from lerobot.datasets.factory import resolve_delta_timestamps
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
+from lerobot.datasets.utils import dataset_to_policy_features
+from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
 
-from lerobot_pad import PadConfig  # noqa: E402
-from lerobot_pad.datasets.collect_metaworld import (  # noqa: E402
+from lerobot_pad import PadConfig
+from lerobot_pad.cli.collect_metaworld import main
+from lerobot_pad.datasets.metaworld import (
+    DEPTH_FAR,
+    DEPTH_NEAR,
     CollectConfig,
     DatasetMismatchError,
     RecordingSettings,
-    RenderingUnavailableError,
-    check_rendering,
     collect,
+    depth_frame,
     episode_seed,
-    main,
     resize_image,
 )
-from lerobot_pad.metaworld.tasks import (  # noqa: E402
+from lerobot_pad.features import DEPTH
+from lerobot_pad.metaworld.rendering import RenderingUnavailableError, check_rendering
+from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,
     PAPER_INSTRUCTIONS,
     TASK_GROUPS,
@@ -71,6 +76,16 @@ def collected(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("collect") / "reach"
     summary = collect(small_run(root))
     assert summary.episodes_saved == 2 and not summary.interrupted
+    return root
+
+
+@pytest.fixture(scope="module")
+def collected_depth(tmp_path_factory) -> Path:
+    """One 5-step reach-v3 episode with depth, through the command line."""
+    root = tmp_path_factory.mktemp("collect") / "depth"
+    command = f"--tasks {TASK} --episodes_per_task 1 --image_size {IMAGE_SIZE} --max_episode_steps 5"
+    command += " --keep_failures --workers 0 --no_progress --depth"
+    assert main([*command.split(), "--root", str(root)]) == 0
     return root
 
 
@@ -182,6 +197,67 @@ def test_video_frames_decode_with_pyav(tmp_path):
     assert dataset.features["observation.image"]["dtype"] == "video"
     assert dataset.num_frames == 5
     assert dataset[4]["observation.image"].shape == (3, IMAGE_SIZE, IMAGE_SIZE)
+
+
+# ---- depth ---------------------------------------------------------------------------------------
+
+
+def test_depth_frame_maps_metres_linearly_onto_the_unit_range():
+    metres = np.array([[DEPTH_NEAR - 0.1, DEPTH_NEAR + 0.25 * (DEPTH_FAR - DEPTH_NEAR)], [DEPTH_FAR, 60.0]])
+    np.testing.assert_array_equal(depth_frame(metres.astype(np.float32), 2), [[0, 64], [255, 255]])
+
+
+def test_depth_frames_load_in_the_unit_range(collected_depth, collected):
+    dataset = LeRobotDataset(TASK, root=collected_depth)
+    assert dataset.features[DEPTH]["dtype"] == "image"
+    assert dataset.num_frames == 5
+    depth = dataset[0][DEPTH]
+    assert depth.shape == (3, IMAGE_SIZE, IMAGE_SIZE) and depth.dtype.is_floating_point
+    assert 0.0 <= depth.min() and depth.max() <= 1.0 and depth.std() > 0.1  # not a constant picture
+    assert (depth == depth[0]).all()  # one depth value, repeated in the three channels
+    # Recording the depth changes nothing in the RGB frames: the same seed gives the same first image.
+    rgb = LeRobotDataset(TASK, root=collected)[0]["observation.image"]
+    np.testing.assert_array_equal(dataset[0]["observation.image"].numpy(), rgb.numpy())
+
+
+def test_depth_is_mujocos_depth_of_the_camera_lerobot_renders(collected_depth):
+    """MuJoCo's own depth renderer at the first frame's state, flipped as LeRobot flips the pixels."""
+    import mujoco
+    from lerobot.envs.metaworld import MetaworldEnv
+
+    env = MetaworldEnv(task=TASK, **MetaworldEnvConfig(task=TASK).gym_kwargs)
+    seed = episode_seed(0, TASK, slot=0, attempt=0)
+    np.random.seed(seed)
+    env.reset(seed=seed)
+    renderer = mujoco.Renderer(env._env.model, 480, 480)
+    renderer.enable_depth_rendering()
+    renderer.update_scene(env._env.data, camera="corner2")
+    metres = np.flip(renderer.render(), (0, 1))
+    renderer.close()
+    env.close()
+
+    recorded = (LeRobotDataset(TASK, root=collected_depth)[0][DEPTH][0].numpy() * 255).round()
+    difference = np.abs(recorded - depth_frame(metres, IMAGE_SIZE)).mean()  # in steps of 1/255 (6.3 mm)
+    # Measured 0.5 (the renderers differ on some silhouette pixels); one pixel off gives 7.6, a flip 45+.
+    assert difference < 1.5, difference
+
+
+def test_depth_edges_are_where_the_rgb_edges_are(collected_depth):
+    """Pixel (i, j) of depth and image see the same point: their edge maps agree, and less once flipped."""
+
+    def edges(image: np.ndarray) -> np.ndarray:
+        rows, cols = np.gradient(image)
+        return np.hypot(rows, cols).ravel()
+
+    def agreement(depth: np.ndarray, gray: np.ndarray) -> float:
+        return float(np.corrcoef(edges(depth), edges(gray))[0, 1])
+
+    dataset = LeRobotDataset(TASK, root=collected_depth)
+    for t in (0, 4):
+        depth, gray = dataset[t][DEPTH][0].numpy(), dataset[t]["observation.image"].mean(0).numpy()
+        aligned = agreement(depth, gray)
+        misaligned = [agreement(np.flip(depth, axes), gray) for axes in ((0, 1), 0, 1)]
+        assert aligned > 0.5 and aligned > max(misaligned) + 0.25, (aligned, misaligned)
 
 
 # ---- resuming and interruptions ------------------------------------------------------------------
@@ -300,6 +376,27 @@ def test_refuses_a_dataset_with_other_features(collected, tmp_path):
     assert (root / "meta" / "info.json").read_text() == info
 
 
+def test_resumes_a_depth_dataset_only_with_depth(collected_depth, collected, tmp_path):
+    root = tmp_path / "depth"
+    shutil.copytree(collected_depth, root)
+    info = (root / "meta" / "info.json").read_text()
+    match = r"other features.*observation.images.depth: found \('image'"
+    with pytest.raises(DatasetMismatchError, match=match) as err:
+        collect(small_run(root, episodes_per_task=2, recording=short_failures()))
+    assert "--depth" in str(err.value)
+    assert (root / "meta" / "info.json").read_text() == info
+
+    summary = collect(small_run(root, episodes_per_task=2, recording=short_failures(depth=True)))
+    assert (summary.existing_episodes, summary.episodes_saved) == (1, 1)
+    dataset = LeRobotDataset(TASK, root=root)
+    assert dataset.num_episodes == 2 and dataset[9][DEPTH].shape == (3, IMAGE_SIZE, IMAGE_SIZE)
+
+    without_depth = tmp_path / "rgb"
+    shutil.copytree(collected, without_depth)
+    with pytest.raises(DatasetMismatchError, match="observation.images.depth: found nothing"):
+        collect(small_run(without_depth, recording=RecordingSettings(IMAGE_SIZE, depth=True)))
+
+
 def test_refuses_a_folder_that_is_not_a_dataset(tmp_path):
     (tmp_path / "notes.txt").write_text("mine")
     with pytest.raises(DatasetMismatchError, match="is not a LeRobot dataset"):
@@ -315,3 +412,18 @@ def test_refuses_a_dataset_that_does_not_load(collected, tmp_path):
     with pytest.raises(DatasetMismatchError, match="does not load .FileNotFoundError.*meta/episodes"):
         collect(small_run(root, episodes_per_task=3))
     assert not (root / "meta" / "episodes").exists()
+
+
+# ---- imports -------------------------------------------------------------------------------------
+
+
+def test_the_collector_imports_neither_the_policy_nor_the_command_line():
+    """datasets/metaworld depends on LeRobot, lerobot_pad.metaworld and lerobot_pad.features only."""
+    allowed = ("lerobot_pad.datasets", "lerobot_pad.metaworld", "lerobot_pad.features")
+    package = Path(__file__).parents[1] / "lerobot_pad" / "datasets" / "metaworld"
+    for module in package.glob("*.py"):
+        for node in ast.walk(ast.parse(module.read_text())):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            names += [alias.name for alias in node.names] if isinstance(node, ast.Import) else []
+            for name in names:
+                assert not name.startswith("lerobot_pad") or name.startswith(allowed), (module.name, name)
