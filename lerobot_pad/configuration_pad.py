@@ -337,10 +337,12 @@ class PadConfig(PreTrainedConfig):
 
     @property
     def extra_channels(self) -> int:
+        """Channels of the extra modality PAD denoises; our depth is stored as 3 equal channels (LeRobot
+        0.4.4 stores no 1-channel image), of which the policy takes one."""
         if self.extra_feature is None:
             return 0
         feature: PolicyFeature = self.input_features[self.extra_feature]
-        return feature.shape[0]
+        return 1 if self.extra_feature == DEPTH else feature.shape[0]
 
     def is_visual(self, key: str) -> bool:
         feature = (self.input_features or {}).get(key)

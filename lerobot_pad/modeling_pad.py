@@ -315,7 +315,7 @@ class PadPolicy(PreTrainedPolicy):
         present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
         if c.extra_feature:
             # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
-            extra = batch.get(c.extra_feature)
+            extra = self._extra_frames(batch)
             if extra is None:
                 present[EXTRA] = torch.zeros(b, device=device)
                 current[EXTRA] = torch.zeros(b, *self._extra_latent_shape(1)[1:], device=device, dtype=dtype)
@@ -328,9 +328,15 @@ class PadPolicy(PreTrainedPolicy):
         text = self.encoders.text(tasks).to(device=device, dtype=dtype)  # (B, text_dim)
         return current, present, text
 
+    def _extra_frames(self, batch: dict[str, Tensor]) -> Tensor | None:
+        """The extra modality's frames, (B, [T,] Ce, H, W), its first `extra_channels` channels; None when
+        the batch lacks the key."""
+        extra = batch.get(self.config.extra_feature)
+        return None if extra is None else extra[..., : self.config.extra_channels, :, :]
+
     def _extra_targets(self, batch: dict[str, Tensor], dtype: torch.dtype) -> Tensor:
         """The k future extra latents (B, k*Ce, he, we); zeros for a batch without the extra key."""
-        extra = batch.get(self.config.extra_feature)
+        extra = self._extra_frames(batch)
         if extra is None:
             b = batch[self.config.camera_key].shape[0]
             return torch.zeros(b, *self._extra_latent_shape(self.config.n_future_frames), dtype=dtype,

@@ -410,3 +410,27 @@ def test_depth_tokens_of_the_paper_are_16_and_share_the_image_positions():
     extra_pos = model.extra_embed.pos[0].view(4, 4, 64)
     torch.testing.assert_close(extra_pos, image_pos[::4, ::4])
     assert not torch.equal(extra_pos[0, 1], extra_pos[1, 0])  # rows and columns differ
+
+
+def test_collected_depth_is_one_channel_to_the_model():
+    """The collector stores depth as 3 equal channels (LeRobot stores no 1-channel image): PAD denoises one,
+    and ignores the other two."""
+    from conftest import tiny_config, tiny_features, tiny_stats
+    from lerobot.configs.types import FeatureType, PolicyFeature
+    from lerobot_pad import PadPolicy
+    from lerobot_pad.features import DEPTH
+
+    inputs, outputs = tiny_features()
+    inputs[DEPTH] = PolicyFeature(FeatureType.VISUAL, (3, 24, 24))
+    config = tiny_config(input_features=inputs, output_features=outputs, extra_feature=DEPTH, extra_size=16,
+                         extra_patch_size=8)
+    assert config.camera_key == "observation.image" and config.extra_channels == 1
+    policy = randomize(PadPolicy(config, dataset_stats=tiny_stats()))
+    batch = train_batch(config)
+    torch.manual_seed(0)
+    loss, info = policy.forward(batch)
+    assert info["extra_loss"] > 0
+    batch[DEPTH][:, :, 1:] = torch.rand_like(batch[DEPTH][:, :, 1:])  # the copies carry nothing
+    torch.manual_seed(0)
+    assert policy.forward(batch)[0].item() == pytest.approx(loss.item(), rel=1e-6)
+    assert policy.predict(observation(config)).extra_latents.shape[2] == 1
