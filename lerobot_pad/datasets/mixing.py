@@ -74,6 +74,7 @@ from PIL import Image
 from tqdm import tqdm
 
 from lerobot_pad.datasets.interrupts import InterruptGuard
+from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
 
 MIX_INFO = Path("meta") / "pad_mix.json"
@@ -159,16 +160,7 @@ class MixConfig:
 def _open_dataset(spec: SourceSpec, video_backend: str) -> LeRobotDataset:
     if not (spec.root / "meta" / "info.json").is_file():
         raise MixingError(f"{spec.root} is not a LeRobot dataset (no meta/info.json); check the path.")
-    try:
-        return LeRobotDataset(spec.repo_id, root=spec.root, video_backend=video_backend)
-    except Exception as err:
-        cause = err
-        while cause.__context__ is not None:  # LeRobot tries the Hub when the local files fail to load
-            cause = cause.__context__
-        raise MixingError(
-            f"The LeRobot dataset at {spec.root} does not load ({type(cause).__name__}: {cause}); repair or "
-            "re-create it."
-        ) from err
+    return open_local(spec.repo_id, spec.root, MixingError, "repair or re-create it.", video_backend=video_backend)
 
 
 def _pick_camera(meta: Any, spec: SourceSpec, role: str, flag: str) -> str:
@@ -504,14 +496,6 @@ class MixSummary:
         return "\n".join(lines)
 
 
-def _signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:
-    return {
-        key: (ft["dtype"], tuple(ft["shape"]), ft.get("names"))
-        for key, ft in features.items()
-        if key not in DEFAULT_FEATURES
-    }
-
-
 def _differences(recorded: Any, now: Any, path: str = "") -> list[str]:
     """Readable differences between two JSON-like values."""
     if isinstance(recorded, dict) and isinstance(now, dict):
@@ -599,7 +583,7 @@ class MixJob:
             )
         recorded = json.loads((root / MIX_INFO).read_text())
         differences = _differences(recorded.get("request"), self.record["request"])
-        differences += _differences(_signature(info["features"]), _signature(self.features), "features")
+        differences += _differences(feature_signature(info["features"]), feature_signature(self.features), "features")
         if not differences and recorded.get("plan") != self.record["plan"]:
             differences.append(
                 "the plan computed from the same request differs (another version of the mixer)"

@@ -15,10 +15,11 @@ from typing import Any
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import DEFAULT_FEATURES, load_info
+from lerobot.datasets.utils import load_info
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE, REWARD
 from lerobot.utils.utils import SuppressProgressBars
 
+from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.datasets.metaworld.recording import ENV_FPS, RecordedEpisode
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.tasks import ALL_TASKS, TASK_NAME_TO_ID
@@ -94,25 +95,11 @@ def open_existing_dataset(
     info = _existing_dataset_info(root, features)
     if info is None or info["total_episodes"] == 0:
         return None
-    try:
-        return LeRobotDataset(repo_id, root=root)
-    except Exception as err:
-        cause = err
-        while cause.__context__ is not None:  # LeRobot tries the Hub when the local files fail to load
-            cause = cause.__context__
-        raise DatasetMismatchError(
-            f"{root} holds a LeRobot dataset that does not load ({type(cause).__name__}: {cause}), probably "
-            "left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or pick "
-            "another --root."
-        ) from err
-
-
-def _feature_signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:
-    return {
-        key: (ft["dtype"], tuple(ft["shape"]), ft.get("names"))
-        for key, ft in features.items()
-        if key not in DEFAULT_FEATURES
-    }
+    return open_local(
+        repo_id, root, DatasetMismatchError,
+        "probably left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or pick "
+        "another --root.",
+    )
 
 
 def _existing_dataset_info(root: Path, features: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
@@ -128,7 +115,7 @@ def _existing_dataset_info(root: Path, features: dict[str, dict[str, Any]]) -> d
             f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new or empty --root."
         )
     info = load_info(root)
-    expected, found = _feature_signature(features), _feature_signature(info["features"])
+    expected, found = feature_signature(features), feature_signature(info["features"])
     if expected != found or info["fps"] != ENV_FPS:
         differences = [
             f"{key}: found {found.get(key, 'nothing')}, this run writes {expected.get(key, 'nothing')}"
