@@ -40,6 +40,16 @@ def make_processors(
     return make_pre_post_processors(config, pretrained_path=str(checkpoint), preprocessor_overrides=overrides)
 
 
+def read_config(checkpoint: str | Path) -> PreTrainedConfig:
+    """The policy config of a checkpoint, of any type LeRobot knows or PAD."""
+    from lerobot.configs.policies import PreTrainedConfig
+    from lerobot.policies import factory  # noqa: F401  (registers LeRobot's own policy configs)
+
+    import lerobot_pad.configuration_pad  # noqa: F401  (registers "pad")
+
+    return PreTrainedConfig.from_pretrained(checkpoint)
+
+
 def load_policy(
     checkpoint: str | Path, device: str | None = None, config_overrides: Mapping[str, Any] | None = None
 ) -> tuple[PreTrainedPolicy, PolicyProcessorPipeline, PolicyProcessorPipeline]:
@@ -53,10 +63,9 @@ def load_policy(
 
     The returned policy's `config.pretrained_path` is the checkpoint (see `open_dataset`).
     """
-    from lerobot.configs.policies import PreTrainedConfig
     from lerobot.policies.factory import get_policy_class
 
-    config = PreTrainedConfig.from_pretrained(checkpoint)
+    config = read_config(checkpoint)
     for name, value in (config_overrides or {}).items():
         setattr(config, name, value)
     if device is not None:

@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from lerobot_pad.loading import load_policy, open_dataset
+from lerobot_pad.loading import load_policy, open_dataset, read_config
 from lerobot_pad.model.image_encoders import resize
 
 if TYPE_CHECKING:
@@ -232,9 +232,7 @@ def checkpoint_quality(
     Raises:
         UnsupportedCheckpointError: Any other policy type.
     """
-    from lerobot.configs.policies import PreTrainedConfig
-
-    policy_type = PreTrainedConfig.from_pretrained(checkpoint).type
+    policy_type = read_config(checkpoint).type
     if policy_type not in QUALITY:
         raise UnsupportedCheckpointError(
             f"{checkpoint} is a {policy_type!r} checkpoint: these figures measure 'pad' and 'diffusion' checkpoints."

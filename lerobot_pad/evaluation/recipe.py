@@ -1,0 +1,472 @@
+"""The Meta-World CPU recipe as runs (data) and processes: collect expert demos, train every run at the
+same time for the same wall clock, evaluate the last checkpoint each reached by then with lerobot-eval,
+measure it offline on held-out demos, tabulate, and record it all in <output_dir>/recipe.json.
+
+Children are the installed console scripts next to the Python running this (lerobot-train,
+lerobot-pad-eval-suite, ...), each in its own process group, so that an interrupt reaches a run's data
+workers too; Ctrl-C of the recipe interrupts every child and waits for it (or kills it after a grace).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import re
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from lerobot_pad.evaluation.suite import per_task_success
+
+STAGES = ("collect", "train", "eval", "diagnose", "table")
+DEFAULT_TASKS = "button-press-topdown-v3,drawer-close-v3,door-close-v3"
+DEFAULT_RUNS = ("pad_action", "pad_pose", "diffusion")
+TRAIN_STEPS = 1_000_000  # never reached: the wall clock ends training
+HELDOUT_EPISODES, HELDOUT_SEED = 2, 100_000  # per task, for the offline figures
+RECIPE_FLAGS = ("--save_freq", "--output_dir")  # the same for every run: set by the recipe only
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+class RecipeError(RuntimeError):
+    """A problem the user can fix; the message says how."""
+
+
+def _flags(args: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """[(key, tokens)] of a lerobot-train argument list: `--a.b=c` and `--a.b c` both give key `--a.b`."""
+    out: list[tuple[str, list[str]]] = []
+    for token in args:
+        if token.startswith("--") or not out:
+            out.append((token.split("=", 1)[0], [token]))
+        else:
+            out[-1][1].append(token)
+    return out
+
+
+def merge_args(defaults: Sequence[str], overrides: Sequence[str]) -> list[str]:
+    """`defaults` without the flags `overrides` sets, then `overrides` (no flag given twice)."""
+    keys = {key for key, _ in _flags(overrides)}
+    return [t for key, tokens in _flags(defaults) if key not in keys for t in tokens] + list(overrides)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One lerobot-train run of the recipe. `dataset_root`/`repo_id` None: the recipe's demos."""
+
+    name: str
+    train_args: tuple[str, ...]
+    dataset_root: Path | None = None
+    repo_id: str | None = None
+
+    def __post_init__(self) -> None:
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
+            raise ValueError(f"run name {self.name!r}: use letters, digits, '_', '.', '-' (it names folders)")
+        for key, _ in _flags(self.train_args):
+            if key in RECIPE_FLAGS:
+                raise ValueError(f"run {self.name}: {key} is the recipe's, the same for every run; drop it "
+                                 f"from the run's arguments (the recipe has --{key[2:]})")
+
+    @classmethod
+    def parse(cls, spec: str) -> Run:
+        """'NAME=ARGS' (a lerobot-train argument string); --dataset.root/--dataset.repo_id name its data."""
+        name, sep, text = spec.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--extra_run {spec!r}: expected NAME='lerobot-train arguments'")
+        args, dataset = [], {}
+        for key, tokens in _flags(shlex.split(text)):
+            value = tokens[0].split("=", 1)[1] if "=" in tokens[0] else " ".join(tokens[1:])
+            if key in ("--dataset.root", "--dataset.repo_id"):
+                dataset[key] = value
+            else:
+                args += tokens
+        root = dataset.get("--dataset.root")
+        return cls(name, tuple(args), Path(root) if root else None, dataset.get("--dataset.repo_id"))
+
+
+def registered_runs(preset: str, image_size: int, configs_dir: Path) -> dict[str, Run]:
+    """The recipe's runs: PAD with its action queue, PAD with pose targets and the controller (both the
+    CPU config at the `preset` size), and LeRobot's diffusion policy of comparable size."""
+    pad = (f"--config_path={configs_dir / 'pad_metaworld_cpu.json'}", f"--policy.model_size={preset}")
+    # The diffusion policy would use every dataset feature, the 39-d observation.environment_state that
+    # LeRobot's Meta-World env does not give at evaluation included: camera and robot state only, like PAD.
+    dp_inputs = {"observation.image": {"type": "VISUAL", "shape": [3, image_size, image_size]},
+                 "observation.state": {"type": "STATE", "shape": [4]}}
+    runs = [
+        Run("pad_action", pad),
+        Run("pad_pose", (*pad, "--policy.pose_target=state", "--policy.executor=pose_controller")),
+        Run("diffusion", (
+            "--policy.type=diffusion", "--policy.vision_backbone=resnet18", "--policy.down_dims=[32,64,128]",
+            f"--policy.resize_shape=[{image_size},{image_size}]", "--policy.crop_ratio=1.0",
+            "--policy.num_inference_steps=20", "--policy.device=cpu", "--policy.push_to_hub=false",
+            "--policy.scheduler_warmup_steps=100", "--dataset.use_imagenet_stats=false", "--batch_size=32",
+            f"--policy.input_features={json.dumps(dp_inputs)}", "--log_freq=200", "--wandb.enable=false")),
+    ]
+    return {run.name: run for run in runs}
+
+
+@dataclass
+class Settings:
+    """The recipe's knobs (the command's flags)."""
+
+    tasks: str = DEFAULT_TASKS
+    episodes_per_task: int = 20
+    minutes: float = 40.0
+    preset: str = "tiny"
+    eval_episodes: int = 5
+    eval_jobs: int = 3
+    image_size: int = 64
+    output_dir: Path = Path("outputs/metaworld_cpu")
+    save_freq: int = 100
+    dataset_root: Path | None = None  # None: <output_dir>/data
+    repo_id: str = "local/metaworld_cpu"
+    configs_dir: Path = field(default_factory=lambda: REPO_ROOT / "configs")
+    bin_dir: Path = field(default_factory=lambda: Path(sys.executable).parent)
+
+    @property
+    def data_root(self) -> Path:
+        return self.dataset_root or self.output_dir / "data"
+
+    @property
+    def heldout_root(self) -> Path:
+        return self.output_dir / "heldout"
+
+
+class Child(Protocol):
+    """A started process (a subprocess.Popen or a test's fake)."""
+
+    def poll(self) -> int | None: ...
+    def wait(self, timeout: float | None = None) -> int: ...  # raises subprocess.TimeoutExpired
+    def send_signal(self, sig: int) -> None: ...
+
+
+Launch = Callable[[list[str], Mapping[str, str], "Path | None"], Child]
+
+_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+
+
+def _die_with_parent() -> None:  # in the child, before exec: SIGTERM when the recipe dies (even killed)
+    if _PRCTL is not None:
+        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+class ProcessGroup:
+    """A child started in its own session; signals go to its whole group (its data workers too)."""
+
+    def __init__(self, popen: subprocess.Popen) -> None:
+        self.popen = popen
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def wait(self, timeout: float | None = None) -> int:
+        return self.popen.wait(timeout)
+
+    def send_signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.popen.pid, sig)
+        except ProcessLookupError:
+            pass
+
+
+def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None) -> Child:
+    """Starts `cmd` in its own session with stdout and stderr to `log` (None: the terminal)."""
+    out = None
+    if log is not None:
+        log.parent.mkdir(parents=True, exist_ok=True)
+        out = log.open("wb")
+    try:  # preexec_fn is safe here: the recipe starts its children from its one thread
+        popen = subprocess.Popen(cmd, env=dict(env), stdin=subprocess.DEVNULL, stdout=out,
+                                 stderr=subprocess.STDOUT if out else None, start_new_session=True,
+                                 preexec_fn=_die_with_parent)  # noqa: PLW1509
+    finally:
+        if out is not None:
+            out.close()
+    return ProcessGroup(popen)
+
+
+def stop(children: Sequence[Child], grace: float) -> None:
+    """SIGINT to every live child; SIGKILL to those still alive after `grace` s (or at a second Ctrl-C)."""
+    live = [c for c in children if c.poll() is None]
+    for child in live:
+        child.send_signal(signal.SIGINT)
+    end = time.monotonic() + grace
+    try:
+        for child in live:
+            try:
+                child.wait(max(0.0, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                child.send_signal(signal.SIGKILL)
+                child.wait()
+    except KeyboardInterrupt:
+        for child in live:
+            child.send_signal(signal.SIGKILL)
+            child.wait()
+        raise
+
+
+def last_checkpoint(train_dir: Path) -> Path | None:
+    """The pretrained_model folder `checkpoints/last` points at (LeRobot moves it after a complete save)."""
+    last = train_dir / "checkpoints" / "last"
+    model = last.resolve() / "pretrained_model"
+    return model if last.exists() and model.is_dir() else None
+
+
+def checkpoint_step(checkpoint: Path | None) -> int | None:
+    return int(checkpoint.parent.name) if checkpoint and checkpoint.parent.name.isdigit() else None
+
+
+def last_logged_step(log: Path) -> str | None:
+    """The newest step of a lerobot-train log: its progress bar's 'n/total' (exact) or its metrics line's
+    `step:` (every log_freq steps, rounded: '1K' is 1000 to 1999), whichever comes last."""
+    text = log.read_text(errors="replace") if log.exists() else ""
+    matches = list(re.finditer(r"\bstep:(\S+)|\| *(\d+)/\d+ \[", text))
+    return (matches[-1].group(1) or matches[-1].group(2)) if matches else None
+
+
+def write_json_atomically(path: Path, data: Mapping[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+class Recipe:
+    """Runs the stages; `launch`, `clock` and `sleep` are injectable (tests give fakes)."""
+
+    def __init__(self, settings: Settings, runs: Sequence[Run], launch: Launch = launch_process,
+                 clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+                 poll_seconds: float = 1.0, status_seconds: float = 60.0, grace_seconds: float = 60.0,
+                 ) -> None:
+        self.s, self.runs = settings, list(runs)
+        self.launch, self.clock, self.sleep = launch, clock, sleep
+        self.poll_seconds, self.status_seconds = poll_seconds, status_seconds
+        self.grace_seconds = grace_seconds  # from SIGINT to SIGKILL
+        self.out = settings.output_dir
+        self.path = self.out / "recipe.json"
+        self.record: dict[str, Any] = json.loads(self.path.read_text()) if self.path.exists() else {}
+        self.record["settings"] = asdict(settings)
+        self.record.setdefault("stages", {})
+        self.record.setdefault("runs", {})
+        self.failures: list[str] = []
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def script(self, name: str) -> str:
+        path = self.s.bin_dir / name
+        if not path.exists():
+            raise RecipeError(f"{path} not found: install this project in the Python running the recipe "
+                              f"(pip install -e .) or point --bin_dir at the folder holding {name}")
+        return str(path)
+
+    def env(self, one_thread: bool) -> dict[str, str]:
+        env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
+        env.setdefault("MUJOCO_GL", "egl")
+        if one_thread:  # several torch processes share the cores
+            env["OMP_NUM_THREADS"] = "1"
+        return env
+
+    def run_record(self, name: str) -> dict[str, Any]:
+        return self.record["runs"].setdefault(name, {})
+
+    def save(self) -> None:
+        write_json_atomically(self.path, self.record)
+
+    def run_all(self, jobs: Sequence[tuple[str, list[str], Path | None]], parallel: int,
+                one_thread: bool) -> dict[str, int]:
+        """Runs (name, cmd, log) jobs, at most `parallel` at once; returns their exit codes."""
+        pending, live, codes = list(jobs), {}, {}
+        start = self.clock()
+        next_status = start + self.status_seconds
+        try:
+            while pending or live:
+                if len(jobs) > 1 and self.clock() >= next_status:
+                    waiting = ", ".join(j[0] for j in pending) or "-"
+                    print(f"[{(self.clock() - start) / 60:5.1f} min] running: {', '.join(live)}; "
+                          f"done: {', '.join(codes) or '-'}; waiting: {waiting}", flush=True)
+                    next_status += self.status_seconds
+                while pending and len(live) < parallel:
+                    name, cmd, log = pending.pop(0)
+                    print("+", shlex.join(cmd) + (f"  > {log}" if log else ""), flush=True)
+                    live[name] = self.launch(cmd, self.env(one_thread), log)
+                for name, child in list(live.items()):
+                    if (code := child.poll()) is not None:
+                        codes[name] = code
+                        del live[name]
+                if live:
+                    self.sleep(self.poll_seconds)
+        finally:
+            stop(list(live.values()), self.grace_seconds)
+        return codes
+
+    def checkpoint_of(self, name: str) -> Path | None:
+        """The checkpoint the train stage chose (the last one reached at the deadline), else `last`."""
+        record = self.record["runs"].get(name, {})
+        if "checkpoint" in record:  # None: none reached by the deadline (a later save does not count)
+            return Path(record["checkpoint"]) if record["checkpoint"] else None
+        found = last_checkpoint(self.out / "train" / name)
+        if found:
+            print(f"{name}: no checkpoint recorded by a train stage in {self.path}: using {found}")
+        return found
+
+    # -- stages ----------------------------------------------------------------------------------
+    def collect(self) -> None:
+        collect, s = self.script("lerobot-pad-collect-metaworld"), self.s
+        common = ["--image_size", str(s.image_size), "--workers", "2"]
+        jobs = [
+            ("demos", [collect, "--tasks", s.tasks, "--episodes_per_task", str(s.episodes_per_task), "--root",
+                       str(s.data_root), "--repo_id", s.repo_id, *common], None),
+            ("heldout", [collect, "--tasks", s.tasks, "--episodes_per_task", str(HELDOUT_EPISODES), "--root",
+                         str(s.heldout_root), "--repo_id", f"{s.repo_id}_heldout", *common,
+                         "--seed", str(HELDOUT_SEED)], None),
+        ]
+        for job in jobs:  # one after the other: each renders on every core
+            if self.run_all([job], 1, one_thread=False)[job[0]] != 0:
+                raise RecipeError(f"collecting the {job[0]} failed (its output is above); fix it and rerun: "
+                                   "collection resumes in the same --root")
+
+    def train_command(self, run: Run) -> list[str]:
+        defaults = [f"--dataset.repo_id={run.repo_id or self.s.repo_id}",
+                    f"--dataset.root={run.dataset_root or self.s.data_root}", f"--steps={TRAIN_STEPS}",
+                    "--num_workers=1"]
+        fixed = [f"--save_freq={self.s.save_freq}", f"--output_dir={self.out / 'train' / run.name}"]
+        return [self.script("lerobot-train"), *merge_args(defaults, run.train_args), *fixed]
+
+    def status(self, elapsed: float) -> str:
+        parts = []
+        for run in self.runs:
+            step = last_logged_step(self.out / f"train_{run.name}.log")
+            ckpt = checkpoint_step(last_checkpoint(self.out / "train" / run.name))
+            parts.append(f"{run.name} step:{step or '-'} checkpoint {ckpt if ckpt is not None else '-'}")
+        return f"[{elapsed / 60:5.1f}/{self.s.minutes:g} min] " + " | ".join(parts)
+
+    def train(self) -> None:
+        """Every run at once, one thread each, for exactly --minutes; then SIGINT. The checkpoint each
+        reached at the deadline is recorded (a save finishing during the shutdown is not used)."""
+        commands = {run.name: self.train_command(run) for run in self.runs}
+        for name, cmd in commands.items():
+            for key, tokens in _flags(cmd[1:]):
+                if key != "--config_path":
+                    continue
+                config = Path(tokens[0].partition("=")[2] or tokens[-1])
+                if not config.is_file():
+                    raise RecipeError(f"run {name}: no config {config}: point --configs_dir at this "
+                                      "repository's configs/ (or fix the run's --config_path)")
+            shutil.rmtree(self.out / "train" / name, ignore_errors=True)  # lerobot-train refuses to reuse it
+        env, children = self.env(one_thread=True), {}
+        start = self.clock()
+        deadline, next_status = start + 60 * self.s.minutes, start + self.status_seconds
+        try:
+            for name, cmd in commands.items():
+                print("+", shlex.join(cmd), f" > {self.out / f'train_{name}.log'}", flush=True)
+                children[name] = self.launch(cmd, env, self.out / f"train_{name}.log")
+            # every child polled each time (an early exit is noticed); ends at the deadline or when all ended
+            while (now := self.clock()) < deadline and None in [c.poll() for c in children.values()]:
+                if now >= next_status:
+                    print(self.status(now - start), flush=True)
+                    next_status += self.status_seconds
+                self.sleep(min(self.poll_seconds, deadline - now))
+            elapsed = self.clock() - start
+            reached = {name: last_checkpoint(self.out / "train" / name) for name in children}
+            ended = {name: c.poll() for name, c in children.items()}
+        finally:
+            stop(list(children.values()), self.grace_seconds)
+        for name, child in children.items():
+            log, ckpt = self.out / f"train_{name}.log", reached[name]
+            self.record["runs"][name] = {}  # a new training: earlier evaluations are stale
+            self.run_record(name).update(
+                train_command=commands[name], train_log=str(log), train_seconds=round(elapsed, 1),
+                train_returncode=child.poll(), ended_before_deadline=ended[name] is not None,
+                last_logged_step=last_logged_step(log), checkpoint=str(ckpt) if ckpt else None,
+                checkpoint_step=checkpoint_step(ckpt))
+            print(f"{name}: last logged step:{last_logged_step(log) or 'none'}, checkpoint at the deadline: "
+                  f"{ckpt or 'none'}")
+            if ended[name] not in (None, 0) or ckpt is None:
+                self.failures.append(f"train {name}")
+                print(f"  {name} {'ended early' if ended[name] else 'reached no checkpoint'}: see {log}")
+
+    def evaluate(self) -> None:
+        suite, jobs = self.script("lerobot-pad-eval-suite"), []
+        for run in self.runs:
+            ckpt, eval_dir = self.checkpoint_of(run.name), self.out / "eval" / run.name
+            if ckpt is None:
+                print(f"no checkpoint for {run.name}: train it first")
+                self.failures.append(f"eval {run.name}")
+                continue
+            shutil.rmtree(eval_dir, ignore_errors=True)  # no stale eval_info.json
+            log, n = self.out / f"eval_{run.name}.log", str(self.s.eval_episodes)
+            record = self.run_record(run.name)
+            for key in ("success", "episodes", "average_success", "eval_returncode"):
+                record.pop(key, None)
+            record.update(checkpoint_evaluated=str(ckpt), eval_log=str(log))
+            jobs.append((run.name, [suite, "run", f"--policy.path={ckpt}", "--tasks", self.s.tasks,
+                                    "--n_episodes", n, "--batch_size", n, "--name", run.name,
+                                    "--output_dir", str(eval_dir), "--policy.device=cpu"], log))
+        codes = self.run_all(jobs, self.s.eval_jobs, one_thread=True)
+        for name, code in codes.items():
+            record = self.run_record(name)
+            record["eval_returncode"] = code
+            if code != 0:
+                print(f"eval of {name} failed: see {self.out / f'eval_{name}.log'}")
+                self.failures.append(f"eval {name}")
+                continue
+            table = per_task_success(self.out / "eval" / name)
+            record["success"] = {task: rate for task, (rate, _) in table.items()}
+            record["episodes"] = {task: n for task, (_, n) in table.items()}
+            record["average_success"] = sum(record["success"].values()) / len(table)
+            print(f"{name}: average success {100 * record['average_success']:.1f}% ({record['success']})")
+
+    def diagnose(self) -> None:
+        """Offline, on the held-out demos against model-free baselines (one run at a time)."""
+        tool = self.script("lerobot-pad-evaluate-dataset")
+        for run in self.runs:
+            ckpt = self.checkpoint_of(run.name)
+            if ckpt is None:
+                continue
+            figures, report = self.out / f"diagnose_{run.name}.json", self.out / f"diagnose_{run.name}.txt"
+            figures.unlink(missing_ok=True)
+            cmd = [tool, "--checkpoint", str(ckpt), "--dataset_root", str(self.s.heldout_root), "--repo_id",
+                   f"{self.s.repo_id}_heldout", "--num_inference_steps", "20", "--max_frames", "96", "--json",
+                   str(figures)]
+            code = self.run_all([(run.name, cmd, report)], 1, one_thread=False)[run.name]
+            print(report.read_text(errors="replace") if report.exists() else "", end="")
+            self.run_record(run.name).update(diagnose_json=str(figures) if code == 0 else None,
+                                             diagnose_returncode=code)
+            if code != 0:
+                print(f"diagnosing {run.name} failed: see {report}")
+                self.failures.append(f"diagnose {run.name}")
+
+    def table(self) -> None:
+        results = [f"{r.name}={self.out / 'eval' / r.name}" for r in self.runs
+                   if (self.out / "eval" / r.name / "eval_info.json").exists()]
+        if not results:
+            raise RecipeError(f"no evaluation results in {self.out / 'eval'}: run the eval stage first "
+                               f"(see {self.out}/eval_*.log)")
+        cmd = [self.script("lerobot-pad-eval-suite"), "table", "--results", *results,
+               "--output_dir", str(self.out)]
+        if self.run_all([("table", cmd, None)], 1, one_thread=False)["table"] != 0:
+            raise RecipeError("lerobot-pad-eval-suite table failed (its output is above)")
+        self.record["table"] = [str(self.out / f"success.{ext}") for ext in ("md", "csv", "png")]
+
+    def run_stages(self, stages: Sequence[str]) -> int:
+        """Runs `stages` in the recipe's order, rewriting recipe.json after each; returns the exit status."""
+        unknown = set(stages) - set(STAGES)
+        if unknown:
+            raise ValueError(f"unknown stages {sorted(unknown)}: choose among {', '.join(STAGES)}")
+        self.out.mkdir(parents=True, exist_ok=True)
+        for stage in (s for s in STAGES if s in stages):
+            print(f"\n=== {stage} " + "=" * (60 - len(stage)), flush=True)
+            start = self.clock()
+            try:
+                getattr(self, {"eval": "evaluate"}.get(stage, stage))()
+            finally:
+                self.record["stages"][stage] = {"seconds": round(self.clock() - start, 1),
+                                                "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                self.save()
+        print(f"\nwrote {self.path}" + (f"; failed: {', '.join(self.failures)}" if self.failures else ""))
+        return 1 if self.failures else 0
