@@ -442,3 +442,30 @@ def test_last_logged_step_reads_the_progress_bar_and_the_metrics_line(tmp_path: 
     assert last_logged_step(log) == "1K"
     log.write_text(log.read_text() + "Training:   0%|          | 1201/1000000 [40:00<795:37:40,  2.0s/step]")
     assert last_logged_step(log) == "1201"
+
+
+def test_a_two_stage_run_pretrains_then_adapts_within_the_same_wall_clock(tmp_path: Path, bin_dir: Path) -> None:
+    video = tmp_path / "video"
+    recipe, launcher, _ = make_recipe(tmp_path, bin_dir, [
+        "--minutes", "10", "--runs", "diffusion",
+        "--extra_run", f"adapted=--policy.type=pad --dataset.root={video} --dataset.repo_id=local/video",
+        "--adapt_run", "adapted=--batch_size=32", "--pretrain_fraction", "0.4",
+    ])
+    assert recipe.run_stages(["train"]) == 0
+    out = tmp_path / "out"
+    trains = {Path(_flag(c.cmd, "--output_dir")).name: c for c in launcher.of("lerobot-train")}
+    assert list(trains) == ["diffusion", "adapted_pretrain", "adapted"]
+    first, second, dp = trains["adapted_pretrain"], trains["adapted"], trains["diffusion"]
+    assert _flag(first.cmd, "--dataset.root") == str(video) and first.log == out / "train_adapted_pretrain.log"
+    # The first stage ends at 40% of the 10 minutes; the checkpoint it had reached then (not the one saved
+    # while shutting down) starts the second stage, on the recipe's demos, in the run's own folder.
+    assert first.signals[0] == (signal.SIGINT, 240.0) and second.started == 240.0
+    reached = out / "train" / "adapted_pretrain" / "checkpoints" / "000200" / "pretrained_model"
+    assert _flag(second.cmd, "--policy.path") == str(reached)
+    assert _flag(second.cmd, "--dataset.root") == str(out / "data") and _flag(second.cmd, "--batch_size") == "32"
+    assert second.env["OMP_NUM_THREADS"] == "1" and second.log == out / "train_adapted.log"
+    # Both runs end at the same deadline; the second stage's checkpoint is the one evaluated.
+    assert dp.signals[0][1] == second.signals[0][1] == 600.0
+    record = recipe.record["runs"]["adapted"]
+    assert record["pretrain_checkpoint"] == str(reached) and record["pretrain_step"] == 200
+    assert record["checkpoint"] == str(out / "train" / "adapted" / "checkpoints" / "000300" / "pretrained_model")

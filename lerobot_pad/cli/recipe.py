@@ -8,6 +8,9 @@ figures on held-out demos -> one success table (Markdown, CSV, bar chart) and <o
     lerobot-pad-recipe --stages eval,table --eval_episodes 10
     lerobot-pad-recipe --extra_run "cotrain=--config_path=configs/pad_metaworld_cpu.json \\
         --dataset.root=data/mixed --dataset.repo_id=local/mixed"
+    lerobot-pad-recipe --extra_run "adapted=--config_path=configs/pad_metaworld_cpu.json \\
+        --dataset.root=data/video --dataset.repo_id=local/video" \\
+        --adapt_run "adapted=--batch_size=32 --dataset.use_imagenet_stats=false"   # then the demos
 
 lerobot-eval renders every step at 480x480: on 2 cores an env step costs ~0.3 s per env, and an episode
 that fails runs all 500 steps. 5 episodes per task is the fair protocol's minimum.
@@ -19,6 +22,7 @@ training: the checkpoint trained for each is read from recipe.json).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import signal
 import sys
 from pathlib import Path
@@ -59,6 +63,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--extra_run", action="append", default=[], metavar="NAME=ARGS",
                    help="one more run: a lerobot-train argument string (shell-quoted); its --dataset.root/"
                    "--dataset.repo_id replace the recipe's demos. Repeatable.")
+    p.add_argument("--adapt_run", action="append", default=[], metavar="NAME=ARGS",
+                   help="make run NAME two-staged (pretrain, then adapt, as the paper): its own arguments train "
+                   "for --pretrain_fraction of the minutes, then lerobot-train --policy.path=<its last "
+                   "checkpoint> with ARGS (shell-quoted; --dataset.root/--dataset.repo_id name the data) for "
+                   "the rest. Repeatable.")
+    p.add_argument("--pretrain_fraction", type=float, default=0.5,
+                   help="share of --minutes the first stage of an --adapt_run gets")
     p.add_argument("--save_freq", type=int, default=100,
                    help="checkpoint cadence in steps, the same for every run")
     p.add_argument("--dataset_root", type=Path, default=None, help="the demos (default: <output_dir>/data)")
@@ -102,6 +113,17 @@ def parse_args(argv: list[str] | None = None) -> tuple[Settings, list[Run], list
         if run.name in {r.name for r in runs} | set(registered):
             parser.error(f"--extra_run {run.name}: that name is taken; pick another")
         runs.append(run)
+    if not 0 < args.pretrain_fraction < 1:
+        parser.error("--pretrain_fraction must be between 0 and 1")
+    for spec in args.adapt_run:
+        try:
+            second = Run.parse(spec)
+        except ValueError as err:
+            parser.error(str(err))
+        index = next((i for i, r in enumerate(runs) if r.name == second.name), None)
+        if index is None:
+            parser.error(f"--adapt_run {second.name}: no run of that name (give it with --runs or --extra_run)")
+        runs[index] = dataclasses.replace(runs[index], adapt=second, pretrain_fraction=args.pretrain_fraction)
     if not runs:
         parser.error("no runs: give --runs and/or --extra_run")
     return settings, runs, stages

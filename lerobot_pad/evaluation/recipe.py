@@ -58,12 +58,19 @@ def merge_args(defaults: Sequence[str], overrides: Sequence[str]) -> list[str]:
 
 @dataclass(frozen=True)
 class Run:
-    """One lerobot-train run of the recipe. `dataset_root`/`repo_id` None: the recipe's demos."""
+    """One lerobot-train run of the recipe. `dataset_root`/`repo_id` None: the recipe's demos.
+
+    A run with `adapt` has two stages in its wall clock (the paper's pretrain-then-adapt): its own
+    arguments train for `pretrain_fraction` of the minutes (into train/<name>_pretrain), then the last
+    checkpoint reached is fine-tuned with `lerobot-train --policy.path=<it>` and `adapt`'s arguments
+    for the rest (into train/<name>, the folder evaluated)."""
 
     name: str
     train_args: tuple[str, ...]
     dataset_root: Path | None = None
     repo_id: str | None = None
+    adapt: Run | None = None
+    pretrain_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
@@ -330,12 +337,18 @@ class Recipe:
                 raise RecipeError(f"collecting the {job[0]} failed (its output is above); fix it and rerun: "
                                    "collection resumes in the same --root")
 
-    def train_command(self, run: Run) -> list[str]:
+    def train_command(self, run: Run, output: str | None = None, pretrained: Path | None = None) -> list[str]:
+        """lerobot-train for `run` into train/<output or run.name>, fine-tuning `pretrained` if given."""
         defaults = [f"--dataset.repo_id={run.repo_id or self.s.repo_id}",
                     f"--dataset.root={run.dataset_root or self.s.data_root}", f"--steps={TRAIN_STEPS}",
                     "--num_workers=1"]
-        fixed = [f"--save_freq={self.s.save_freq}", f"--output_dir={self.out / 'train' / run.name}"]
-        return [self.script("lerobot-train"), *merge_args(defaults, run.train_args), *fixed]
+        start = [f"--policy.path={pretrained}"] if pretrained else []
+        fixed = [f"--save_freq={self.s.save_freq}", f"--output_dir={self.out / 'train' / (output or run.name)}"]
+        return [self.script("lerobot-train"), *start, *merge_args(defaults, run.train_args), *fixed]
+
+    def first_stage(self, run: Run) -> str:
+        """The train/ folder and log name of a run's first stage."""
+        return f"{run.name}_pretrain" if run.adapt else run.name
 
     def status(self, elapsed: float) -> str:
         parts = []
@@ -347,8 +360,10 @@ class Recipe:
 
     def train(self) -> None:
         """Every run at once, one thread each, for exactly --minutes; then SIGINT. The checkpoint each
-        reached at the deadline is recorded (a save finishing during the shutdown is not used)."""
-        commands = {run.name: self.train_command(run) for run in self.runs}
+        reached at the deadline is recorded (a save finishing during the shutdown is not used). A run
+        with `adapt` switches to its second stage at its share of the minutes."""
+        runs = {run.name: run for run in self.runs}
+        commands = {name: self.train_command(run, self.first_stage(run)) for name, run in runs.items()}
         for name, cmd in commands.items():
             for key, tokens in _flags(cmd[1:]):
                 if key != "--config_path":
@@ -357,20 +372,27 @@ class Recipe:
                 if not config.is_file():
                     raise RecipeError(f"run {name}: no config {config}: point --configs_dir at this "
                                       "repository's configs/ (or fix the run's --config_path)")
-            shutil.rmtree(self.out / "train" / name, ignore_errors=True)  # lerobot-train refuses to reuse it
+            for folder in {name, self.first_stage(runs[name])}:  # lerobot-train refuses to reuse one
+                shutil.rmtree(self.out / "train" / folder, ignore_errors=True)
         env, children = self.env(one_thread=True), {}
         start = self.clock()
         deadline, next_status = start + 60 * self.s.minutes, start + self.status_seconds
+        switch = {n: start + 60 * self.s.minutes * r.pretrain_fraction for n, r in runs.items() if r.adapt}
+        pretrained: dict[str, Path | None] = {}
         try:
             for name, cmd in commands.items():
-                print("+", shlex.join(cmd), f" > {self.out / f'train_{name}.log'}", flush=True)
-                children[name] = self.launch(cmd, env, self.out / f"train_{name}.log")
+                log = self.out / f"train_{self.first_stage(runs[name])}.log"
+                print("+", shlex.join(cmd), f" > {log}", flush=True)
+                children[name] = self.launch(cmd, env, log)
             # every child polled each time (an early exit is noticed); ends at the deadline or when all ended
             while (now := self.clock()) < deadline and None in [c.poll() for c in children.values()]:
+                for name in [n for n, at in switch.items() if now >= at]:
+                    del switch[name]
+                    pretrained[name] = self.adapt(runs[name], children, env)
                 if now >= next_status:
                     print(self.status(now - start), flush=True)
                     next_status += self.status_seconds
-                self.sleep(min(self.poll_seconds, deadline - now))
+                self.sleep(min(self.poll_seconds, deadline - now, *(at - now for at in switch.values())))
             elapsed = self.clock() - start
             reached = {name: last_checkpoint(self.out / "train" / name) for name in children}
             ended = {name: c.poll() for name, c in children.items()}
@@ -384,11 +406,28 @@ class Recipe:
                 train_returncode=child.poll(), ended_before_deadline=ended[name] is not None,
                 last_logged_step=last_logged_step(log), checkpoint=str(ckpt) if ckpt else None,
                 checkpoint_step=checkpoint_step(ckpt))
+            if name in pretrained:
+                first = pretrained[name]
+                self.run_record(name).update(pretrain_checkpoint=str(first) if first else None,
+                                             pretrain_step=checkpoint_step(first))
             print(f"{name}: last logged step:{last_logged_step(log) or 'none'}, checkpoint at the deadline: "
                   f"{ckpt or 'none'}")
             if ended[name] not in (None, 0) or ckpt is None:
                 self.failures.append(f"train {name}")
                 print(f"  {name} {'ended early' if ended[name] else 'reached no checkpoint'}: see {log}")
+
+    def adapt(self, run: Run, children: dict[str, Child], env: Mapping[str, str]) -> Path | None:
+        """Ends `run`'s first stage and starts its second from the last checkpoint the first reached."""
+        first = last_checkpoint(self.out / "train" / self.first_stage(run))
+        stop([children[run.name]], self.grace_seconds)
+        print(f"{run.name}: first stage ended at checkpoint {first or 'none'}", flush=True)
+        if first is None:  # the run then reaches no checkpoint of its own and is reported as failed
+            return None
+        cmd = self.train_command(run.adapt, run.name, pretrained=first)
+        log = self.out / f"train_{run.name}.log"
+        print("+", shlex.join(cmd), f" > {log}", flush=True)
+        children[run.name] = self.launch(cmd, env, log)
+        return first
 
     def evaluate(self) -> None:
         suite, jobs = self.script("lerobot-pad-eval-suite"), []
