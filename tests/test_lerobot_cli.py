@@ -25,6 +25,7 @@ TINY = [
     "--policy.image_size=16",
     "--policy.num_inference_steps=2",
     "--policy.loss_weight_ramp_steps=4",
+    "--policy.loss_log_freq=3",
     "--policy.device=cpu",
     "--policy.push_to_hub=false",
     "--num_workers=0",
@@ -70,7 +71,13 @@ def trained_run(toy_dataset_root, tmp_path_factory):
 
 def test_lerobot_train_finds_pad_and_writes_a_loadable_checkpoint(trained_run, toy_dataset_root):
     out, result = trained_run
-    assert "Training" in result.stderr or "Training" in result.stdout
+    # PAD's own per-modality log, written by the policy inside LeRobot's train loop every 3 steps
+    import re
+
+    logged = re.findall(r"PAD step (\d+), mean over 3 batches: image_loss ([\d.]+), pose_loss ([\d.]+)",
+                        result.stdout + result.stderr)
+    assert [step for step, *_ in logged] == ["3", "6"], logged
+    assert all(0 < float(image) < 10 and 0 < float(pose) < 10 for _, image, pose in logged)
     pretrained = out / "checkpoints" / "last" / "pretrained_model"
     names = {p.name for p in pretrained.iterdir()}
     assert {"config.json", "model.safetensors", "train_config.json", "policy_preprocessor.json"} <= names

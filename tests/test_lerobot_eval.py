@@ -57,9 +57,14 @@ def test_lerobot_eval_one_metaworld_episode(tmp_path, overrides):
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-5000:]
     info = json.loads((out / "eval_info.json").read_text())
-    overall = info["overall"]
-    assert overall["n_episodes"] == 1 and 0.0 <= overall["pc_success"] <= 100.0
-    assert list((out / "videos").rglob("*.mp4"))
+    assert info["overall"]["n_episodes"] == 1
+    # The episode ran its 60 steps with PAD acting: the video has a frame per step, and the arm moved.
+    import imageio.v3 as iio
+
+    (video,) = list((out / "videos").rglob("*.mp4"))
+    frames = iio.imread(video)
+    assert len(frames) >= 60
+    assert abs(frames[0].astype(float) - frames[-1].astype(float)).mean() > 1.0
 
     # the suite table of lerobot-pad-eval-suite reads the same eval_info.json
     table = tmp_path / "table"
