@@ -353,8 +353,9 @@ class Recipe:
     def status(self, elapsed: float) -> str:
         parts = []
         for run in self.runs:
-            step = last_logged_step(self.out / f"train_{run.name}.log")
-            ckpt = checkpoint_step(last_checkpoint(self.out / "train" / run.name))
+            stage = run.name if (self.out / f"train_{run.name}.log").exists() else self.first_stage(run)
+            step = last_logged_step(self.out / f"train_{stage}.log")
+            ckpt = checkpoint_step(last_checkpoint(self.out / "train" / stage))
             parts.append(f"{run.name} step:{step or '-'} checkpoint {ckpt if ckpt is not None else '-'}")
         return f"[{elapsed / 60:5.1f}/{self.s.minutes:g} min] " + " | ".join(parts)
 
