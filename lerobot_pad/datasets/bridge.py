@@ -85,13 +85,14 @@ from typing import Any
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import DEFAULT_FEATURES, load_info
+from lerobot.datasets.utils import load_info
 from lerobot.utils.constants import ACTION, HF_LEROBOT_HOME, OBS_IMAGE, OBS_STATE
 from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
 from lerobot_pad.datasets.interrupts import InterruptGuard
+from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.features import POSE_IS_PAD
 
 FPS = 5
@@ -574,14 +575,6 @@ class ConversionSummary:
         return "\n".join(lines)
 
 
-def _feature_signature(features: dict[str, dict]) -> dict[str, tuple]:
-    return {
-        key: (ft["dtype"], tuple(ft["shape"]), ft.get("names"))
-        for key, ft in features.items()
-        if key not in DEFAULT_FEATURES
-    }
-
-
 def _read_jsonl(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
@@ -639,24 +632,18 @@ class _BridgeWriter:
                 "was written. Rerun with the options it was converted with, or pick another --root."
             )
         shape = tuple(info["features"].get(OBS_IMAGE, {}).get("shape", ()))
-        expected = _feature_signature(bridge_features(shape, self.config.encode_videos))  # type: ignore[arg-type]
-        found = _feature_signature(info["features"])
+        expected = feature_signature(bridge_features(shape, self.config.encode_videos))  # type: ignore[arg-type]
+        found = feature_signature(info["features"])
         if expected != found or info["fps"] != FPS:
             raise DatasetMismatchError(
                 f"{root} holds a dataset with other features or fps ({found}, fps {info['fps']}); nothing was "
                 "written. Pick another --root."
             )
-        try:
-            dataset = LeRobotDataset(self.config.repo_id, root=root)
-        except Exception as err:
-            cause = err
-            while cause.__context__ is not None:  # LeRobot tries the Hub when the local files fail to load
-                cause = cause.__context__
-            raise DatasetMismatchError(
-                f"{root} holds a LeRobot dataset that does not load ({type(cause).__name__}: {cause}), probably "
-                "left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or pick "
-                "another --root."
-            ) from err
+        dataset = open_local(
+            self.config.repo_id, root, DatasetMismatchError,
+            "probably left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or "
+            "pick another --root.",
+        )
         sources = _read_jsonl(root / SOURCES_FILE)
         if len(sources) < dataset.num_episodes:
             raise DatasetMismatchError(
