@@ -469,3 +469,19 @@ def test_a_two_stage_run_pretrains_then_adapts_within_the_same_wall_clock(tmp_pa
     record = recipe.record["runs"]["adapted"]
     assert record["pretrain_checkpoint"] == str(reached) and record["pretrain_step"] == 200
     assert record["checkpoint"] == str(out / "train" / "adapted" / "checkpoints" / "000300" / "pretrained_model")
+
+
+def test_children_take_interrupts_even_when_the_recipe_ignores_them(tmp_path: Path) -> None:
+    """A recipe started in a shell's background ignores SIGINT; its children must not inherit that, or the
+    interrupt that ends their training never reaches them."""
+    from lerobot_pad.evaluation.recipe import launch_process
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        log = tmp_path / "child.log"
+        child = launch_process([sys.executable, "-c", "import signal; print(signal.getsignal(signal.SIGINT))"],
+                               dict(os.environ), log)
+        assert child.wait(60) == 0
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert "default_int_handler" in log.read_text()

@@ -158,7 +158,11 @@ Launch = Callable[[list[str], Mapping[str, str], "Path | None"], Child]
 _PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
 
 
-def _die_with_parent() -> None:  # in the child, before exec: SIGTERM when the recipe dies (even killed)
+def _prepare_child() -> None:
+    """In the child, before exec: SIGTERM when the recipe dies (even killed), and SIGINT back to its default
+    (a recipe started in the background of a shell ignores SIGINT, and its children would inherit that and
+    never save or stop on the interrupt that ends their training)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     if _PRCTL is not None:
         _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
@@ -191,7 +195,7 @@ def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None) -> 
     try:  # preexec_fn is safe here: the recipe starts its children from its one thread
         popen = subprocess.Popen(cmd, env=dict(env), stdin=subprocess.DEVNULL, stdout=out,
                                  stderr=subprocess.STDOUT if out else None, start_new_session=True,
-                                 preexec_fn=_die_with_parent)  # noqa: PLW1509
+                                 preexec_fn=_prepare_child)  # noqa: PLW1509
     finally:
         if out is not None:
             out.close()
