@@ -434,7 +434,7 @@ def profile_pad(policy: PadPolicy, args, rows: int = 20) -> None:
             torch.nn.utils.clip_grad_norm_(params, 1.0)
             optimizer.step()
             optimizer.zero_grad(set_to_none=True)
-    print(f"\ntorch.profiler, 3 training steps, top ops by self CPU time:\n")
+    print("\ntorch.profiler, 3 training steps, top ops by self CPU time:\n")
     print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows))
 
     # A plan: time inside the denoiser, inside the DDIM scheduler steps, and the rest.
@@ -510,7 +510,7 @@ def print_tables(pairs, matmul: float, args, command: str) -> None:
                 f"| {r.name} | {fmt_params(r.params)} | {b / r.train_step_s:.1f} | {r.train_step_s * 1e3:.0f} | "
                 f"{r.train_flops / 1e9:.1f} | {gfs:.0f} | {100 * gfs / matmul:.0f}% |"
             )
-    print(f"\n### Inference (batch 1; plan = one select_action with an empty queue)\n")
+    print("\n### Inference (batch 1; plan = one select_action with an empty queue)\n")
     eq = args.equal_steps
     print(
         f"| policy | default steps | plan ms (default) | plan ms ({eq} steps) | ms / denoiser call | "

@@ -21,7 +21,7 @@ _HOMES = {
     "PadPolicy": "lerobot_pad.modeling_pad",
     "make_pad_pre_post_processors": "lerobot_pad.processor_pad",
 }
-__all__ = list(_HOMES)
+__all__ = ["PadConfig", "PadPolicy", "make_pad_pre_post_processors"]
 __version__ = "0.1.0"
 
 

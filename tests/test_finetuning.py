@@ -146,7 +146,7 @@ def test_lerobot_train_fine_tunes_on_a_second_dataset(toy_dataset_root, tmp_path
     second = tmp_path / "robot_b"
     _write_dataset(second, "local/robot_b", state_dim=3, action_dim=3, scale=4.0)
     log = _train([
-        f"--policy.path={checkpoint}", "--policy.optimizer_lr=0", f"--dataset.repo_id=local/robot_b",
+        f"--policy.path={checkpoint}", "--policy.optimizer_lr=0", "--dataset.repo_id=local/robot_b",
         f"--dataset.root={second}", "--steps=2", "--save_freq=2", f"--output_dir={tmp_path / 'stage2'}",
     ], cwd=tmp_path)
     assert "PAD fine-tuning" in log and "another dataset than the checkpoint's" in log
