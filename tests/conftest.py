@@ -61,6 +61,19 @@ def tiny_config(extra: bool = False, **overrides) -> PadConfig:
     return PadConfig(**kwargs)
 
 
+def config_for_dataset(dataset_features: dict, **overrides) -> PadConfig:
+    """A PadConfig whose features are a LeRobotDataset's, split as LeRobot's make_policy splits them."""
+    from lerobot.datasets.utils import dataset_to_policy_features
+
+    features = dataset_to_policy_features(dataset_features)
+    return PadConfig(
+        device="cpu",
+        input_features={key: ft for key, ft in features.items() if ft.type is not FeatureType.ACTION},
+        output_features={key: ft for key, ft in features.items() if ft.type is FeatureType.ACTION},
+        **overrides,
+    )
+
+
 def tiny_stats(state_dim=STATE_DIM, action_dim=ACTION_DIM) -> dict:
     def one(dim):
         return {"min": -torch.ones(dim), "max": torch.ones(dim), "mean": torch.zeros(dim), "std": torch.ones(dim)}

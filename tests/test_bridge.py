@@ -10,13 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lerobot.configs.types import FeatureType
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import dataset_to_policy_features
 from PIL import Image
 
-from lerobot_pad import PadConfig
+from conftest import config_for_dataset  # noqa: E402
 from lerobot_pad.cli.convert_bridge import main
 from lerobot_pad.datasets import bridge
 from lerobot_pad.datasets.bridge import (
@@ -327,12 +325,7 @@ def test_video_only_marks_the_pose_padding(raw_tree, tmp_path):
 def test_dataset_loads_with_pad_delta_timestamps(converted):
     root, _ = converted
     meta = LeRobotDataset("local/bridge_test", root=root).meta
-    features = dataset_to_policy_features(meta.features)
-    config = PadConfig(
-        device="cpu",
-        input_features={key: ft for key, ft in features.items() if ft.type is not FeatureType.ACTION},
-        output_features={key: ft for key, ft in features.items() if ft.type is FeatureType.ACTION},
-    )
+    config = config_for_dataset(meta.features)
     config.validate_features()
     delta_timestamps = resolve_delta_timestamps(config, meta)
     dataset = LeRobotDataset("local/bridge_test", root=root, delta_timestamps=delta_timestamps)

@@ -23,13 +23,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from lerobot.configs.types import FeatureType
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import dataset_to_policy_features
 from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
 
-from lerobot_pad import PadConfig
+from conftest import config_for_dataset  # noqa: E402
 from lerobot_pad.cli.collect_metaworld import main
 from lerobot_pad.datasets.metaworld import (
     DEPTH_FAR,
@@ -127,12 +125,7 @@ def test_instructions_of_every_task():
 
 def test_dataset_loads_with_pad_delta_timestamps(collected):
     meta = LeRobotDataset(TASK, root=collected).meta
-    features = dataset_to_policy_features(meta.features)
-    config = PadConfig(
-        device="cpu",
-        input_features={key: ft for key, ft in features.items() if ft.type is not FeatureType.ACTION},
-        output_features={key: ft for key, ft in features.items() if ft.type is FeatureType.ACTION},
-    )
+    config = config_for_dataset(meta.features)
     config.validate_features()
     delta_timestamps = resolve_delta_timestamps(config, meta)
     assert delta_timestamps["action"] == [i / 80 for i in range(12)]
