@@ -9,6 +9,7 @@ from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
+from lerobot_pad.diffusion import DEFAULT_NOISE_MIX, NOISE_CASES, SOLVERS
 from lerobot_pad.features import DEPTH
 from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 
@@ -36,6 +37,7 @@ IMAGE_ENCODERS = ("sd-vae", "pixels")
 POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
 PREDICTION_TYPES = ("epsilon", "sample")
+NOISE_LEVELS = ("shared", "independent")
 
 # Frozen encoders the paper uses (the CPU presets' offline sentence model: DEFAULT_SENTENCE_MODEL).
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
@@ -105,10 +107,29 @@ class PadConfig(PreTrainedConfig):
         extra_size: Side the extra modality is resized to (the paper: 32).
         extra_patch_size: Patch size of the extra modality (the paper: 8, giving 16 tokens).
         image_attends_to_other_modalities: Whether image tokens may attend to pose / extra tokens. The
-            authors' code forbids it (pose and extra tokens see everything).
+            authors' code forbids it (pose and extra tokens see everything), so the imagined frames do not
+            depend on the poses. None: False with shared noise levels (the paper), True with independent
+            ones, whose forward-dynamics mode predicts the frames from the actions.
         num_train_timesteps: DDPM steps of the forward process.
         beta_schedule, beta_start, beta_end: DDPM noise schedule (the authors: linear 1e-4..0.02).
-        num_inference_steps: DDIM steps at execution (the paper: 75).
+        num_inference_steps: Solver steps at execution (the paper: 75 DDIM steps).
+        solver: The diffusers solver that samples at execution: "ddim" (the paper), "dpmsolver++"
+            (DPMSolverMultistepScheduler) or "unipc" (UniPCMultistepScheduler), multistep solvers that reach
+            DDIM's quality in fewer steps. It holds no weights: a checkpoint trained with any samples with
+            any (`lerobot-eval --policy.path=... --policy.solver=dpmsolver++ --policy.num_inference_steps=10`).
+        noise_levels: "shared" (the paper: one diffusion timestep per sample for the image, pose and extra
+            modalities) or "independent" (the image/extra and the pose modality each at their own level,
+            drawn per sample as `noise_level_mix` says; the model gains a second timestep embedding). With
+            independent levels one model answers four questions (`PadPolicy.predict(batch, mode=...)`):
+            policy, forward dynamics, inverse dynamics, video prediction. Samples without poses (action-free
+            video) keep the pose token masked out in either case (rather than "fully noised": a padded
+            token carries no information either way, and masking keeps the two settings' video samples
+            identical).
+        noise_level_mix: With independent levels, the probability of each training case per sample:
+            "shared" (one random level for both: what the policy mode samples), "independent" (a random
+            level each), "forward_dynamics" (the pose clean, no pose loss), "inverse_dynamics" (the frames
+            clean, no image loss), "video" (the pose pure noise at the last level, no pose loss). Weights
+            need not sum to 1.
         prediction_type: What the denoiser predicts, as diffusers names it: "epsilon" (the noise; the paper
             and DiT) or "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can).
         clip_sample: Clip each DDIM step's estimate of the clean sample to [-clip_sample_range,
@@ -168,7 +189,7 @@ class PadConfig(PreTrainedConfig):
     extra_feature: str | None = None
     extra_size: int = 32
     extra_patch_size: int = 8
-    image_attends_to_other_modalities: bool = False
+    image_attends_to_other_modalities: bool | None = None
 
     normalization_mapping: dict[str, NormalizationMode] = field(
         default_factory=lambda: {
@@ -184,7 +205,10 @@ class PadConfig(PreTrainedConfig):
     beta_start: float = 1e-4
     beta_end: float = 0.02
     num_inference_steps: int = 75
+    solver: str = "ddim"
     prediction_type: str = "epsilon"
+    noise_levels: str = "shared"
+    noise_level_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
     clip_sample: bool = True
     clip_sample_range: float = 1.0
 
@@ -234,6 +258,22 @@ class PadConfig(PreTrainedConfig):
         _check_choice("pose_target", self.pose_target, POSE_TARGETS)
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("prediction_type", self.prediction_type, PREDICTION_TYPES)
+        _check_choice("solver", self.solver, tuple(SOLVERS))
+        _check_choice("noise_levels", self.noise_levels, NOISE_LEVELS)
+        if self.image_attends_to_other_modalities is None:
+            self.image_attends_to_other_modalities = self.noise_levels == "independent"
+        if self.noise_levels == "independent" and not self.image_attends_to_other_modalities:
+            raise ValueError(
+                "noise_levels='independent' needs image tokens that see the pose token (its forward-dynamics "
+                "mode predicts the frames from the actions): drop --policy.image_attends_to_other_modalities=false."
+            )
+        unknown = sorted(set(self.noise_level_mix) - set(NOISE_CASES))
+        if unknown or any(w < 0 for w in self.noise_level_mix.values()) or sum(self.noise_level_mix.values()) <= 0:
+            raise ValueError(
+                f"noise_level_mix {self.noise_level_mix} must weigh the cases {list(NOISE_CASES)} with "
+                f"non-negative weights, not all zero{f' (unknown: {unknown})' if unknown else ''}, e.g. "
+                "--policy.noise_level_mix='{\"shared\": 0.5, \"forward_dynamics\": 0.5}'."
+            )
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")

@@ -1,23 +1,48 @@
-"""PAD's diffusion process over the joint DiT: noising, the masked per-modality loss, the DDIM sampler.
+"""PAD's diffusion process over the joint DiT: noising, the masked per-modality loss, the samplers and the
+four questions one joint model answers.
 
-    training : clean targets {image, pose[, extra]} -> DDPM add_noise at one timestep per sample (shared
-               by all modalities, as the paper) -> JointDiT -> per-sample MSE against the noise (or the
-               clean sample), zero for the samples that lack a modality
-    sampling : Gaussian noise -> DDIM steps over the JointDiT -> the clean estimate of every modality
+    training : clean targets {image, pose[, extra]} -> DDPM add_noise -> JointDiT -> per-sample MSE against
+               the noise (or the clean sample), zero for the samples that lack a modality. Noise levels:
+               "shared" (the paper: one timestep per sample for every modality) or "independent" (each
+               sample draws one of the cases of `NOISE_CASES`: the image/extra and the pose modality at
+               their own levels, one of them clean or fully noised)
+    sampling : Gaussian noise -> a diffusers solver (DDIM, DPM-Solver++, UniPC) over the JointDiT -> the
+               clean estimate of the modalities asked for (`PREDICT_MODES`), the given ones untouched
 
-Schedulers are diffusers' (DDPMScheduler for training, DDIMScheduler for sampling). The room knows
-tensors, masks and schedules, never LeRobot batches: `PadPolicy` turns a batch into the bundle.
+Schedulers are diffusers'. The room knows tensors, masks and schedules, never LeRobot batches: `PadPolicy`
+turns a batch into the bundle.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
-from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from torch import Tensor, nn
 
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, Modality
+
+SOLVERS = {"ddim": DDIMScheduler, "dpmsolver++": DPMSolverMultistepScheduler, "unipc": UniPCMultistepScheduler}
+
+# What `PadDiffusion.sample` can be asked, as (modalities denoised, modalities given clean):
+#   policy           : both from noise (what lerobot-eval runs)
+#   forward_dynamics : the frames, given the pose targets (the action chunk or the future states)
+#   inverse_dynamics : the pose targets, given the future frames
+#   video            : the frames, the poses marginalised (independent: held at pure noise; shared: denoised
+#                      along and discarded)
+PREDICT_MODES = ("policy", "forward_dynamics", "inverse_dynamics", "video")
+OBSERVATIONS = (IMAGE, EXTRA)  # the extra modality (depth) is an observation: it follows the image
+
+# The training cases of independent noise levels, per sample:
+#   shared           : one random timestep for both (the paper's case; the policy mode samples it)
+#   independent      : a random timestep each
+#   forward_dynamics : the pose clean (timestep 0, no pose loss), the frames at a random timestep
+#   inverse_dynamics : the frames clean (timestep 0, no image/extra loss), the pose at a random timestep
+#   video            : the pose pure noise at the last timestep (no pose loss), the frames at a random one
+NOISE_CASES = ("shared", "independent", "forward_dynamics", "inverse_dynamics", "video")
+DEFAULT_NOISE_MIX = {"shared": 0.3, "independent": 0.3, "forward_dynamics": 0.15, "inverse_dynamics": 0.15,
+                     "video": 0.1}
 
 
 @dataclass
@@ -31,13 +56,15 @@ class PadPrediction:
 
 @dataclass(frozen=True)
 class NoiseSchedule:
-    """The forward process and what the denoiser predicts (see PadConfig for each field)."""
+    """The forward process, what the denoiser predicts and how noise levels are drawn (see PadConfig)."""
 
     num_train_timesteps: int = 1000
     beta_schedule: str = "linear"
     beta_start: float = 1e-4
     beta_end: float = 0.02
     prediction_type: str = "epsilon"
+    noise_levels: str = "shared"
+    noise_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
 
     def scheduler_kwargs(self) -> dict:
         return dict(
@@ -45,16 +72,15 @@ class NoiseSchedule:
             beta_schedule=self.beta_schedule,
             beta_start=self.beta_start,
             beta_end=self.beta_end,
-            prediction_type=self.prediction_type,
         )
 
 
 @dataclass
 class LossTerms:
-    """Per-sample losses of each modality, (B,) each, zero where the sample lacks the modality."""
+    """Per-sample losses of each modality, (B,) each, zero where the sample has no loss for it."""
 
     per_sample: dict[str, Tensor]
-    present: dict[str, Tensor]  # (B,) float, 1 = the sample has the modality
+    present: dict[str, Tensor]  # (B,) float, 1 = the modality is denoised for this sample (has a loss)
 
     def means(self) -> dict[str, Tensor]:
         """Mean over the samples that have each modality: a half video-only batch still weighs its pose
@@ -74,49 +100,102 @@ class LossTerms:
         )
 
 
+@dataclass
+class NoiseLevels:
+    """Per-sample timesteps of the two timestep groups (observations: image/extra; pose) and which
+    modalities are fed clean or as pure noise (those have no loss)."""
+
+    image: Tensor  # (B,) long
+    pose: Tensor  # (B,) long
+    clean: dict[str, Tensor]  # (B,) bool per modality
+    pure_noise: dict[str, Tensor]  # (B,) bool per modality
+
+    def of(self, name: str) -> Tensor:
+        return self.pose if name == POSE else self.image
+
+
 class PadDiffusion(nn.Module):
-    """The DDPM loss and the DDIM sampler of the joint denoiser.
+    """The DDPM loss and the samplers of the joint denoiser.
 
     Args:
-        model: The JointDiT.
-        schedule: The noise schedule and prediction type shared by training and sampling.
-        clip: Per modality, whether DDIM clips its clean-sample estimate to [-clip_range, clip_range]
+        model: The JointDiT (built with `pose_timestep` for independent noise levels).
+        schedule: The noise schedule, prediction type and noise-level drawing shared by training and sampling.
+        clip: Per modality, whether the sampler clips its clean-sample estimate to [-clip_range, clip_range]
             (only for modalities that live there: pixel latents, MIN_MAX poses, extra modalities).
+        solver: The diffusers solver of `sample` ("ddim", "dpmsolver++" or "unipc"); any works with any
+            checkpoint.
     """
 
-    def __init__(self, model: JointDiT, schedule: NoiseSchedule, clip: dict[str, bool], clip_range: float = 1.0):
+    def __init__(
+        self, model: JointDiT, schedule: NoiseSchedule, clip: dict[str, bool], clip_range: float = 1.0,
+        solver: str = "ddim",
+    ):
         super().__init__()
+        if solver not in SOLVERS:
+            raise ValueError(f"Unknown solver {solver!r}: choose one of {sorted(SOLVERS)}.")
         self.model = model
         self.schedule = schedule
-        self.noise_scheduler = DDPMScheduler(**schedule.scheduler_kwargs(), clip_sample=False)
-        # One DDIM sampler per modality (stateless, stepped with the same timesteps): they differ only in
-        # whether the clean-sample estimate is clipped.
-        self.samplers = {
-            name: DDIMScheduler(
-                **schedule.scheduler_kwargs(),
-                clip_sample=clip.get(name, False),
-                clip_sample_range=clip_range,
-                set_alpha_to_one=False,
-            )
-            for name in (IMAGE, POSE, EXTRA)
-        }
+        self.clip = {name: clip.get(name, False) for name in (IMAGE, POSE, EXTRA)}
+        self.clip_range = clip_range
+        self.solver = solver
+        self.noise_scheduler = DDPMScheduler(
+            **schedule.scheduler_kwargs(), prediction_type=schedule.prediction_type, clip_sample=False
+        )
+        self.samplers = {name: self._make_sampler(solver) for name in (IMAGE, POSE, EXTRA)}
 
+    def _make_sampler(self, solver: str):
+        # Every solver is handed the (clipped) clean-sample estimate, computed here from the model's output
+        # whatever it predicts: for DDIM this is exactly its own clip_sample; multistep solvers get the same
+        # clipping. One instance per modality: the multistep ones keep a history of their modality.
+        kwargs = self.schedule.scheduler_kwargs() | {"prediction_type": "sample"}
+        if solver == "ddim":
+            return DDIMScheduler(**kwargs, clip_sample=False, set_alpha_to_one=False)
+        return SOLVERS[solver](**kwargs)
+
+    # --- noise levels --------------------------------------------------------------------------------
+    def draw_noise_levels(self, present: dict[str, Tensor]) -> NoiseLevels:
+        """The timesteps of one training batch (see `NOISE_CASES`); present: (B,) per modality."""
+        b, device = present[IMAGE].shape[0], present[IMAGE].device
+        n_t = self.schedule.num_train_timesteps
+        t_image = torch.randint(0, n_t, (b,), device=device)
+        none = torch.zeros(b, dtype=torch.bool, device=device)
+        if self.schedule.noise_levels == "shared":
+            return NoiseLevels(t_image, t_image, {n: none for n in present}, {n: none for n in present})
+        mix = self.schedule.noise_mix
+        weights = torch.tensor([float(mix.get(case, 0.0)) for case in NOISE_CASES], device=device)
+        case = torch.multinomial(weights, b, replacement=True)
+        t_pose = torch.randint(0, n_t, (b,), device=device)
+        pose_clean = case == NOISE_CASES.index("forward_dynamics")
+        # A sample without poses (video) learns nothing from clean frames: its frames stay noised.
+        image_clean = (case == NOISE_CASES.index("inverse_dynamics")) & present[POSE].bool()
+        pose_noise = case == NOISE_CASES.index("video")
+        t_pose = torch.where(case == NOISE_CASES.index("shared"), t_image, t_pose)
+        t_pose = torch.where(pose_clean, 0, torch.where(pose_noise, n_t - 1, t_pose))
+        t_image = torch.where(image_clean, 0, t_image)
+        clean = {n: pose_clean if n == POSE else image_clean for n in present}
+        pure_noise = {n: pose_noise if n == POSE else none for n in present}
+        return NoiseLevels(t_image, t_pose, clean, pure_noise)
+
+    # --- training ------------------------------------------------------------------------------------
     def compute_loss(
         self, clean: dict[str, Tensor], current: dict[str, Tensor], present: dict[str, Tensor], text: Tensor
     ) -> LossTerms:
         """clean / current / present keyed by modality (see `Modality` for shapes); text (B, text_dim)."""
-        b, device = text.shape[0], text.device
-        t = torch.randint(0, self.schedule.num_train_timesteps, (b,), device=device)
+        levels = self.draw_noise_levels(present)
         noise = {n: torch.randn_like(v) for n, v in clean.items()}
-        x = {
-            n: Modality(self.noise_scheduler.add_noise(v, noise[n], t), current[n], present[n])
-            for n, v in clean.items()
-        }
-        out = self.model(x, t, text)
+        x = {}
+        for n, v in clean.items():
+            noisy = self.noise_scheduler.add_noise(v, noise[n], levels.of(n))
+            noisy = torch.where(_per_sample(levels.clean[n], v), v, noisy)
+            noisy = torch.where(_per_sample(levels.pure_noise[n], v), noise[n], noisy)
+            x[n] = Modality(noisy, current[n], present[n])
+        out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
         target = noise if self.schedule.prediction_type == "epsilon" else clean
-        per_sample = {n: _mse(out[n], target[n]) * present[n] for n in clean}
-        return LossTerms(per_sample, {n: present[n] for n in clean})
+        has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) for n in clean}
+        per_sample = {n: _mse(out[n], target[n]) * has_loss[n] for n in clean}
+        return LossTerms(per_sample, has_loss)
 
+    # --- sampling ------------------------------------------------------------------------------------
     @torch.no_grad()
     def sample(
         self,
@@ -125,17 +204,61 @@ class PadDiffusion(nn.Module):
         present: dict[str, Tensor],
         text: Tensor,
         num_inference_steps: int,
+        mode: str = "policy",
+        given: dict[str, Tensor] | None = None,
     ) -> dict[str, Tensor]:
-        """DDIM from Gaussian noise; shapes: per modality, the shape of one sample's noisy input."""
+        """Denoises from Gaussian noise what `mode` asks (see `PREDICT_MODES`); shapes: per modality, the
+        shape of one sample's noisy input; given: the clean values of the modalities the mode conditions on
+        (forward_dynamics: POSE; inverse_dynamics: IMAGE and EXTRA if the model has it), returned as they are.
+
+        A given modality reaches an independent-noise model clean at timestep 0; a shared-timestep model
+        never saw clean inputs beside noisy ones, so it gets the given value noised to the current level
+        at every step (the replacement method of inpainting).
+        """
+        if mode not in PREDICT_MODES:
+            raise ValueError(f"Unknown prediction mode {mode!r}: choose one of {list(PREDICT_MODES)}.")
+        given = dict(given or {})
+        needed = {"forward_dynamics": (POSE,), "inverse_dynamics": tuple(n for n in OBSERVATIONS if n in shapes)}
+        missing = [n for n in needed.get(mode, ()) if n not in given]
+        if missing:
+            raise ValueError(f"Prediction mode {mode!r} needs the clean {missing} (given: {sorted(given)}).")
+        independent = self.schedule.noise_levels == "independent"
+        held = {POSE} if mode == "video" and independent else set()  # pure noise at the last timestep
         b, device, dtype = text.shape[0], text.device, text.dtype
         x = {n: torch.randn(b, *shape, device=device, dtype=dtype) for n, shape in shapes.items()}
-        for name in x:
+        denoised = [n for n in x if n not in given and n not in held]
+        for name in denoised:
             self.samplers[name].set_timesteps(num_inference_steps, device=device)
-        for t in self.samplers[IMAGE].timesteps:
-            bundle = {n: Modality(v, current[n], present[n]) for n, v in x.items()}
-            out = self.model(bundle, t.expand(b), text)  # noise or clean-sample estimates
-            x = {n: self.samplers[n].step(out[n], t, v).prev_sample for n, v in x.items()}
-        return x
+        last = self.schedule.num_train_timesteps - 1
+        for t in self.samplers[denoised[0]].timesteps:
+            t_b = t.expand(b)
+            inputs = dict(x)
+            for n, value in given.items():
+                inputs[n] = value if independent else self.noise_scheduler.add_noise(value, torch.randn_like(value), t_b)
+
+            def level(n: str, t_b: Tensor = t_b) -> Tensor:
+                if n in held:
+                    return torch.full_like(t_b, last)
+                return torch.zeros_like(t_b) if n in given and independent else t_b
+
+            bundle = {n: Modality(v, current[n], present[n]) for n, v in inputs.items()}
+            out = self.model(bundle, level(IMAGE), text, pose_timesteps=level(POSE))
+            for n in denoised:
+                x0 = self._clean_estimate(n, out[n], x[n], t)
+                x[n] = self.samplers[n].step(x0, t, x[n]).prev_sample
+        return x | given
+
+    def _clean_estimate(self, name: str, output: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
+        """The model's estimate of the clean sample at timestep t, clipped where `clip` says."""
+        if self.schedule.prediction_type == "epsilon":
+            alpha = self.noise_scheduler.alphas_cumprod.to(x_t.device)[t].to(x_t.dtype)
+            output = (x_t - (1 - alpha).sqrt() * output) / alpha.sqrt()
+        return output.clamp(-self.clip_range, self.clip_range) if self.clip[name] else output
+
+
+def _per_sample(flags: Tensor, like: Tensor) -> Tensor:
+    """(B,) bool -> broadcastable to `like` (B, ...)."""
+    return flags.view(-1, *([1] * (like.ndim - 1)))
 
 
 def _mse(prediction: Tensor, target: Tensor) -> Tensor:

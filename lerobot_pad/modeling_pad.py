@@ -105,6 +105,7 @@ class PadPolicy(PreTrainedPolicy):
             extra_size=config.extra_size,
             extra_patch_size=config.extra_patch_size,
             image_attends_to_other_modalities=config.image_attends_to_other_modalities,
+            pose_timestep=config.noise_levels == "independent",
         )
         _check_patch_size(config, image)
         pose_mode = config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]
@@ -112,7 +113,7 @@ class PadPolicy(PreTrainedPolicy):
             JointDiT(self.spec),
             NoiseSchedule(
                 config.num_train_timesteps, config.beta_schedule, config.beta_start, config.beta_end,
-                config.prediction_type,
+                config.prediction_type, config.noise_levels, dict(config.noise_level_mix),
             ),
             clip={
                 IMAGE: config.clip_sample and config.image_encoder == "pixels",
@@ -120,6 +121,7 @@ class PadPolicy(PreTrainedPolicy):
                 EXTRA: config.clip_sample,
             },
             clip_range=config.clip_sample_range,
+            solver=config.solver,
         )
         # Optimiser steps taken: drives the loss-weight ramp; saved in model.safetensors so it survives
         # save / load and --resume=true.
@@ -205,19 +207,7 @@ class PadPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
         current, present, text = self._conditioning(batch)
-        frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
-        if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
-            raise ValueError(
-                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got {tuple(frames.shape)}: "
-                "load the dataset with the policy's delta_timestamps (LeRobot's make_dataset does)."
-            )
-        images = _encode(self.encoders.image, frames[:, 1:]).flatten(1, 2)  # (B, k*C, h, w)
-        poses = batch[ACTION] if c.pose_target == "action" else batch[OBS_STATE][:, 1:]
-        poses = poses.flatten(1).to(images.dtype) * present[POSE][:, None]  # (B, n*d); video-only: zeros
-        clean = {IMAGE: images, POSE: poses}
-        if c.extra_feature:
-            clean[EXTRA] = self._extra_targets(batch, images.dtype)  # (B, k*Ce, he, we)
-
+        clean = self._targets(batch, present)
         terms = self.diffusion.compute_loss(clean, current, present, text)
         w_image, w_pose, w_extra = self.loss_weights()
         weights = {IMAGE: w_image, POSE: w_pose, EXTRA: w_extra}
@@ -231,8 +221,19 @@ class PadPolicy(PreTrainedPolicy):
         return terms.combine(weights, reduction), info
 
     @torch.no_grad()
-    def predict(self, batch: dict[str, Tensor], num_inference_steps: int | None = None) -> PadPrediction:
-        """One joint DDIM denoising from the current observation: future poses and image latents."""
+    def predict(
+        self, batch: dict[str, Tensor], num_inference_steps: int | None = None, mode: str = "policy"
+    ) -> PadPrediction:
+        """One joint denoising from the current observation: future poses and image latents.
+
+        mode (see `PREDICT_MODES`): "policy" denoises both from noise (what select_action runs);
+        "forward_dynamics" denoises the frames given the batch's pose targets (its action chunk, or its future
+        states); "inverse_dynamics" the pose targets given the batch's future frames (and extra frames);
+        "video" the frames alone. The conditioning modes need a training-style batch (the delta frames and
+        actions LeRobot loads with the policy's delta timestamps), and return the given modality as it is.
+        Modes other than "policy" are what a model trained with `noise_levels="independent"` learned; a
+        shared-noise model runs them by inpainting, less well.
+        """
         c, s = self.config, self.spec
         current, present, text = self._conditioning(batch)
         shapes = {
@@ -241,7 +242,12 @@ class PadPolicy(PreTrainedPolicy):
         }
         if c.extra_feature:
             shapes[EXTRA] = (s.n_future * s.extra_channels, s.extra_size, s.extra_size)
-        x = self.diffusion.sample(shapes, current, present, text, num_inference_steps or c.num_inference_steps)
+        given = {}
+        if mode in ("forward_dynamics", "inverse_dynamics"):
+            targets = self._targets(batch, present, only=(POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA))
+            given = {n: v for n, v in targets.items() if n in shapes}
+        steps = num_inference_steps or c.num_inference_steps
+        x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given)
         b = text.shape[0]
         return PadPrediction(
             poses=x[POSE].view(b, *self.pose_shape),
@@ -327,6 +333,39 @@ class PadPolicy(PreTrainedPolicy):
         tasks = [""] * b if tasks is None else [tasks] * b if isinstance(tasks, str) else list(tasks)
         text = self.encoders.text(tasks).to(device=device, dtype=dtype)  # (B, text_dim)
         return current, present, text
+
+    def _targets(
+        self, batch: dict[str, Tensor], present: dict[str, Tensor], only: tuple[str, ...] = (IMAGE, POSE, EXTRA)
+    ) -> dict[str, Tensor]:
+        """The clean future values the denoiser learns, of the modalities in `only`: image (B, k*C, h, w)
+        from the k future frames, pose (B, n*d) from the action chunk or the future states, extra
+        (B, k*Ce, he, we)."""
+        c = self.config
+        out = {}
+        if IMAGE in only:
+            frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
+            if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
+                raise ValueError(
+                    f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got "
+                    f"{tuple(frames.shape)}: load the dataset with the policy's delta_timestamps (LeRobot's "
+                    "make_dataset does)."
+                )
+            out[IMAGE] = _encode(self.encoders.image, frames[:, 1:]).flatten(1, 2)
+        dtype = batch[c.camera_key].dtype
+        if POSE in only:
+            if c.pose_target == "action":
+                if ACTION not in batch:
+                    raise KeyError(f"PAD needs the action chunk {ACTION!r} in the batch; got keys {sorted(batch)}.")
+                poses = batch[ACTION]  # (B, horizon, A)
+            else:
+                poses = batch[OBS_STATE]
+                if poses.ndim != 3:
+                    raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {tuple(poses.shape)}.")
+                poses = poses[:, 1:]  # (B, k, S)
+            out[POSE] = poses.flatten(1).to(dtype) * present[POSE][:, None]  # video-only: zeros
+        if EXTRA in only and c.extra_feature:
+            out[EXTRA] = self._extra_targets(batch, dtype)  # (B, k*Ce, he, we)
+        return out
 
     def _extra_frames(self, batch: dict[str, Tensor]) -> Tensor | None:
         """The extra modality's frames, (B, [T,] Ce, H, W), its first `extra_channels` channels; None when

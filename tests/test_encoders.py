@@ -66,7 +66,7 @@ def test_sd_vae_path(tiny_vae_dir, tmp_path):
     encoder = policy.encoders.image
     assert (encoder.latent_channels, encoder.latent_size) == (4, 16)  # 2 blocks: downsampling x2
     assert policy.spec.image_tokens == (16 // 4) ** 2
-    assert not policy.diffusion.samplers["image"].config.clip_sample  # VAE latents are not bounded to [-1, 1]
+    assert not policy.diffusion.clip["image"]  # VAE latents are not bounded to [-1, 1]
     loss, _ = policy.forward(train_batch(config))
     assert torch.isfinite(loss)
     prediction = policy.predict(observation(config))

@@ -71,7 +71,7 @@ class _Recorder(torch.nn.Module):
         super().__init__()
         self.inner, self.calls = model, []
 
-    def forward(self, x, timesteps, text):
+    def forward(self, x, timesteps, text, pose_timesteps=None):
         self.calls.append((x, timesteps, text))
         return self.inner(x, timesteps, text)
 
@@ -270,7 +270,7 @@ def test_loss_weight_ramp(make_policy):
 class _ShrunkIdentity(torch.nn.Module):
     """A denoiser that is 10% off at high noise (eps ~ x_t there), like an under-capacity DiT."""
 
-    def forward(self, x, timesteps, text):
+    def forward(self, x, timesteps, text, pose_timesteps=None):
         return {name: 0.9 * m.noisy for name, m in x.items()}
 
 
@@ -289,10 +289,9 @@ def test_sampling_with_an_imperfect_denoiser_stays_in_range_when_clipped(make_po
 
 def test_only_bounded_modalities_are_clipped(make_policy):  # SD-VAE latents: tests/test_encoders.py
     policy = make_policy()
-    samplers = policy.diffusion.samplers
-    assert samplers[IMAGE].config.clip_sample and samplers[POSE].config.clip_sample
+    assert policy.diffusion.clip[IMAGE] and policy.diffusion.clip[POSE]
     mean_std = make_policy(normalization_mapping={"VISUAL": "IDENTITY", "STATE": "MEAN_STD", "ACTION": "MEAN_STD"})
-    assert not mean_std.diffusion.samplers[POSE].config.clip_sample  # unbounded normalisation: no clip
+    assert not mean_std.diffusion.clip[POSE]  # unbounded normalisation: no clip
 
 
 class _KnowsTheAnswer(torch.nn.Module):
@@ -302,14 +301,13 @@ class _KnowsTheAnswer(torch.nn.Module):
         super().__init__()
         self.images, self.poses = images, poses
 
-    def forward(self, x, timesteps, text):
+    def forward(self, x, timesteps, text, pose_timesteps=None):
         return {IMAGE: self.images.expand_as(x[IMAGE].noisy), POSE: self.poses.expand_as(x[POSE].noisy)}
 
 
 def test_sample_prediction_targets_the_clean_values_and_samples_them(make_policy):
     policy = make_policy(prediction_type="sample", num_inference_steps=10)
     assert policy.diffusion.noise_scheduler.config.prediction_type == "sample"
-    assert all(s.config.prediction_type == "sample" for s in policy.diffusion.samplers.values())
     batch = train_batch(policy.config)
     # The loss compares the output with the clean targets: a model returning exactly them has zero loss.
     images = policy.encoders.image.encode(batch["observation.image"][:, 1:].flatten(0, 1)).view(4, -1, 16, 16)

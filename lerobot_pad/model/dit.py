@@ -53,6 +53,7 @@ class JointDiTSpec:
     extra_size: int = 32
     extra_patch_size: int = 8
     image_attends_to_other_modalities: bool = False
+    pose_timestep: bool = False  # a second timestep embedding: the pose's own noise level (independent)
 
     @property
     def image_tokens(self) -> int:
@@ -192,6 +193,8 @@ class JointDiT(nn.Module):
             nn.Linear(s.pose_target_dim + s.pose_current_dim, d), nn.SiLU(), nn.Linear(d, d)
         )
         self.t_embed = TimestepEmbedder(d)
+        if s.pose_timestep:
+            self.pose_t_embed = TimestepEmbedder(d)
         self.text_proj = nn.Linear(s.text_dim, d)
         self.blocks = nn.ModuleList([DiTBlock(d, s.num_heads, s.mlp_ratio) for _ in range(s.depth)])
         self.image_head = FinalLayer(d, s.patch_size**2 * s.n_future * s.latent_channels)
@@ -218,6 +221,11 @@ class JointDiT(nn.Module):
             nn.init.zeros_(embed.proj.bias)
         for layer in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
             nn.init.normal_(layer.weight, std=0.02)
+        if self.spec.pose_timestep:
+            # Zero output at init: the model starts as the shared-timestep one (also when a shared-noise
+            # checkpoint is fine-tuned with independent noise levels).
+            nn.init.normal_(self.pose_t_embed.mlp[0].weight, std=0.02)
+            nn.init.zeros_(self.pose_t_embed.mlp[2].weight)
         for block in self.blocks:
             nn.init.zeros_(block.adaLN_modulation[-1].weight)
             nn.init.zeros_(block.adaLN_modulation[-1].bias)
@@ -248,9 +256,13 @@ class JointDiT(nn.Module):
             mask[:, :n_img, n_img:] = False
         return mask[:, None]
 
-    def forward(self, x: dict[str, Modality], timesteps: Tensor, text: Tensor) -> dict[str, Tensor]:
-        """x: {IMAGE, POSE[, EXTRA]: Modality}; timesteps (B,); text (B, text_dim). Returns the estimate of
-        each modality, shaped like its noisy input."""
+    def forward(
+        self, x: dict[str, Modality], timesteps: Tensor, text: Tensor, pose_timesteps: Tensor | None = None
+    ) -> dict[str, Tensor]:
+        """x: {IMAGE, POSE[, EXTRA]: Modality}; timesteps (B,): the noise level of the image (and extra)
+        modality, of all modalities for a shared-timestep model; pose_timesteps (B,): the pose's own level,
+        read only by a model built with `pose_timestep` (None: the same as `timesteps`); text (B, text_dim).
+        Returns the estimate of each modality, shaped like its noisy input."""
         s = self.spec
         image, pose = x[IMAGE], x[POSE]
         extra = x.get(EXTRA) if s.extra_channels else None
@@ -261,6 +273,8 @@ class JointDiT(nn.Module):
             tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
         h = torch.cat(tokens, dim=1)  # (B, L, D)
         c = self.t_embed(timesteps) + self.text_proj(text)  # (B, D)
+        if s.pose_timestep:
+            c = c + self.pose_t_embed(timesteps if pose_timesteps is None else pose_timesteps)
         mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None)
         for block in self.blocks:
             h = block(h, c, mask)

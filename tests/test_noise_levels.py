@@ -1,0 +1,206 @@
+"""Independent noise levels per modality, the four prediction modes and the choice of solver."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from diffusers import DDIMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
+
+from conftest import observation, randomize, train_batch
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot_pad import PadPolicy
+from lerobot_pad.diffusion import PREDICT_MODES
+from lerobot_pad.model.dit import IMAGE, POSE
+
+
+class _Recorder(torch.nn.Module):
+    """Wraps a JointDiT and keeps what each call received."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.inner, self.calls = model, []
+
+    @property
+    def spec(self):
+        return self.inner.spec
+
+    def forward(self, x, timesteps, text, pose_timesteps=None):
+        self.calls.append({"x": x, "t": timesteps.clone(), "pose_t": None if pose_timesteps is None else pose_timesteps.clone()})
+        return self.inner(x, timesteps, text, pose_timesteps=pose_timesteps)
+
+
+def _independent(make_policy, mix: dict[str, float] | None = None, **overrides) -> PadPolicy:
+    kwargs = {"noise_levels": "independent"} | ({"noise_level_mix": mix} if mix else {}) | overrides
+    return randomize(make_policy(**kwargs))
+
+
+def _clean_targets(policy, batch):
+    current, present, _ = policy._conditioning(batch)
+    return policy._targets(batch, present)
+
+
+def test_independent_levels_reach_each_modality_and_its_loss(make_policy):
+    policy = _independent(make_policy, {"independent": 1.0})
+    policy.diffusion.model = recorder = _Recorder(policy.diffusion.model)
+    batch = train_batch(policy.config, batch_size=64)
+    batch["action"] = torch.ones_like(batch["action"])  # clean poses of 1: the noisy pose's mean is sqrt(abar_t)
+    torch.manual_seed(0)
+    loss, info = policy.forward(batch)
+    call = recorder.calls[0]
+    t_image, t_pose = call["t"], call["pose_t"]
+    assert (t_image != t_pose).float().mean() > 0.9  # each modality draws its own level
+    abar = policy.diffusion.noise_scheduler.alphas_cumprod
+    pose_mean = call["x"][POSE].noisy.mean(1)
+    # The pose was noised at its own level, not at the image's.
+    own = (pose_mean - abar[t_pose].sqrt()).abs().mean()
+    other = (pose_mean - abar[t_image].sqrt()).abs().mean()
+    assert own < 0.5 * other
+    assert info["pose_loss"] > 0 and info["image_loss"] > 0
+
+
+@pytest.mark.parametrize(
+    ("case", "clean", "no_loss"),
+    [("forward_dynamics", POSE, POSE), ("inverse_dynamics", IMAGE, IMAGE), ("video", None, POSE)],
+)
+def test_each_training_case_feeds_and_scores_what_it_says(make_policy, case, clean, no_loss):
+    policy = _independent(make_policy, {case: 1.0})
+    policy.diffusion.model = recorder = _Recorder(policy.diffusion.model)
+    batch = train_batch(policy.config, batch_size=8)
+    targets = _clean_targets(policy, batch)
+    current, present, text = policy._conditioning(batch)
+    terms = policy.diffusion.compute_loss(targets, current, present, text)
+    call = recorder.calls[0]
+    other = IMAGE if no_loss == POSE else POSE
+    assert terms.present[no_loss].sum() == 0 and terms.per_sample[no_loss].abs().sum() == 0
+    assert terms.present[other].sum() == 8 and (terms.per_sample[other] > 0).all()
+    if clean is not None:  # given exactly, at timestep 0
+        torch.testing.assert_close(call["x"][clean].noisy, targets[clean])
+        assert ((call["pose_t"] if clean == POSE else call["t"]) == 0).all()
+    else:  # video: the pose is pure noise at the last timestep
+        assert (call["pose_t"] == policy.config.num_train_timesteps - 1).all()
+
+
+def test_video_only_samples_never_train_on_clean_frames(make_policy):
+    policy = _independent(make_policy, {"inverse_dynamics": 1.0})
+    batch = train_batch(policy.config, batch_size=4)
+    batch["pose_is_pad"] = torch.tensor([True, True, False, False])
+    current, present, text = policy._conditioning(batch)
+    terms = policy.diffusion.compute_loss(_clean_targets(policy, batch), current, present, text)
+    assert terms.present[IMAGE].tolist() == [1.0, 1.0, 0.0, 0.0]  # no poses to infer: frames stay noised
+    assert terms.present[POSE].tolist() == [0.0, 0.0, 1.0, 1.0]
+
+
+@pytest.mark.parametrize("noise_levels", ["independent", "shared"])
+@pytest.mark.parametrize("mode", PREDICT_MODES)
+def test_each_mode_keeps_the_given_modality_and_denoises_the_other(make_policy, noise_levels, mode):
+    policy = randomize(make_policy(noise_levels=noise_levels))
+    batch = train_batch(policy.config, batch_size=3)
+    targets = _clean_targets(policy, batch)
+    torch.manual_seed(0)
+    prediction = policy.predict(batch, mode=mode)
+    images, poses = prediction.image_latents.flatten(1, 2), prediction.poses.flatten(1)
+    assert torch.equal(poses, targets[POSE]) == (mode == "forward_dynamics")
+    assert torch.equal(images, targets[IMAGE]) == (mode == "inverse_dynamics")
+    assert torch.isfinite(images).all() and torch.isfinite(poses).all()
+
+
+def test_the_given_modality_steers_the_denoised_one(make_policy):
+    policy = _independent(make_policy)
+    batch = train_batch(policy.config, batch_size=2)
+    other = dict(batch) | {"action": -batch["action"]}
+    frames = dict(batch)
+    frames["observation.image"] = batch["observation.image"].clone()
+    frames["observation.image"][:, 1:] = 1 - frames["observation.image"][:, 1:]
+    results = {}
+    for name, b, mode in [("fd", batch, "forward_dynamics"), ("fd_other", other, "forward_dynamics"),
+                          ("id", batch, "inverse_dynamics"), ("id_other", frames, "inverse_dynamics")]:
+        torch.manual_seed(0)
+        results[name] = policy.predict(b, mode=mode)
+    assert not torch.allclose(results["fd"].image_latents, results["fd_other"].image_latents)
+    assert not torch.allclose(results["id"].poses, results["id_other"].poses)
+
+
+def test_conditioning_modes_say_what_they_need(make_policy):
+    policy = _independent(make_policy)
+    with pytest.raises(KeyError, match="action"):
+        policy.predict(observation(policy.config), mode="forward_dynamics")
+    with pytest.raises(ValueError, match="k\\+1"):
+        policy.predict(observation(policy.config), mode="inverse_dynamics")
+    with pytest.raises(ValueError, match="prediction mode"):
+        policy.predict(train_batch(policy.config), mode="dream")
+
+
+def test_a_shared_noise_checkpoint_runs_in_every_mode_and_starts_an_independent_one(make_policy, tmp_path):
+    shared = randomize(make_policy())
+    shared.save_pretrained(tmp_path / "shared")
+    loaded = PadPolicy.from_pretrained(tmp_path / "shared")
+    batch = train_batch(loaded.config, batch_size=2)
+    for mode in PREDICT_MODES:
+        prediction = loaded.predict(batch, mode=mode)
+        assert torch.isfinite(prediction.image_latents).all() and torch.isfinite(prediction.poses).all()
+    # Fine-tuned with independent levels, the new pose-timestep embedding starts at zero: the model is the
+    # shared one (with the same attention) until it learns.
+    shared = randomize(make_policy(image_attends_to_other_modalities=True))
+    independent = make_policy(noise_levels="independent")
+    missing = independent.load_state_dict(shared.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("diffusion.model.pose_t_embed.") for k in missing)
+    current, present, text = shared._conditioning(batch)
+    from lerobot_pad.model.dit import Modality
+
+    x = {n: Modality(torch.randn_like(v), current[n], present[n]) for n, v in _clean_targets(shared, batch).items()}
+    t = torch.tensor([10, 900])
+    ours, theirs = independent.model(x, t, text, pose_timesteps=torch.tensor([500, 3])), shared.model(x, t, text)
+    for name in (IMAGE, POSE):
+        torch.testing.assert_close(ours[name], theirs[name])
+
+
+@pytest.mark.parametrize(
+    ("solver", "kind"),
+    [("ddim", DDIMScheduler), ("dpmsolver++", DPMSolverMultistepScheduler), ("unipc", UniPCMultistepScheduler)],
+)
+def test_the_configured_solver_samples_and_any_checkpoint_takes_any_solver(make_policy, tmp_path, solver, kind):
+    trained = randomize(make_policy())  # saved with DDIM
+    trained.save_pretrained(tmp_path / "ckpt")
+    # As `lerobot-eval --policy.path=<ckpt> --policy.solver=... --policy.num_inference_steps=4` loads it.
+    config = PreTrainedConfig.from_pretrained(tmp_path / "ckpt", cli_overrides=[f"--solver={solver}", "--num_inference_steps=4"])
+    policy = PadPolicy.from_pretrained(tmp_path / "ckpt", config=config)
+    assert isinstance(policy.diffusion.samplers[IMAGE], kind) and policy.config.solver == solver
+    policy.diffusion.model = recorder = _Recorder(policy.diffusion.model)
+    action = policy.select_action(observation(policy.config))
+    assert action.shape == (2, policy.config.action_dim) and torch.isfinite(action).all()
+    assert len(recorder.calls) == 4
+
+
+class _KnowsTheAnswer(torch.nn.Module):
+    """A clean-sample denoiser that always returns the same latents and poses."""
+
+    def __init__(self, images, poses):
+        super().__init__()
+        self.images, self.poses = images, poses
+
+    def forward(self, x, timesteps, text, pose_timesteps=None):
+        return {IMAGE: self.images.expand_as(x[IMAGE].noisy), POSE: self.poses.expand_as(x[POSE].noisy)}
+
+
+@pytest.mark.parametrize("solver", ["ddim", "dpmsolver++", "unipc"])
+def test_every_solver_lands_on_a_perfect_denoisers_answer(make_policy, solver):
+    policy = make_policy(prediction_type="sample", solver=solver, num_inference_steps=6)
+    s = policy.spec
+    images = torch.rand(1, s.n_future * s.latent_channels, s.latent_size, s.latent_size) - 0.5
+    poses = torch.rand(1, s.pose_target_dim) - 0.5
+    policy.diffusion.model = _KnowsTheAnswer(images, poses)
+    torch.manual_seed(0)
+    prediction = policy.predict(observation(policy.config, batch_size=1))
+    # DDIM's last step (t=0 with set_alpha_to_one=False) keeps ~1% of the noise; the others end at sigma 0.
+    tolerance = 0.05 if solver == "ddim" else 1e-3
+    torch.testing.assert_close(prediction.poses.flatten(1), poses, atol=tolerance, rtol=0)
+    torch.testing.assert_close(prediction.image_latents.flatten(1, 2), images, atol=tolerance, rtol=0)
+
+
+def test_bad_noise_settings_are_refused(make_policy):
+    with pytest.raises(ValueError, match="noise_levels"):
+        make_policy(noise_levels="per_token")
+    with pytest.raises(ValueError, match="noise_level_mix"):
+        make_policy(noise_levels="independent", noise_level_mix={"forward": 1.0})
+    with pytest.raises(ValueError, match="solver"):
+        make_policy(solver="euler")
