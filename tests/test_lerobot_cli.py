@@ -127,7 +127,7 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
 
     pretrained = trained_run[0] / "checkpoints" / "last" / "pretrained_model"
     result = module.prediction_quality(pretrained, toy_dataset_root, TOY_REPO_ID, episodes=[1], max_frames=100,
-                                       batch_size=5)
+                                       batch_size=5, modes=True)
 
     policy = PadPolicy.from_pretrained(pretrained)
     c = policy.config
@@ -147,7 +147,14 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     assert result["copy_current_mse"] == pytest.approx([e.item() for e in expected], rel=1e-4)
     assert len(result["image_mse"]) == c.n_future_frames and all(v > 0 for v in result["image_mse"])
     assert 0 < result["action_first_mae"] and result["action_first_ratio"] > 0
-    assert "over 16 frames" in module.report(result)
+    # The other modes answer on the same frames against the same truths and baselines.
+    assert len(result["forward_dynamics_image_ratio"]) == c.n_future_frames
+    assert all(v > 0 for v in result["forward_dynamics_image_mse"]) and result["forward_dynamics_image_mse"] != result["image_mse"]
+    assert result["inverse_dynamics_action_first_ratio"] == pytest.approx(
+        result["inverse_dynamics_action_first_mae"] / result["mean_action_first_mae"]
+    )
+    text = module.report(result)
+    assert "over 16 frames" in text and "inverse dynamics" in text and "forward dynamics" in text
 
 
 def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path):

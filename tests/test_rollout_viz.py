@@ -152,3 +152,37 @@ def test_cli_dataset_mode(toy_dataset_root, tmp_path, capsys):
     assert [p.name for p in pngs] == [f"episode_0001_frame_{i:05d}.png" for i in (0, 4, 8, 12)]
     assert np.asarray(Image.open(pngs[0])).shape == (2 * 128 + SEPARATOR, 3 * 128 + 2 * SEPARATOR, 3)
     assert iio.imread(out / "episode_0001.mp4").shape[0] == 4
+
+
+def test_cli_dataset_mode_imagines_the_episodes_own_actions(toy_dataset_root, tmp_path, capsys, monkeypatch):
+    """--mode forward_dynamics: the imagined row is predicted from the episode's own action chunks."""
+    inputs = {
+        "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
+        "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
+    }
+    outputs = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
+    config = tiny_config(input_features=inputs, output_features=outputs, noise_levels="independent")
+    one = {"min": -torch.ones(2), "max": torch.ones(2), "mean": torch.zeros(2), "std": torch.ones(2)}
+    stats = {"observation.state": one, "action": one}
+    checkpoint = tmp_path / "ckpt"
+    PadPolicy(config, dataset_stats=stats).save_pretrained(checkpoint)
+    for processor in make_pad_pre_post_processors(config, dataset_stats=stats):
+        processor.save_pretrained(checkpoint)
+    calls = []
+    original = PadPolicy.predict
+
+    def recording(self, batch, num_inference_steps=None, mode="policy"):
+        prediction = original(self, batch, num_inference_steps, mode)
+        calls.append((mode, batch["action"].clone(), prediction.poses.clone()))
+        return prediction
+
+    monkeypatch.setattr(PadPolicy, "predict", recording)
+    out = tmp_path / "imagined"
+    main(["--checkpoint", str(checkpoint), "--dataset_root", str(toy_dataset_root), "--repo_id", TOY_REPO_ID,
+          "--episode", "1", "--num_inference_steps", "2", "--output_dir", str(out), "--mode", "forward_dynamics"])
+    assert "imagined futures: 4 PNG grids" in capsys.readouterr().out
+    assert [mode for mode, _, _ in calls] == ["forward_dynamics"] * 4
+    for _, actions, poses in calls:  # the episode's actions were given, and kept
+        assert actions.shape == (1, config.action_horizon, 2) and torch.equal(poses, actions)
+    with pytest.raises(SystemExit):
+        main(["--checkpoint", str(checkpoint), "--env.task=reach-v3", "--mode", "forward_dynamics"])

@@ -13,7 +13,9 @@ Prints, over up to --max_frames frames spread evenly over the dataset:
   - images: mean squared error, pixels in [0, 1] at the model's resolution, of each of the k predicted
     future frames vs the true frame and vs copying the current frame (a model that learned nothing
     about motion can at best match the copy baseline).
-A ratio below 1 means PAD beats the baseline. --json writes the figures to a file.
+A ratio below 1 means PAD beats the baseline. --modes adds PAD's other questions: the poses of the
+inverse-dynamics mode (given the true future frames) and the frames of the forward-dynamics mode (given
+the true actions or future states), against the same truths. --json writes the figures to a file.
 
 A LeRobot diffusion-policy checkpoint is measured the same way (its actions only: first action and its
 executed chunk of n_action_steps), on the same frames, so the two policies' action errors compare directly.
@@ -37,12 +39,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--num_inference_steps", type=int, default=None)
     parser.add_argument("--max_frames", type=int, default=64)
     parser.add_argument("--batch_size", type=int, default=16)
+    parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args(argv)
     try:
         result = checkpoint_quality(
             args.checkpoint, args.dataset_root, args.repo_id, args.episodes, args.num_inference_steps,
-            args.max_frames, args.batch_size,
+            args.max_frames, args.batch_size, modes=args.modes,
         )
     except UnsupportedCheckpointError as e:
         raise SystemExit(str(e)) from None

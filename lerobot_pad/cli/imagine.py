@@ -4,7 +4,10 @@ ones where known), as PNG grids and MP4 videos.
 Dataset mode, for the frames of a dataset episode (true future frames in the second row):
 
     lerobot-pad-imagine --checkpoint outputs/train/pad/checkpoints/last/pretrained_model \\
-        --dataset_root data/pad_toy --episode 0 --output_dir outputs/imagined
+        --dataset_root data/pad_toy --episode 0 --output_dir outputs/imagined [--mode forward_dynamics]
+
+--mode forward_dynamics imagines the frames from the episode's own actions (what the model thinks those
+actions do, above what they did); a policy trained with --policy.noise_levels=independent learned it.
 
 Rollout mode, while the policy acts in LeRobot's Meta-World env (lerobot-eval's own rollout; one MP4 per
 episode with the env frame beside the imagined ones, a PNG grid per replan; see lerobot_pad.viz.rollout):
@@ -16,7 +19,7 @@ from __future__ import annotations
 
 import argparse
 
-DATASET_ONLY = ("repo_id", "episode", "every")
+DATASET_ONLY = ("repo_id", "episode", "every", "mode")
 ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps")
 
 
@@ -31,6 +34,10 @@ def _parser() -> argparse.ArgumentParser:
     dataset.add_argument("--repo_id", default=None, help="dataset repo id (default: read from the checkpoint's train config)")
     dataset.add_argument("--episode", type=int, default=None, help="dataset episode (default 0)")
     dataset.add_argument("--every", type=int, default=None, help="frames between two pictures (default k * interval)")
+    dataset.add_argument("--mode", default=None, choices=["policy", "forward_dynamics", "video"],
+                         help="policy (default): the frames the policy expects; forward_dynamics: the frames it "
+                              "expects from the episode's own actions (best with --policy.noise_levels=independent); "
+                              "video: frames only")
     rollout = parser.add_argument_group("rollout mode")
     rollout.add_argument("--env.type", dest="env_type", default=None, choices=["metaworld"],
                          help="LeRobot's env (Meta-World, the default and only one)")
@@ -90,6 +97,7 @@ def main(argv: list[str] | None = None) -> None:
     paths = imagine_episode(
         args.checkpoint, args.dataset_root, args.repo_id, 0 if args.episode is None else args.episode,
         args.output_dir, args.every, args.num_inference_steps, 0 if args.seed is None else args.seed, args.device,
+        mode=args.mode or "policy",
     )
     print(f"imagined futures: {len(paths) - 1} PNG grids and {paths[-1]}")
 

@@ -85,14 +85,18 @@ def prediction_quality(
     batch_size: int = 16,
     seed: int = 0,
     device: str | None = None,
+    modes: bool = False,
 ) -> Figures:
     """PAD's pose and image figures and their model-free baselines (see the module docstring), averaged
     over up to max_frames frames of the dataset at `root` (only `episodes`, if given).
 
     Args:
         repo_id: The dataset's repo id (None: the checkpoint's training dataset).
-        num_inference_steps: DDIM steps per prediction (default: the checkpoint's).
+        num_inference_steps: Solver steps per prediction (default: the checkpoint's).
         device: Where the policy runs (None: the checkpoint's device).
+        modes: Also the pose figures of the inverse-dynamics mode (poses given the true future frames,
+            prefixed "inverse_dynamics_") and the image figures of the forward-dynamics mode (frames given
+            the true actions / future states, prefixed "forward_dynamics_"): 3x the predictions.
     """
     policy, pre, post = load_policy(checkpoint, device)
     c = policy.config
@@ -105,36 +109,43 @@ def prediction_quality(
     def add(name: str, value: torch.Tensor) -> None:  # value: per-sample figures, summed over the batch
         sums[name] = sums.get(name, 0.0) + value.sum(0)
 
-    n = 0
-    for raw in tqdm(loader, desc="batches", unit="batch"):
-        frames = raw[c.camera_key]  # (B, k+1, 3, H, W) in [0, 1]
+    def pose_figures(prediction, raw, prefix: str) -> None:
         state = raw["observation.state"]  # (B, k+1, S), robot units
-        batch = pre({k: v for k, v in raw.items() if isinstance(v, torch.Tensor)} | {"task": list(raw["task"])})
-        prediction = policy.predict(batch, num_inference_steps)
-        b = frames.shape[0]
-        n += b
-
         if c.pose_target == "action":
             truth = raw["action"]  # (B, horizon, A)
             for name, value in _action_errors(_unnormalize_chunk(post, prediction.poses), truth, mean_action).items():
-                add(name, value)
-        else:
-            future = policy.unnormalize_state(prediction.poses.cpu())  # (B, k, S), robot units
-            true_step = state[:, 1, :3] - state[:, 0, :3]
-            pred_step = future[:, 0, :3] - state[:, 0, :3]
-            add("state_first_cm", 100 * (future[:, 0, :3] - state[:, 1, :3]).norm(dim=-1))
-            add("stay_first_cm", 100 * true_step.norm(dim=-1))
-            add("state_all_cm", 100 * (future[..., :3] - state[:, 1:, :3]).norm(dim=-1).mean(-1))
-            add("stay_all_cm", 100 * (state[:, 1:, :3] - state[:, :1, :3]).norm(dim=-1).mean(-1))
-            add("displacement_cosine", torch.nn.functional.cosine_similarity(pred_step, true_step, dim=-1))
-            if state.shape[-1] > 3:
-                add("gripper_first_abs", (future[:, 0, 3] - state[:, 1, 3]).abs())
+                add(prefix + name, value)
+            return
+        future = policy.unnormalize_state(prediction.poses.cpu())  # (B, k, S), robot units
+        true_step = state[:, 1, :3] - state[:, 0, :3]
+        pred_step = future[:, 0, :3] - state[:, 0, :3]
+        add(prefix + "state_first_cm", 100 * (future[:, 0, :3] - state[:, 1, :3]).norm(dim=-1))
+        add(prefix + "stay_first_cm", 100 * true_step.norm(dim=-1))
+        add(prefix + "state_all_cm", 100 * (future[..., :3] - state[:, 1:, :3]).norm(dim=-1).mean(-1))
+        add(prefix + "stay_all_cm", 100 * (state[:, 1:, :3] - state[:, :1, :3]).norm(dim=-1).mean(-1))
+        add(prefix + "displacement_cosine", torch.nn.functional.cosine_similarity(pred_step, true_step, dim=-1))
+        if state.shape[-1] > 3:
+            add(prefix + "gripper_first_abs", (future[:, 0, 3] - state[:, 1, 3]).abs())
 
+    def image_figures(prediction, raw, prefix: str) -> None:
+        frames = raw[c.camera_key]  # (B, k+1, 3, H, W) in [0, 1]
         predicted = policy.decode_frames(prediction).cpu()  # (B, k, 3, s, s)
-        size = predicted.shape[-1]
+        b, size = predicted.shape[0], predicted.shape[-1]
         true = resize(frames.flatten(0, 1), size).view(b, -1, 3, size, size).clamp(0, 1)
-        add("image_mse", ((predicted - true[:, 1:]) ** 2).mean((2, 3, 4)))
-        add("copy_current_mse", ((true[:, :1] - true[:, 1:]) ** 2).mean((2, 3, 4)))
+        add(prefix + "image_mse", ((predicted - true[:, 1:]) ** 2).mean((2, 3, 4)))
+        if not prefix:
+            add("copy_current_mse", ((true[:, :1] - true[:, 1:]) ** 2).mean((2, 3, 4)))
+
+    n = 0
+    for raw in tqdm(loader, desc="batches", unit="batch"):
+        batch = pre({k: v for k, v in raw.items() if isinstance(v, torch.Tensor)} | {"task": list(raw["task"])})
+        prediction = policy.predict(batch, num_inference_steps)
+        n += raw[c.camera_key].shape[0]
+        pose_figures(prediction, raw, "")
+        image_figures(prediction, raw, "")
+        if modes:  # the same question asked with the other modality given: what each mode knows
+            pose_figures(policy.predict(batch, num_inference_steps, mode="inverse_dynamics"), raw, "inverse_dynamics_")
+            image_figures(policy.predict(batch, num_inference_steps, mode="forward_dynamics"), raw, "forward_dynamics_")
 
     out: Figures = {"frames": n}
     for name, total in sums.items():
@@ -144,7 +155,13 @@ def prediction_quality(
         _add_action_ratios(out)
     else:
         out["state_first_ratio"] = out["state_first_cm"] / out["stay_first_cm"]
-    out["image_ratio"] = [p / q for p, q in zip(out["image_mse"], out["copy_current_mse"], strict=True)]
+    for prefix in ("", "forward_dynamics_") if modes else ("",):
+        out[prefix + "image_ratio"] = [p / q for p, q in zip(out[prefix + "image_mse"], out["copy_current_mse"], strict=True)]
+    if modes and c.pose_target == "action":
+        for part in ("first", "chunk"):
+            out[f"inverse_dynamics_action_{part}_ratio"] = (
+                out[f"inverse_dynamics_action_{part}_mae"] / out[f"mean_action_{part}_mae"]
+            )
     return out
 
 
@@ -211,6 +228,24 @@ def report(result: dict) -> str:
         + ", ".join(f"{q:.4f}" for q in result["copy_current_mse"])
         + " (ratios " + ", ".join(f"{r:.2f}" for r in result["image_ratio"]) + ")"
     )
+    if "forward_dynamics_image_mse" in result:
+        lines.append(
+            "forward dynamics (frames given the true poses) MSE "
+            + ", ".join(f"{p:.4f}" for p in result["forward_dynamics_image_mse"])
+            + " (ratios " + ", ".join(f"{r:.2f}" for r in result["forward_dynamics_image_ratio"]) + ")"
+        )
+    if "inverse_dynamics_action_first_mae" in result:
+        lines.append(
+            f"inverse dynamics (actions given the true frames): first action MAE "
+            f"{result['inverse_dynamics_action_first_mae']:.4f} (ratio {result['inverse_dynamics_action_first_ratio']:.2f}),"
+            f" whole chunk {result['inverse_dynamics_action_chunk_mae']:.4f} "
+            f"(ratio {result['inverse_dynamics_action_chunk_ratio']:.2f})"
+        )
+    elif "inverse_dynamics_state_first_cm" in result:
+        lines.append(
+            f"inverse dynamics (poses given the true frames): first future hand position off by "
+            f"{result['inverse_dynamics_state_first_cm']:.2f} cm, all k {result['inverse_dynamics_state_all_cm']:.2f} cm"
+        )
     return "\n".join(lines)
 
 
@@ -226,8 +261,10 @@ def checkpoint_quality(
     max_frames: int = 64,
     batch_size: int = 16,
     seed: int = 0,
+    modes: bool = False,
 ) -> Figures:
-    """prediction_quality of a PAD checkpoint, diffusion_action_quality of a diffusion-policy one.
+    """prediction_quality of a PAD checkpoint (with `modes`, also its inverse- and forward-dynamics figures),
+    diffusion_action_quality of a diffusion-policy one.
 
     Raises:
         UnsupportedCheckpointError: Any other policy type.
@@ -237,4 +274,7 @@ def checkpoint_quality(
         raise UnsupportedCheckpointError(
             f"{checkpoint} is a {policy_type!r} checkpoint: these figures measure 'pad' and 'diffusion' checkpoints."
         )
-    return QUALITY[policy_type](checkpoint, root, repo_id, episodes, num_inference_steps, max_frames, batch_size, seed)
+    extra = {"modes": modes} if policy_type == "pad" else {}
+    return QUALITY[policy_type](
+        checkpoint, root, repo_id, episodes, num_inference_steps, max_frames, batch_size, seed, **extra
+    )

@@ -1,5 +1,6 @@
 """What PAD imagines on a dataset episode: for frames of the episode, the current frame, the k imagined
-future frames and the true ones below, as PNG grids and one MP4."""
+future frames (as the policy, or given the episode's own actions: forward dynamics) and the true ones
+below, as PNG grids and one MP4."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from lerobot_pad.loading import load_policy, open_dataset
 from lerobot_pad.viz.drawing import imagination_grid, save_mp4, save_png
 
 logger = logging.getLogger(__name__)
+IMAGINE_MODES = ("policy", "forward_dynamics", "video")  # the prediction modes whose frames are imagined
 
 
 @torch.no_grad()
@@ -27,6 +29,7 @@ def imagine_episode(
     num_inference_steps: int | None = None,
     seed: int = 0,
     device: str = "cpu",
+    mode: str = "policy",
 ) -> list[Path]:
     """Writes, for frames of one dataset episode, the current frame / imagined / true futures as PNGs
     and all of them as one MP4. Returns the written paths (PNGs then the MP4).
@@ -35,7 +38,13 @@ def imagine_episode(
         checkpoint: A PAD pretrained_model folder.
         repo_id: The dataset's repo id (None: the checkpoint's training dataset, see `open_dataset`).
         every: Frames between two pictures (default k * frame_interval).
+        mode: What the imagined row answers (`PadPolicy.predict`): "policy" (the frames the policy expects
+            while choosing its own actions), "forward_dynamics" (the frames it expects from the dataset's
+            own actions / future states: what the model thinks those actions do, beside what they did) or
+            "video" (the frames alone).
     """
+    if mode not in IMAGINE_MODES:
+        raise ValueError(f"Unknown mode {mode!r}: choose one of {list(IMAGINE_MODES)}.")
     policy, preprocessor, _ = load_policy(checkpoint, device)
     c = policy.config
     if c.type != "pad":
@@ -52,7 +61,7 @@ def imagine_episode(
         batch = {k: v[None] for k, v in item.items() if isinstance(v, Tensor)}
         batch["task"] = [item["task"]]
         batch = preprocessor(batch)
-        prediction = policy.predict(batch, num_inference_steps=num_inference_steps)
+        prediction = policy.predict(batch, num_inference_steps=num_inference_steps, mode=mode)
         imagined = policy.decode_frames(prediction)[0]
         pad = item.get(f"{c.camera_key}_is_pad")
         grid = imagination_grid(frames[0], imagined, frames[1:], None if pad is None else ~pad[1:])
