@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repo_id", default=None, help="default: the checkpoint's training dataset")
     parser.add_argument("--episodes", type=int, nargs="*", default=None, help="e.g. held-out episodes")
     parser.add_argument("--num_inference_steps", type=int, default=None)
+    parser.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"],
+                        help="PAD: the sampler (default: the checkpoint's)")
     parser.add_argument("--max_frames", type=int, default=64)
     parser.add_argument("--batch_size", type=int, default=16)
     parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         result = checkpoint_quality(
             args.checkpoint, args.dataset_root, args.repo_id, args.episodes, args.num_inference_steps,
-            args.max_frames, args.batch_size, modes=args.modes,
+            args.max_frames, args.batch_size, modes=args.modes, solver=args.solver,
         )
     except UnsupportedCheckpointError as e:
         raise SystemExit(str(e)) from None

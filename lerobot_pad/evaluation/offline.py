@@ -86,6 +86,7 @@ def prediction_quality(
     seed: int = 0,
     device: str | None = None,
     modes: bool = False,
+    solver: str | None = None,
 ) -> Figures:
     """PAD's pose and image figures and their model-free baselines (see the module docstring), averaged
     over up to max_frames frames of the dataset at `root` (only `episodes`, if given).
@@ -94,11 +95,12 @@ def prediction_quality(
         repo_id: The dataset's repo id (None: the checkpoint's training dataset).
         num_inference_steps: Solver steps per prediction (default: the checkpoint's).
         device: Where the policy runs (None: the checkpoint's device).
+        solver: The sampler (`PadConfig.solver`; default: the checkpoint's).
         modes: Also the pose figures of the inverse-dynamics mode (poses given the true future frames,
             prefixed "inverse_dynamics_") and the image figures of the forward-dynamics mode (frames given
             the true actions / future states, prefixed "forward_dynamics_"): 3x the predictions.
     """
-    policy, pre, post = load_policy(checkpoint, device)
+    policy, pre, post = load_policy(checkpoint, device, {} if solver is None else {"solver": solver})
     c = policy.config
     _require(c, "pad", checkpoint)
     stats, loader = _frames(c, root, repo_id, episodes, max_frames, batch_size)
@@ -262,6 +264,7 @@ def checkpoint_quality(
     batch_size: int = 16,
     seed: int = 0,
     modes: bool = False,
+    solver: str | None = None,
 ) -> Figures:
     """prediction_quality of a PAD checkpoint (with `modes`, also its inverse- and forward-dynamics figures),
     diffusion_action_quality of a diffusion-policy one.
@@ -274,7 +277,7 @@ def checkpoint_quality(
         raise UnsupportedCheckpointError(
             f"{checkpoint} is a {policy_type!r} checkpoint: these figures measure 'pad' and 'diffusion' checkpoints."
         )
-    extra = {"modes": modes} if policy_type == "pad" else {}
+    extra = {"modes": modes, "solver": solver} if policy_type == "pad" else {}
     return QUALITY[policy_type](
         checkpoint, root, repo_id, episodes, num_inference_steps, max_frames, batch_size, seed, **extra
     )
