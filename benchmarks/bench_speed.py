@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import math
 import os
 import platform
@@ -187,12 +188,13 @@ def features(image_size: int):
     return inputs, outputs
 
 
-def make_pad(model_size: str, image_size: int | None) -> PadPolicy:
+def make_pad(model_size: str, image_size: int | None, **overrides) -> PadPolicy:
     probe = PadConfig(model_size=model_size, image_size=image_size, device="cpu")
     size = image_size or probe.image_size
     inputs, outputs = features(size)
     config = PadConfig(
-        model_size=model_size, image_size=size, input_features=inputs, output_features=outputs, device="cpu"
+        model_size=model_size, image_size=size, input_features=inputs, output_features=outputs, device="cpu",
+        **overrides,
     )
     return PadPolicy(config)
 
@@ -289,6 +291,17 @@ class Result:
     @property
     def name(self) -> str:
         return self.label + (" *" if self.disturbed else "")
+
+    def figures(self, batch_size: int, solver: str | None = None) -> dict:
+        """What --json writes for this policy."""
+        out = {
+            "label": self.label, "trainable_params": self.params, "train_samples_per_s": batch_size / self.train_step_s,
+            "train_gflop_per_step": self.train_flops / 1e9, "plan_steps": self.default_steps,
+            "plan_latency_ms": self.plan_default_s * 1e3, "plan_latency_equal_steps_ms": self.plan_equal_s * 1e3,
+            "denoiser_call_ms": self.call_s * 1e3, "actions_per_plan": self.n_action_steps,
+            "env_step_ms_amortised": self.plan_default_s * 1e3 / self.n_action_steps, "disturbed": self.disturbed,
+        }
+        return out | ({"solver": solver} if solver else {})
 
 
 def train_step_fn(policy: nn.Module, batch: dict):
@@ -554,6 +567,9 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     p.add_argument("--budget", type=float, default=15.0, help="seconds one measurement may spend redoing repeats disturbed by other processes")
     p.add_argument("--cpu_time", action="store_true", help="time with thread CPU time and 1 thread: robust on a busy machine")
+    p.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"], help="PAD's sampler (default: ddim)")
+    p.add_argument("--pad_steps", type=int, default=None, help="PAD's default denoising steps (default: the config's, 75)")
+    p.add_argument("--json", default=None, help="also write the figures per preset (PAD and DP) to this file")
     args = p.parse_args(argv)
     args.repeats = args.repeats or (3 if args.quick else 5)
     args.warmup = args.warmup or (1 if args.quick else 2)
@@ -587,10 +603,12 @@ def main(argv=None) -> None:
             down_dims=tuple(int(x) for x in (args.dp_down_dims or "32,64,128").split(",")),
         )
     pairs = []
+    figures: dict[str, dict] = {}
     profiled = False
     for preset in args.presets.split(","):
         name, _, size = preset.strip().partition(":")
-        pad = make_pad(name, int(size) if size else None)
+        overrides = {k: v for k, v in (("solver", args.solver), ("num_inference_steps", args.pad_steps)) if v}
+        pad = make_pad(name, int(size) if size else None, **overrides)
         image_size = pad.config.image_size
         equal_steps = args.equal_steps or pad.config.num_inference_steps
         args.equal_steps = equal_steps
@@ -612,9 +630,14 @@ def main(argv=None) -> None:
         rd = bench_dp(dp, spec, image_size, args, equal_steps)
         print(f"  DP : {args.batch_size / rd.train_step_s:.1f} samples/s, plan {rd.plan_default_s * 1e3:.0f} ms ({time.perf_counter() - t0:.0f} s)", flush=True)
         pairs.append((rp, rd))
+        figures[preset.strip()] = {"pad": rp.figures(args.batch_size, pad.config.solver), "dp": rd.figures(args.batch_size)}
         del pad, dp
 
     print_tables(pairs, matmul, args, command)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"command": command, "matmul_gflops": matmul, "presets": figures}, f, indent=2)
+        print(f"figures written to {args.json}")
     print(f"\nTotal benchmark time: {time.perf_counter() - start:.0f} s")
 
 
