@@ -36,6 +36,7 @@ IMAGE_ENCODERS = ("sd-vae", "pixels")
 POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
 PREDICTION_TYPES = ("epsilon", "sample")
+POSE_EMBEDDINGS = ("mlp", "linear")
 
 # Frozen encoders the paper uses (the CPU presets' offline sentence model: DEFAULT_SENTENCE_MODEL).
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
@@ -66,6 +67,9 @@ class PadConfig(PreTrainedConfig):
         num_heads: Attention heads (None: from `model_size`).
         patch_size: Patch size of the image latent (None: from `model_size`).
         mlp_ratio: Width of the block MLP relative to `hidden_size`.
+        pose_embedding: How the pose token is made from [noisy future poses, current pose]: "mlp"
+            (Linear-SiLU-Linear) or "linear" (the authors' code: one Linear plus the fixed 1-D sin-cos
+            embedding of position 0; what `lerobot-pad-import-checkpoint --format pad-authors` sets).
         n_future_frames: k, the number of future frames (and poses) predicted jointly.
         frame_interval: Dataset frames between two predicted frames (the paper: 4).
         image_feature: Which `observation.image*` feature to use. None: the only camera in the dataset.
@@ -139,6 +143,7 @@ class PadConfig(PreTrainedConfig):
     num_heads: int | None = None
     patch_size: int | None = None
     mlp_ratio: float = 4.0
+    pose_embedding: str = "mlp"
 
     # Prediction structure.
     n_future_frames: int = 3
@@ -234,6 +239,7 @@ class PadConfig(PreTrainedConfig):
         _check_choice("pose_target", self.pose_target, POSE_TARGETS)
         _check_choice("executor", self.executor, EXECUTORS)
         _check_choice("prediction_type", self.prediction_type, PREDICTION_TYPES)
+        _check_choice("pose_embedding", self.pose_embedding, POSE_EMBEDDINGS)
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")

@@ -105,6 +105,7 @@ class PadPolicy(PreTrainedPolicy):
             extra_size=config.extra_size,
             extra_patch_size=config.extra_patch_size,
             image_attends_to_other_modalities=config.image_attends_to_other_modalities,
+            pose_embedding=config.pose_embedding,
         )
         _check_patch_size(config, image)
         pose_mode = config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]

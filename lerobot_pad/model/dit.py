@@ -2,7 +2,8 @@
 
 One DiT with adaLN-Zero blocks denoises three modalities at once:
     image  : k noisy future latents + the clean current latent, stacked on channels, patchified
-    pose   : k noisy future poses (or an action chunk) + the current pose -> MLP -> ONE token
+    pose   : k noisy future poses (or an action chunk) + the current pose -> MLP (or the authors' Linear)
+             -> ONE token
     extra  : (optional, e.g. depth) same layout as the image, its own patchifier
 The conditioning vector of every block is timestep embedding + projected text embedding. Tokens of a
 modality a sample lacks are padded: nobody attends to them and their predictions are discarded.
@@ -53,6 +54,7 @@ class JointDiTSpec:
     extra_size: int = 32
     extra_patch_size: int = 8
     image_attends_to_other_modalities: bool = False
+    pose_embedding: str = "mlp"  # "mlp" (Linear-SiLU-Linear) or "linear" (the authors': Linear + 1-D sin-cos)
 
     @property
     def image_tokens(self) -> int:
@@ -100,16 +102,23 @@ class PatchEmbed(nn.Module):
         return self.proj(x).flatten(2).transpose(1, 2) + self.pos
 
 
+def sincos_1d(dim: int, positions: Tensor) -> Tensor:
+    """Fixed 1-D sin-cos embedding (MAE / DiT): positions (M,) -> (M, dim), [sin(p*w_i), cos(p*w_i)] with
+    w_i = 10000^(-i/(dim/2)), i < dim/2."""
+    omega = 1.0 / 10_000 ** (torch.arange(dim // 2, dtype=torch.float64) / (dim / 2))
+    out = positions.double().reshape(-1, 1) * omega[None]
+    return torch.cat([torch.sin(out), torch.cos(out)], dim=1)
+
+
 def sincos_2d(dim: int, grid: int) -> Tensor:
-    """Fixed 2-D sin-cos position embedding of a grid x grid patch map: (grid*grid, dim)."""
-    ys, xs = torch.meshgrid(torch.arange(grid, dtype=torch.float64), torch.arange(grid, dtype=torch.float64), indexing="ij")
+    """Fixed 2-D sin-cos position embedding of a grid x grid patch map: (grid*grid, dim), tokens row-major.
 
-    def one_axis(pos: Tensor, d: int) -> Tensor:
-        omega = 1.0 / 10_000 ** (torch.arange(d // 2, dtype=torch.float64) / (d / 2))
-        out = pos.reshape(-1, 1) * omega[None]
-        return torch.cat([torch.sin(out), torch.cos(out)], dim=1)
-
-    return torch.cat([one_axis(ys, dim // 2), one_axis(xs, dim - dim // 2)], dim=1).float()
+    DiT's layout (its get_2d_sincos_pos_embed): the first dim/2 features encode the column index, the last
+    dim/2 the row index, so DiT and PAD-authors weights see the positions they were trained with."""
+    if dim % 4:
+        raise ValueError(f"hidden_size ({dim}) must be a multiple of 4 for the 2-D sin-cos position table.")
+    rows, cols = torch.meshgrid(torch.arange(grid), torch.arange(grid), indexing="ij")
+    return torch.cat([sincos_1d(dim // 2, cols), sincos_1d(dim // 2, rows)], dim=1).float()
 
 
 def aligned_positions(table: Tensor, grid: int, coarse: int) -> Tensor:
@@ -169,6 +178,18 @@ class FinalLayer(nn.Module):
         return self.linear(modulate(self.norm(x), shift, scale))
 
 
+class PoseLinearEmbed(nn.Linear):
+    """The authors' pose token: one Linear over [noisy future poses, current pose] plus the fixed 1-D
+    sin-cos embedding of token position 0 (their only pose token), i.e. [0]*D/2 + [1]*D/2."""
+
+    def __init__(self, in_size: int, hidden_size: int):
+        super().__init__(in_size, hidden_size)
+        self.register_buffer("pos", sincos_1d(hidden_size, torch.zeros(1)).float()[0], persistent=False)
+
+    def forward(self, x: Tensor) -> Tensor:  # (B, in_size) -> (B, D)
+        return super().forward(x) + self.pos
+
+
 def unpatchify(x: Tensor, channels: int, patch: int) -> Tensor:
     """(B, (H/p)*(W/p), p*p*C) -> (B, C, H, W)."""
     b, n, _ = x.shape
@@ -188,9 +209,11 @@ class JointDiT(nn.Module):
         grid = s.latent_size // s.patch_size
         image_pos = sincos_2d(d, grid)
         self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.patch_size, d, image_pos)
-        self.pose_embed = nn.Sequential(
-            nn.Linear(s.pose_target_dim + s.pose_current_dim, d), nn.SiLU(), nn.Linear(d, d)
-        )
+        pose_in = s.pose_target_dim + s.pose_current_dim
+        if s.pose_embedding == "linear":
+            self.pose_embed = PoseLinearEmbed(pose_in, d)
+        else:
+            self.pose_embed = nn.Sequential(nn.Linear(pose_in, d), nn.SiLU(), nn.Linear(d, d))
         self.t_embed = TimestepEmbedder(d)
         self.text_proj = nn.Linear(s.text_dim, d)
         self.blocks = nn.ModuleList([DiTBlock(d, s.num_heads, s.mlp_ratio) for _ in range(s.depth)])
@@ -227,7 +250,8 @@ class JointDiT(nn.Module):
                 nn.init.zeros_(layer.weight)
                 nn.init.zeros_(layer.bias)
         nn.init.zeros_(self.text_proj.weight)
-        nn.init.zeros_(self.pose_embed[-1].weight)
+        last = self.pose_embed if isinstance(self.pose_embed, PoseLinearEmbed) else self.pose_embed[-1]
+        nn.init.zeros_(last.weight)
 
     def attention_mask(self, pose_present: Tensor, extra_present: Tensor | None = None) -> Tensor:
         """(B, 1, L, L) bool, True where query token i may attend to key token j.
