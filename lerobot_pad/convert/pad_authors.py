@@ -73,7 +73,7 @@ class AuthorsSizes:
 
 def read_sizes_authors(sd: dict[str, Tensor], args: dict[str, Any]) -> AuthorsSizes:
     dit = read_sizes(sd)
-    p, in_ch = dit.patch_size, dit.in_channels
+    in_ch = dit.in_channels
     noisy = dit.head_channels // 2  # k*C: the head outputs eps and variance for every noisy channel
     if dit.head_channels % 2 or not 0 < noisy < in_ch:
         raise ConversionError(
