@@ -419,3 +419,13 @@ def test_cli_end_to_end(tmp_path):
     assert {"config.json", "model.safetensors", "policy_preprocessor.json"} <= {p.name for p in out.iterdir()}
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)  # refuses to overwrite
     assert again.returncode == 2 and "--overwrite" in again.stderr
+
+
+def test_pose_embedding_is_a_checked_choice():
+    from conftest import tiny_config
+
+    with pytest.raises(ValueError, match="pose_embedding"):
+        tiny_config(pose_embedding="conv")
+    policy = PadPolicy(tiny_config(pose_embedding="linear"))
+    assert torch.all(policy.model.pose_embed.weight == 0)  # zero-initialised robot layer, as the paper
+    torch.testing.assert_close(policy.model.pose_embed.pos, torch.cat([torch.zeros(16), torch.ones(16)]))
