@@ -38,6 +38,7 @@ POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
 PREDICTION_TYPES = ("epsilon", "sample")
 NOISE_LEVELS = ("shared", "independent")
+POSE_EMBEDDINGS = ("mlp", "linear")
 
 # Frozen encoders the paper uses (the CPU presets' offline sentence model: DEFAULT_SENTENCE_MODEL).
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
@@ -68,6 +69,9 @@ class PadConfig(PreTrainedConfig):
         num_heads: Attention heads (None: from `model_size`).
         patch_size: Patch size of the image latent (None: from `model_size`).
         mlp_ratio: Width of the block MLP relative to `hidden_size`.
+        pose_embedding: How the pose token is made from [noisy future poses, current pose]: "mlp"
+            (Linear-SiLU-Linear) or "linear" (the authors' code: one Linear plus the fixed 1-D sin-cos
+            embedding of position 0; what `lerobot-pad-import-checkpoint --format pad-authors` sets).
         n_future_frames: k, the number of future frames (and poses) predicted jointly.
         frame_interval: Dataset frames between two predicted frames (the paper: 4).
         image_feature: Which `observation.image*` feature to use. None: the only camera in the dataset.
@@ -160,6 +164,7 @@ class PadConfig(PreTrainedConfig):
     num_heads: int | None = None
     patch_size: int | None = None
     mlp_ratio: float = 4.0
+    pose_embedding: str = "mlp"
 
     # Prediction structure.
     n_future_frames: int = 3
@@ -274,6 +279,7 @@ class PadConfig(PreTrainedConfig):
                 f"non-negative weights, not all zero{f' (unknown: {unknown})' if unknown else ''}, e.g. "
                 "--policy.noise_level_mix='{\"shared\": 0.5, \"forward_dynamics\": 0.5}'."
             )
+        _check_choice("pose_embedding", self.pose_embedding, POSE_EMBEDDINGS)
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
