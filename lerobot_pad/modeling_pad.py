@@ -36,6 +36,7 @@ from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.latent_cache import TrainingLatents
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
@@ -89,6 +90,8 @@ class PadPolicy(PreTrainedPolicy):
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
         extra = PixelEncoder(config.extra_channels, config.extra_size) if config.extra_feature else None
         self.encoders = FrozenEncoders(image, load_text_encoder(config.text_encoder, config.text_max_length), extra)
+        # The dataset's encoded frames, when training on one (config.latent_cache); never at execution.
+        self._latent_cache = TrainingLatents.for_policy(config, dataset_meta, image)
         self.spec = JointDiTSpec(
             depth=config.depth,
             hidden_size=config.hidden_size,
@@ -204,14 +207,9 @@ class PadPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
-        current, present, text = self._conditioning(batch)
-        frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
-        if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
-            raise ValueError(
-                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got {tuple(frames.shape)}: "
-                "load the dataset with the policy's delta_timestamps (LeRobot's make_dataset does)."
-            )
-        images = _encode(self.encoders.image, frames[:, 1:]).flatten(1, 2)  # (B, k*C, h, w)
+        latents = self._future_and_current_latents(batch)  # (B, k+1, C, h, w)
+        current, present, text = self._conditioning(batch, current_latent=latents[:, 0])
+        images = latents[:, 1:].flatten(1, 2)  # (B, k*C, h, w)
         poses = batch[ACTION] if c.pose_target == "action" else batch[OBS_STATE][:, 1:]
         poses = poses.flatten(1).to(images.dtype) * present[POSE][:, None]  # (B, n*d); video-only: zeros
         clean = {IMAGE: images, POSE: poses}
@@ -296,9 +294,27 @@ class PadPolicy(PreTrainedPolicy):
             )
         return state
 
-    def _conditioning(self, batch: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
+    def _future_and_current_latents(self, batch: dict[str, Tensor]) -> Tensor:
+        """The image latents of a training batch's k+1 frames (now, then the k future ones), (B, k+1, C, h, w):
+        from the latent cache for a dataset sample when there is one, else encoded now."""
+        c = self.config
+        if c.camera_key not in batch:
+            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
+        frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
+        if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
+            raise ValueError(
+                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got {tuple(frames.shape)}: "
+                "load the dataset with the policy's delta_timestamps (LeRobot's make_dataset does)."
+            )
+        cached = None if self._latent_cache is None else self._latent_cache.latents(batch, frames)
+        return _encode(self.encoders.image, frames) if cached is None else cached
+
+    def _conditioning(
+        self, batch: dict[str, Tensor], current_latent: Tensor | None = None
+    ) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
         """(current, present, text): the clean current value and the presence (B,) of each modality,
-        and the instruction embedding (B, text_dim)."""
+        and the instruction embedding (B, text_dim). current_latent: the current image's latent (B, C, h, w)
+        when the caller has it (training), else the current frame is encoded."""
         c = self.config
         if c.camera_key not in batch:
             raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
@@ -309,7 +325,7 @@ class PadPolicy(PreTrainedPolicy):
         b, device, dtype = image.shape[0], image.device, image.dtype
         pose_present = _presence(batch.get(POSE_IS_PAD), b, device)
         current = {
-            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0],  # (B, C, h, w)
+            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0] if current_latent is None else current_latent,
             POSE: self._current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
         }
         present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}

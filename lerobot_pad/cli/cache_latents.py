@@ -1,0 +1,85 @@
+"""Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder, into the
+latent cache lerobot-train then reads (lerobot_pad.latent_cache; the first training step builds it
+otherwise). The policy is named as lerobot-train names it:
+
+    lerobot-pad-cache-latents --dataset.repo_id=<repo> [--dataset.root=<dir>] --policy.path=<pretrained_model>
+    lerobot-pad-cache-latents --dataset.repo_id=<repo> --policy.type=pad --policy.model_size=XL/2 \\
+        [--policy.vae=<id or dir>] [--policy.image_size=256] [--policy.latent_cache=<dir>] [--batch_size=32]
+
+Only the image encoder is built (not the DiT). Prints the cache folder.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import draccus
+
+import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
+from lerobot.configs import parser
+from lerobot.configs.default import DatasetConfig
+from lerobot.configs.policies import PreTrainedConfig
+
+
+@dataclass
+class CacheLatentsConfig:
+    dataset: DatasetConfig
+    policy: PreTrainedConfig | None = None
+    batch_size: int = 32  # frames per encoder call
+    num_workers: int = 0  # DataLoader workers decoding the frames
+    device: str | None = None  # where the encoder runs (default: the policy's device)
+
+    @classmethod
+    def __get_path_fields__(cls) -> list[str]:
+        return ["policy"]
+
+
+def parse(argv: list[str]) -> CacheLatentsConfig:
+    path = parser.get_path_arg("policy", argv)
+    cfg = draccus.parse(config_class=CacheLatentsConfig, args=parser.filter_path_args(["policy"], argv))
+    if path:
+        cfg.policy = PreTrainedConfig.from_pretrained(path, cli_overrides=parser.get_cli_overrides("policy", argv))
+    if cfg.policy is None:
+        raise SystemExit("Name the policy: --policy.path=<pretrained_model> or --policy.type=pad --policy.<field>=...")
+    if cfg.policy.type != "pad":
+        raise SystemExit(f"--policy is a {cfg.policy.type!r} policy; the latent cache is PAD's (--policy.type=pad).")
+    return cfg
+
+
+def cache_latents(cfg: CacheLatentsConfig) -> Path:
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot.datasets.utils import dataset_to_policy_features
+
+    from lerobot_pad.latent_cache import cache_root, open_latent_cache
+    from lerobot_pad.model.image_encoders import load_image_encoder
+
+    config = cfg.policy
+    meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision)
+    if not config.input_features:  # a fresh --policy.type=pad: the dataset's features, as make_policy does
+        features = dataset_to_policy_features(meta.features)
+        config.input_features = {k: f for k, f in features.items() if k != "action"}
+        config.output_features = {k: f for k, f in features.items() if k == "action"}
+    config.validate_features()
+    if cache_root(config) is None:
+        raise SystemExit(
+            f"The latent cache is off for this policy (latent_cache={config.latent_cache!r}, image_encoder="
+            f"{config.image_encoder!r}): pass --policy.latent_cache=<dir> to cache anyway."
+        )
+    encoder = load_image_encoder(config.image_encoder, config.vae, config.image_size)
+    encoder.to(cfg.device or config.device or "cpu")
+    store = open_latent_cache(config, meta, encoder, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+    return store.folder
+
+
+def main(argv: list[str] | None = None) -> None:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    cfg = parse(list(sys.argv[1:] if argv is None else argv))
+    folder = cache_latents(cfg)
+    print(f"latent cache: {folder}")
+
+
+if __name__ == "__main__":
+    main()
