@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import os
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -247,6 +248,7 @@ def main(argv=None) -> None:
                         *(sys.argv[1:] if argv is None else argv)])
     start = time.perf_counter()
     m = measured(args)
+    shutil.rmtree(m["tmp"], ignore_errors=True)
     c = counted(args)
     b = args.batch_size
     print("\n## Results\n")
