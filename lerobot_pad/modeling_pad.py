@@ -36,7 +36,7 @@ from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
-from lerobot_pad.latent_cache import TrainingLatents
+from lerobot_pad.training_latents import TrainingLatents
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder

@@ -1,4 +1,4 @@
-"""The latent cache of the frozen image encoder (lerobot_pad.latent_cache): it serves exactly the latents
+"""The latent cache of the frozen image encoder (lerobot_pad.training_latents): it serves exactly the latents
 of the frames a training batch holds, is keyed and checked so that it never serves another frame's,
 survives concurrent and cut-off builds, and lerobot-train builds and uses it on its own."""
 
@@ -19,7 +19,7 @@ import torch
 from conftest import config_for_dataset, observation
 from lerobot_pad import PadPolicy
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
-from lerobot_pad.latent_cache import cache_key, cache_root, open_latent_cache
+from lerobot_pad.training_latents import cache_key, cache_root, open_latent_cache
 from lerobot_pad.model.latent_cache import COMPLETE, LatentCacheError, open_store, store_folder
 
 BIN = Path(sys.executable).parent

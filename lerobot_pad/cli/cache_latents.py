@@ -1,5 +1,5 @@
 """Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder, into the
-latent cache lerobot-train then reads (lerobot_pad.latent_cache; the first training step builds it
+latent cache lerobot-train then reads (lerobot_pad.training_latents; the first training step builds it
 otherwise). The policy is named as lerobot-train names it:
 
     lerobot-pad-cache-latents --dataset.repo_id=<repo> [--dataset.root=<dir>] --policy.path=<pretrained_model>
@@ -53,7 +53,7 @@ def cache_latents(cfg: CacheLatentsConfig) -> Path:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.datasets.utils import dataset_to_policy_features
 
-    from lerobot_pad.latent_cache import cache_root, open_latent_cache
+    from lerobot_pad.training_latents import cache_root, open_latent_cache
     from lerobot_pad.model.image_encoders import load_image_encoder
 
     config = cfg.policy
