@@ -11,6 +11,7 @@ from lerobot.optim.schedulers import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_pad.diffusion import DEFAULT_NOISE_MIX, NOISE_CASES, SOLVERS
 from lerobot_pad.features import DEPTH
+from lerobot_pad.model.dit import POSITION_LAYOUTS
 from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 
 # (depth, hidden size, heads, patch size). The paper's sizes (appendix table) and DiT's S sizes, plus
@@ -73,6 +74,10 @@ class PadConfig(PreTrainedConfig):
         pose_embedding: How the pose token is made from [noisy future poses, current pose]: "mlp"
             (Linear-SiLU-Linear) or "linear" (the authors' code: one Linear plus the fixed 1-D sin-cos
             embedding of position 0; what `lerobot-pad-import-checkpoint --format pad-authors` sets).
+        position_layout: The fixed 2-D sin-cos table of the image tokens: "dit" (DiT's, whose first half
+            of features encodes the column: what imported DiT and authors' weights expect) or "rows_first"
+            (the halves swapped: the table of checkpoints written by lerobot-pad 0.1, whose config.json has
+            no position_layout; loading one sets it, so they keep seeing the positions they learned).
         n_future_frames: k, the number of future frames (and poses) predicted jointly.
         frame_interval: Dataset frames between two predicted frames (the paper: 4).
         image_feature: Which `observation.image*` feature to use. None: the only camera in the dataset.
@@ -178,6 +183,7 @@ class PadConfig(PreTrainedConfig):
     patch_size: int | None = None
     mlp_ratio: float = 4.0
     pose_embedding: str = "mlp"
+    position_layout: str = "dit"
 
     # Prediction structure.
     n_future_frames: int = 3
@@ -295,6 +301,7 @@ class PadConfig(PreTrainedConfig):
                 "--policy.noise_level_mix='{\"shared\": 0.5, \"forward_dynamics\": 0.5}'."
             )
         _check_choice("pose_embedding", self.pose_embedding, POSE_EMBEDDINGS)
+        _check_choice("position_layout", self.position_layout, POSITION_LAYOUTS)
         _check_choice("latent_cache_dtype", self.latent_cache_dtype, LATENT_CACHE_DTYPES)
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:

@@ -11,6 +11,7 @@ the statistics kept in the checkpoint.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 from dataclasses import dataclass
@@ -110,6 +111,7 @@ class PadPolicy(PreTrainedPolicy):
             image_attends_to_other_modalities=config.image_attends_to_other_modalities,
             pose_timestep=config.noise_levels == "independent",
             pose_embedding=config.pose_embedding,
+            position_layout=config.position_layout,
         )
         _check_patch_size(config, image)
         pose_mode = config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]
@@ -411,6 +413,7 @@ class PadPolicy(PreTrainedPolicy):
     # --- checkpoints ---------------------------------------------------------------------------------
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
+        _keep_legacy_position_layout(model, model_file)
         if not model._adapting:  # evaluation: the checkpoint must fit as it is
             check_checkpoint_shapes(model, model_file, _feature_shapes(model.config))
             model = super()._load_as_safetensor(model, model_file, map_location, strict)
@@ -453,6 +456,21 @@ def _presence(is_pad: Tensor | None, batch_size: int, device: torch.device) -> T
     if is_pad is None:
         return torch.ones(batch_size, device=device)
     return (~is_pad.to(device).bool().reshape(batch_size, -1)[:, 0]).float()
+
+
+def _keep_legacy_position_layout(policy: PadPolicy, model_file: str) -> None:
+    """A checkpoint of lerobot-pad 0.1 (its config.json names no position_layout) learned the rows-first
+    sin-cos table: rebuild that one, so that its weights see the positions they were trained with."""
+    config_file = os.path.join(os.path.dirname(str(model_file)), "config.json")
+    if not os.path.isfile(config_file):
+        return
+    with open(config_file) as f:
+        if "position_layout" in json.load(f):
+            return
+    logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
+    policy.config.position_layout = "rows_first"
+    policy.model.use_position_layout("rows_first")
+    policy.spec = policy.model.spec
 
 
 def _feature_shapes(config: PadConfig) -> dict[str, tuple]:

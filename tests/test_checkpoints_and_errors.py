@@ -196,3 +196,30 @@ def test_processors_carry_the_steps_lerobot_overrides():
     }
     assert names[0] == "RenameObservationsProcessorStep"
     assert {"rename_observations_processor", "device_processor", "normalizer_processor", "unnormalizer_processor"} <= registry
+
+
+def test_a_checkpoint_of_lerobot_pad_0_1_keeps_its_position_table(make_policy, tmp_path):
+    """0.1 wrote the 2-D sin-cos table rows first (DiT's halves swapped) and its config.json has no
+    position_layout: loading one rebuilds that table, so the weights see the positions they learned."""
+    from lerobot_pad.model.dit import sincos_2d
+
+    old = randomize(make_policy(position_layout="rows_first"))
+    old.save_pretrained(tmp_path / "old")
+    config_file = tmp_path / "old" / "config.json"
+    config = json.loads(config_file.read_text())
+    del config["position_layout"]
+    config_file.write_text(json.dumps(config))
+
+    loaded = PadPolicy.from_pretrained(tmp_path / "old")
+    assert loaded.config.position_layout == "rows_first" and loaded.spec.position_layout == "rows_first"
+    grid = loaded.spec.latent_size // loaded.spec.patch_size
+    torch.testing.assert_close(loaded.model.image_embed.pos[0], sincos_2d(loaded.spec.hidden_size, grid, "rows_first"))
+    obs = observation(old.config)
+    torch.manual_seed(0)
+    expected = old.predict(obs).poses
+    torch.manual_seed(0)
+    torch.testing.assert_close(loaded.predict(obs).poses, expected)
+    # A current checkpoint says its layout and keeps DiT's.
+    new = randomize(make_policy())
+    new.save_pretrained(tmp_path / "new")
+    assert PadPolicy.from_pretrained(tmp_path / "new").config.position_layout == "dit"

@@ -16,7 +16,7 @@ and masks only, no LeRobot batches.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F  # noqa: N812
@@ -56,6 +56,7 @@ class JointDiTSpec:
     image_attends_to_other_modalities: bool = False
     pose_timestep: bool = False  # a second timestep embedding: the pose's own noise level (independent)
     pose_embedding: str = "mlp"  # "mlp" (Linear-SiLU-Linear) or "linear" (the authors': Linear + 1-D sin-cos)
+    position_layout: str = "dit"  # of the fixed 2-D sin-cos table, see sincos_2d
 
     @property
     def image_tokens(self) -> int:
@@ -111,15 +112,22 @@ def sincos_1d(dim: int, positions: Tensor) -> Tensor:
     return torch.cat([torch.sin(out), torch.cos(out)], dim=1)
 
 
-def sincos_2d(dim: int, grid: int) -> Tensor:
+POSITION_LAYOUTS = ("dit", "rows_first")
+
+
+def sincos_2d(dim: int, grid: int, layout: str = "dit") -> Tensor:
     """Fixed 2-D sin-cos position embedding of a grid x grid patch map: (grid*grid, dim), tokens row-major.
 
-    DiT's layout (its get_2d_sincos_pos_embed): the first dim/2 features encode the column index, the last
-    dim/2 the row index, so DiT and PAD-authors weights see the positions they were trained with."""
+    "dit": DiT's layout (its get_2d_sincos_pos_embed): the first dim/2 features encode the column index,
+    the last dim/2 the row index, so DiT and PAD-authors weights see the positions they were trained with.
+    "rows_first": the halves swapped, the table of lerobot-pad 0.1 checkpoints."""
     if dim % 4:
         raise ValueError(f"hidden_size ({dim}) must be a multiple of 4 for the 2-D sin-cos position table.")
+    if layout not in POSITION_LAYOUTS:
+        raise ValueError(f"Unknown position layout {layout!r}: choose one of {list(POSITION_LAYOUTS)}.")
     rows, cols = torch.meshgrid(torch.arange(grid), torch.arange(grid), indexing="ij")
-    return torch.cat([sincos_1d(dim // 2, cols), sincos_1d(dim // 2, rows)], dim=1).float()
+    halves = [sincos_1d(dim // 2, cols), sincos_1d(dim // 2, rows)]
+    return torch.cat(halves if layout == "dit" else halves[::-1], dim=1).float()
 
 
 def aligned_positions(table: Tensor, grid: int, coarse: int) -> Tensor:
@@ -208,7 +216,7 @@ class JointDiT(nn.Module):
         s = spec
         d = s.hidden_size
         grid = s.latent_size // s.patch_size
-        image_pos = sincos_2d(d, grid)
+        image_pos = sincos_2d(d, grid, s.position_layout)
         self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.patch_size, d, image_pos)
         pose_in = s.pose_target_dim + s.pose_current_dim
         if s.pose_embedding == "linear":
@@ -260,6 +268,15 @@ class JointDiT(nn.Module):
         nn.init.zeros_(self.text_proj.weight)
         last = self.pose_embed if isinstance(self.pose_embed, PoseLinearEmbed) else self.pose_embed[-1]
         nn.init.zeros_(last.weight)
+
+    def use_position_layout(self, layout: str) -> None:
+        """Rebuilds the fixed position tables (not saved with the weights) in another layout."""
+        s = self.spec = replace(self.spec, position_layout=layout)
+        grid = s.latent_size // s.patch_size
+        image_pos = sincos_2d(s.hidden_size, grid, layout)
+        self.image_embed.pos.copy_(image_pos[None])
+        if s.extra_channels:
+            self.extra_embed.pos.copy_(aligned_positions(image_pos, grid, s.extra_size // s.extra_patch_size)[None])
 
     def attention_mask(self, pose_present: Tensor, extra_present: Tensor | None = None) -> Tensor:
         """(B, 1, L, L) bool, True where query token i may attend to key token j.
