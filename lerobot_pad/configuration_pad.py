@@ -37,7 +37,7 @@ CPU_PRESETS = ("small", "tiny")
 IMAGE_ENCODERS = ("sd-vae", "pixels")
 POSE_TARGETS = ("action", "state")
 EXECUTORS = ("action_queue", "pose_controller")
-PREDICTION_TYPES = ("epsilon", "sample")
+PREDICTION_TYPES = ("epsilon", "sample", "v_prediction")
 NOISE_LEVELS = ("shared", "independent")
 POSE_EMBEDDINGS = ("mlp", "linear")
 LATENT_CACHE_DTYPES = ("float16", "float32")
@@ -153,7 +153,11 @@ class PadConfig(PreTrainedConfig):
             clean, no image loss), "video" (the pose pure noise at the last level, no pose loss). Weights
             need not sum to 1.
         prediction_type: What the denoiser predicts, as diffusers names it: "epsilon" (the noise; the paper
-            and DiT) or "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can).
+            and DiT), "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can) or
+            "v_prediction" (v = sqrt(abar) noise - sqrt(1 - abar) clean, Salimans & Ho 2022).
+        snr_gamma: Min-SNR-gamma loss weighting (Hang et al., 2023; 5 in their paper): each sample's loss
+            weighted as an x0 loss times min(SNR(t), gamma), so that the many easy low-noise levels do not
+            dominate the gradient. None: every level weighs the same (the paper).
         clip_sample: Clip each DDIM step's estimate of the clean sample to [-clip_sample_range,
             clip_sample_range] for the modalities that live there: `pixels` latents, extra modalities and
             MIN_MAX-normalised poses (SD-VAE latents are never clipped). Without it a noise estimate that is
@@ -233,6 +237,7 @@ class PadConfig(PreTrainedConfig):
     num_inference_steps: int = 75
     solver: str = "ddim"
     prediction_type: str = "epsilon"
+    snr_gamma: float | None = None
     noise_levels: str = "shared"
     noise_level_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
     clip_sample: bool = True
@@ -303,6 +308,8 @@ class PadConfig(PreTrainedConfig):
         _check_choice("pose_embedding", self.pose_embedding, POSE_EMBEDDINGS)
         _check_choice("position_layout", self.position_layout, POSITION_LAYOUTS)
         _check_choice("latent_cache_dtype", self.latent_cache_dtype, LATENT_CACHE_DTYPES)
+        if self.snr_gamma is not None and self.snr_gamma <= 0:
+            raise ValueError(f"snr_gamma must be > 0 (e.g. 5) or None, got {self.snr_gamma}.")
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")

@@ -65,6 +65,7 @@ class NoiseSchedule:
     prediction_type: str = "epsilon"
     noise_levels: str = "shared"
     noise_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
+    snr_gamma: float | None = None  # min-SNR-gamma loss weighting (None: every level weighs the same)
 
     def scheduler_kwargs(self) -> dict:
         return dict(
@@ -190,10 +191,30 @@ class PadDiffusion(nn.Module):
             noisy = torch.where(_per_sample(levels.pure_noise[n], v), noise[n], noisy)
             x[n] = Modality(noisy, current[n], present[n])
         out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
-        target = noise if self.schedule.prediction_type == "epsilon" else clean
         has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) for n in clean}
-        per_sample = {n: _mse(out[n], target[n]) * has_loss[n] for n in clean}
+        per_sample = {
+            n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n))) * self._loss_weight(levels.of(n)) * has_loss[n]
+            for n in clean
+        }
         return LossTerms(per_sample, has_loss)
+
+    def _target(self, clean: Tensor, noise: Tensor, t: Tensor) -> Tensor:
+        kind = self.schedule.prediction_type
+        if kind == "v_prediction":
+            return self.noise_scheduler.get_velocity(clean, noise, t)
+        return noise if kind == "epsilon" else clean
+
+    def _loss_weight(self, t: Tensor) -> Tensor | float:
+        """Min-SNR-gamma (Hang et al., 2023): the loss at level t weighted so that it equals an x0 loss
+        weighted by min(SNR(t), gamma): low-noise levels, easy and many, stop dominating the gradient."""
+        gamma = self.schedule.snr_gamma
+        if gamma is None:
+            return 1.0
+        alpha = self.noise_scheduler.alphas_cumprod.to(t.device)[t]
+        snr = alpha / (1 - alpha)
+        clipped = snr.clamp(max=gamma)
+        kind = self.schedule.prediction_type
+        return clipped / snr if kind == "epsilon" else clipped / (snr + 1) if kind == "v_prediction" else clipped
 
     # --- sampling ------------------------------------------------------------------------------------
     @torch.no_grad()
@@ -250,9 +271,13 @@ class PadDiffusion(nn.Module):
 
     def _clean_estimate(self, name: str, output: Tensor, x_t: Tensor, t: Tensor) -> Tensor:
         """The model's estimate of the clean sample at timestep t, clipped where `clip` says."""
-        if self.schedule.prediction_type == "epsilon":
+        kind = self.schedule.prediction_type
+        if kind != "sample":
             alpha = self.noise_scheduler.alphas_cumprod.to(x_t.device)[t].to(x_t.dtype)
-            output = (x_t - (1 - alpha).sqrt() * output) / alpha.sqrt()
+            if kind == "epsilon":
+                output = (x_t - (1 - alpha).sqrt() * output) / alpha.sqrt()
+            else:  # v = sqrt(a) eps - sqrt(1 - a) x0
+                output = alpha.sqrt() * x_t - (1 - alpha).sqrt() * output
         return output.clamp(-self.clip_range, self.clip_range) if self.clip[name] else output
 
 

@@ -119,7 +119,7 @@ class PadPolicy(PreTrainedPolicy):
             JointDiT(self.spec),
             NoiseSchedule(
                 config.num_train_timesteps, config.beta_schedule, config.beta_start, config.beta_end,
-                config.prediction_type, config.noise_levels, dict(config.noise_level_mix),
+                config.prediction_type, config.noise_levels, dict(config.noise_level_mix), config.snr_gamma,
             ),
             clip={
                 IMAGE: config.clip_sample and config.image_encoder == "pixels",

@@ -322,7 +322,7 @@ def test_sample_prediction_targets_the_clean_values_and_samples_them(make_policy
     torch.testing.assert_close(prediction.poses.flatten(1), poses[:1] * 0.5, atol=0.05, rtol=0)
     torch.testing.assert_close(prediction.image_latents.flatten(1, 2), images[:1] * 0.5, atol=0.05, rtol=0)
     with pytest.raises(ValueError, match="prediction_type"):
-        make_policy(prediction_type="v_prediction")
+        make_policy(prediction_type="x0")
 
 
 def test_select_action_queue_replans_every_n_action_steps(make_policy):

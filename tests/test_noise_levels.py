@@ -204,3 +204,72 @@ def test_bad_noise_settings_are_refused(make_policy):
         make_policy(noise_levels="independent", noise_level_mix={"forward": 1.0})
     with pytest.raises(ValueError, match="solver"):
         make_policy(solver="euler")
+
+
+class _KnowsTheVelocity(torch.nn.Module):
+    """A v-prediction denoiser that knows the clean answer: v = (sqrt(a) x_t - x0) / sqrt(1 - a)."""
+
+    def __init__(self, answers, alphas_cumprod):
+        super().__init__()
+        self.answers, self.alphas_cumprod = answers, alphas_cumprod
+
+    def forward(self, x, timesteps, text, pose_timesteps=None):
+        a = self.alphas_cumprod[timesteps]
+        out = {}
+        for name, answer in self.answers.items():
+            noisy = x[name].noisy
+            a_n = a.view(-1, *([1] * (noisy.ndim - 1)))
+            out[name] = (a_n.sqrt() * noisy - answer.expand_as(noisy)) / (1 - a_n).sqrt()
+        return out
+
+
+@pytest.mark.parametrize("solver", ["ddim", "dpmsolver++", "unipc"])
+def test_v_prediction_samples_the_answer_of_a_perfect_denoiser(make_policy, solver):
+    policy = make_policy(prediction_type="v_prediction", solver=solver, num_inference_steps=6, clip_sample=False)
+    s = policy.spec
+    answers = {
+        IMAGE: torch.rand(1, s.n_future * s.latent_channels, s.latent_size, s.latent_size) - 0.5,
+        POSE: torch.rand(1, s.pose_target_dim) - 0.5,
+    }
+    policy.diffusion.model = _KnowsTheVelocity(answers, policy.diffusion.noise_scheduler.alphas_cumprod)
+    torch.manual_seed(0)
+    prediction = policy.predict(observation(policy.config, batch_size=1))
+    tolerance = 0.05 if solver == "ddim" else 1e-3
+    torch.testing.assert_close(prediction.poses.flatten(1), answers[POSE], atol=tolerance, rtol=0)
+
+
+def test_v_prediction_target_and_min_snr_weights(make_policy):
+    policy = make_policy(prediction_type="v_prediction", snr_gamma=5.0)
+    diffusion = policy.diffusion
+    t = torch.tensor([10, 300, 900])
+    clean, noise = torch.randn(3, 6), torch.randn(3, 6)
+    a = diffusion.noise_scheduler.alphas_cumprod[t][:, None]
+    torch.testing.assert_close(diffusion._target(clean, noise, t), a.sqrt() * noise - (1 - a).sqrt() * clean)
+    snr = (a / (1 - a))[:, 0]
+    torch.testing.assert_close(diffusion._loss_weight(t), snr.clamp(max=5.0) / (snr + 1))
+    assert diffusion._loss_weight(t)[0] < 0.9 and diffusion._loss_weight(t)[2] == pytest.approx(snr[2] / (snr[2] + 1))
+    eps = make_policy(snr_gamma=5.0).diffusion
+    torch.testing.assert_close(eps._loss_weight(t), snr.clamp(max=5.0) / snr)  # epsilon: min(SNR, 5) / SNR
+    assert make_policy().diffusion._loss_weight(t) == 1.0
+    # The weights reach the loss: a batch at one low-noise level loses exactly that factor.
+    batch = train_batch(policy.config)
+    policy.diffusion.draw_noise_levels = lambda present: _at(present, 10)
+    torch.manual_seed(0)
+    weighted = policy.forward(batch)[1]["image_loss"]
+    unweighted_policy = make_policy(prediction_type="v_prediction")
+    unweighted_policy.load_state_dict(policy.state_dict())
+    unweighted_policy.diffusion.draw_noise_levels = lambda present: _at(present, 10)
+    torch.manual_seed(0)
+    unweighted = unweighted_policy.forward(batch)[1]["image_loss"]
+    assert weighted == pytest.approx(unweighted * diffusion._loss_weight(torch.tensor([10]))[0].item(), rel=1e-4)
+    with pytest.raises(ValueError, match="snr_gamma"):
+        make_policy(snr_gamma=0.0)
+
+
+def _at(present, step: int):
+    from lerobot_pad.diffusion import NoiseLevels
+
+    b = present[IMAGE].shape[0]
+    t = torch.full((b,), step, dtype=torch.long)
+    none = {n: torch.zeros(b, dtype=torch.bool) for n in present}
+    return NoiseLevels(t, t, none, none)
