@@ -161,3 +161,28 @@ def test_lerobot_train_fine_tunes_on_a_second_dataset(toy_dataset_root, tmp_path
     # lr 0: what was loaded is still the stage-1 weight; the new pose layers are still their zero init.
     torch.testing.assert_close(after.model.image_embed.proj.weight, before.model.image_embed.proj.weight)
     assert after.model.pose_head.linear.weight.abs().max() == 0
+
+
+def test_lerobot_train_fine_tunes_an_imported_dit_folder(tmp_path):
+    """lerobot-pad-import-checkpoint --format dit -> lerobot-train --policy.path=<folder>, unchanged LeRobot:
+    the DiT blocks reach the trained checkpoint (lr 0), the dataset's statistics replace the missing ones."""
+    from test_import_checkpoint import _tiny_dit_file
+
+    from lerobot_pad.convert.importer import FeatureDefaults, import_checkpoint
+
+    data = tmp_path / "robot"
+    _write_dataset(data, "local/robot", state_dim=4, action_dim=4, scale=1.0)
+    folder = tmp_path / "pad_from_dit"
+    import_checkpoint("dit", _tiny_dit_file(tmp_path), folder,
+                      ["--policy.num_heads=2", "--policy.n_future_frames=2", "--policy.num_inference_steps=2"],
+                      features=FeatureDefaults(image_shape=(3, 32, 32)))
+    log = _train([
+        f"--policy.path={folder}", "--policy.optimizer_lr=0", "--dataset.repo_id=local/robot",
+        f"--dataset.root={data}", "--steps=2", "--save_freq=2", f"--output_dir={tmp_path / 'tuned'}",
+    ], cwd=tmp_path)
+    assert "PAD fine-tuning" in log
+    imported = PadPolicy.from_pretrained(folder)
+    tuned = PadPolicy.from_pretrained(tmp_path / "tuned" / "checkpoints" / "last" / "pretrained_model")
+    for key in ("blocks.1.attn.qkv.weight", "image_embed.proj.weight", "t_embed.mlp.0.weight"):
+        torch.testing.assert_close(tuned.model.state_dict()[key], imported.model.state_dict()[key])
+    assert torch.isfinite(tuned.action_stats.min).all() and int(tuned.optimizer_steps) == 2

@@ -139,6 +139,9 @@ def build_config(imported: Imported, overrides: dict[str, str], features: Featur
         if name in CPU_PRESETS or name is None:  # keep the file's encoders, not a CPU preset's
             fields.setdefault("model_size", "tiny")
     fields.setdefault("device", "cpu")
+    # An imported folder is a starting point on disk: lerobot-train --policy.path=<folder> must not need a
+    # Hub repo id (LeRobot's default push_to_hub=true would); --policy.push_to_hub=true --policy.repo_id=... opt in.
+    fields.setdefault("push_to_hub", False)
     merged = {**{k: _arg(v) for k, v in fields.items()}, **overrides}
     try:
         config = draccus.parse(PadConfig, args=[f"--{k}={v}" for k, v in merged.items()])
