@@ -2,6 +2,8 @@
 
     evaluation : a checkpoint whose tensors do not fit the policy built for the env stops with the
                  features to blame (`check_checkpoint_shapes`)
+    0.1 files  : a checkpoint whose config.json predates position_layout keeps its rows-first position
+                 table (`keep_legacy_position_layout`)
     fine-tuning: `lerobot-train --policy.path=<ckpt>` on a dataset; the tensors whose shapes match are
                  loaded, the others (a new state or action size: pose layers) keep their fresh
                  initialisation (zero-initialised pose layers, as the paper), and one log line says which
@@ -20,6 +22,9 @@ import torch
 from safetensors import safe_open
 from safetensors.torch import load_file
 from torch import nn
+
+from lerobot.configs.types import FeatureType
+from lerobot.datasets.utils import dataset_to_policy_features
 
 PAPER = "Prediction with Action: Visual Policy Learning via Joint Denoising Process (Guo et al., NeurIPS 2024)"
 PAPER_URL = "https://arxiv.org/abs/2411.18179"
@@ -114,3 +119,34 @@ def model_card_text(config) -> str:
         "`PadPolicy.from_pretrained(<repo id>)` or `lerobot-eval --policy.path=<repo id>`.\n\n"
         f"```bibtex\n{BIBTEX}\n```\n"
     )
+
+
+def keep_legacy_position_layout(policy, model_file: str) -> None:
+    """A checkpoint of lerobot-pad 0.1 (its config.json names no position_layout) learned the rows-first
+    sin-cos table: rebuild that one, so that its weights see the positions they were trained with."""
+    config_file = Path(model_file).with_name("config.json")
+    if not config_file.is_file() or "position_layout" in json.loads(config_file.read_text()):
+        return
+    logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
+    policy.config.position_layout = "rows_first"
+    policy.model.use_position_layout("rows_first")
+    policy.spec = policy.model.spec
+
+
+def feature_shapes(config) -> dict[str, tuple]:
+    """{feature key: shape} of a PadConfig's input and output features."""
+    return {k: tuple(v.shape) for k, v in {**config.input_features, **config.output_features}.items()}
+
+
+def take_dataset_features(config, dataset_meta) -> None:
+    """A config loaded from a checkpoint takes the sizes of the dataset it is fine-tuned on (LeRobot's
+    make_policy keeps a checkpoint's input features): a new state or action size means new pose layers."""
+    features = dataset_to_policy_features(dataset_meta.features)
+    for own in (config.input_features, config.output_features):
+        for key, feature in list(own.items()):
+            new = features.get(key)
+            if new is not None and new.type is feature.type and tuple(new.shape) != tuple(feature.shape):
+                if feature.type is not FeatureType.VISUAL:  # images are resized by the encoder anyway
+                    logging.info("PAD: %s has shape %s in the dataset (the checkpoint: %s)", key,
+                                 tuple(new.shape), tuple(feature.shape))
+                own[key] = new

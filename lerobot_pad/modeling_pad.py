@@ -11,17 +11,15 @@ the statistics kept in the checkpoint.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from dataclasses import dataclass
 
 import torch
 from huggingface_hub import ModelCard
-from torch import Tensor, nn
+from torch import Tensor
 
-from lerobot.configs.types import FeatureType, NormalizationMode
-from lerobot.datasets.utils import dataset_to_policy_features
+from lerobot.configs.types import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import NormalizerProcessorStep, TransitionKey, UnnormalizerProcessorStep
 from lerobot.processor.converters import create_transition
@@ -29,21 +27,22 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_pad.checkpoints import (
     check_checkpoint_shapes,
     dataset_fingerprint,
+    feature_shapes,
+    keep_legacy_position_layout,
     load_matching_tensors,
     model_card_text,
     summarize,
+    take_dataset_features,
 )
 from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
+from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
 from lerobot_pad.training_latents import TrainingLatents
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
-
-STAT_NAMES = ("min", "max", "mean", "std", "q01", "q99", "q10", "q90")  # what LeRobot's modes may use
-
 
 @dataclass
 class FrozenEncoders:
@@ -55,27 +54,6 @@ class FrozenEncoders:
     extra: PixelEncoder | None
 
 
-class FeatureStats(nn.Module):
-    """The normalisation statistics of one feature, as buffers saved with the weights (NaN: unknown).
-
-    Only kept so that a checkpoint alone can map predictions to robot units; the maths is LeRobot's."""
-
-    def __init__(self, dim: int, stats: dict | None = None):
-        super().__init__()
-        for name in STAT_NAMES:
-            self.register_buffer(name, torch.full((dim,), float("nan")))
-        self.set(stats)
-
-    def set(self, stats: dict | None) -> None:
-        for name in STAT_NAMES:
-            value = (stats or {}).get(name)
-            if value is not None:
-                getattr(self, name).copy_(torch.as_tensor(value, dtype=torch.float32).reshape(-1))
-
-    def as_dict(self) -> dict[str, Tensor]:
-        return {n: getattr(self, n) for n in STAT_NAMES if not torch.isnan(getattr(self, n)).any()}
-
-
 class PadPolicy(PreTrainedPolicy):
     """PAD: one DiT denoising future image latents and future poses jointly (Guo et al., 2024)."""
 
@@ -85,7 +63,7 @@ class PadPolicy(PreTrainedPolicy):
     def __init__(self, config: PadConfig, dataset_stats=None, dataset_meta=None, **kwargs):
         super().__init__(config)
         if dataset_meta is not None:
-            _take_dataset_features(config, dataset_meta)
+            take_dataset_features(config, dataset_meta)
         config.validate_features()
         self.config = config
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
@@ -166,24 +144,13 @@ class PadPolicy(PreTrainedPolicy):
 
     def unnormalize_state(self, state: Tensor) -> Tensor:
         """observation.state (or predicted future states) from the policy's space to robot units."""
-        step = self._lerobot_step(UnnormalizerProcessorStep, OBS_STATE, self.state_stats)
+        step = normalizer_step(UnnormalizerProcessorStep, self.config, OBS_STATE, self.state_stats)
         return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
 
     def normalize_action(self, action: Tensor) -> Tensor:
         """An action in robot units to the policy's space (the postprocessor undoes it)."""
-        step = self._lerobot_step(NormalizerProcessorStep, ACTION, self.action_stats)
+        step = normalizer_step(NormalizerProcessorStep, self.config, ACTION, self.action_stats)
         return step(create_transition(action=action))[TransitionKey.ACTION]
-
-    def _lerobot_step(self, step_class, key: str, stats: FeatureStats):
-        c = self.config
-        feature = c.input_features[key] if key in c.input_features else c.output_features[key]
-        mode = NormalizationMode(c.normalization_mapping[feature.type.value])
-        if mode is not NormalizationMode.IDENTITY and not stats.as_dict():
-            raise ValueError(
-                f"This policy has no normalisation statistics for {key} (it was built without dataset_stats): "
-                "train it with lerobot-train on a dataset, or pass dataset_stats=dataset.meta.stats."
-            )
-        return step_class(features={key: feature}, norm_map=c.normalization_mapping, stats={key: stats.as_dict()})
 
     # --- LeRobot API ---------------------------------------------------------------------------------
     def get_optim_params(self) -> dict:
@@ -413,9 +380,9 @@ class PadPolicy(PreTrainedPolicy):
     # --- checkpoints ---------------------------------------------------------------------------------
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        _keep_legacy_position_layout(model, model_file)
+        keep_legacy_position_layout(model, model_file)
         if not model._adapting:  # evaluation: the checkpoint must fit as it is
-            check_checkpoint_shapes(model, model_file, _feature_shapes(model.config))
+            check_checkpoint_shapes(model, model_file, feature_shapes(model.config))
             model = super()._load_as_safetensor(model, model_file, map_location, strict)
         else:  # fine-tuning on a dataset: what fits is loaded, the rest keeps its fresh initialisation
             loaded, initialised = load_matching_tensors(model, model_file, map_location)
@@ -456,39 +423,6 @@ def _presence(is_pad: Tensor | None, batch_size: int, device: torch.device) -> T
     if is_pad is None:
         return torch.ones(batch_size, device=device)
     return (~is_pad.to(device).bool().reshape(batch_size, -1)[:, 0]).float()
-
-
-def _keep_legacy_position_layout(policy: PadPolicy, model_file: str) -> None:
-    """A checkpoint of lerobot-pad 0.1 (its config.json names no position_layout) learned the rows-first
-    sin-cos table: rebuild that one, so that its weights see the positions they were trained with."""
-    config_file = os.path.join(os.path.dirname(str(model_file)), "config.json")
-    if not os.path.isfile(config_file):
-        return
-    with open(config_file) as f:
-        if "position_layout" in json.load(f):
-            return
-    logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
-    policy.config.position_layout = "rows_first"
-    policy.model.use_position_layout("rows_first")
-    policy.spec = policy.model.spec
-
-
-def _feature_shapes(config: PadConfig) -> dict[str, tuple]:
-    return {k: tuple(v.shape) for k, v in {**config.input_features, **config.output_features}.items()}
-
-
-def _take_dataset_features(config: PadConfig, dataset_meta) -> None:
-    """A config loaded from a checkpoint takes the sizes of the dataset it is fine-tuned on (LeRobot's
-    make_policy keeps a checkpoint's input features): a new state or action size means new pose layers."""
-    features = dataset_to_policy_features(dataset_meta.features)
-    for own in (config.input_features, config.output_features):
-        for key, feature in list(own.items()):
-            new = features.get(key)
-            if new is not None and new.type is feature.type and tuple(new.shape) != tuple(feature.shape):
-                if feature.type is not FeatureType.VISUAL:  # images are resized by the encoder anyway
-                    logging.info("PAD: %s has shape %s in the dataset (the checkpoint: %s)", key,
-                                 tuple(new.shape), tuple(feature.shape))
-                own[key] = new
 
 
 def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> None:
