@@ -278,13 +278,18 @@ def test_two_processes_building_at_once_give_one_cache(tmp_path):
     assert not list(tmp_path.glob("*.partial-*"))
 
 
-def test_a_killed_build_leaves_nothing_served(tmp_path):
-    proc = _builder(tmp_path, 40, 0.1)
+def _stop_halfway(proc, sig):
+    """Sends `sig` to a builder once it has written half of its frames; returns it, ended."""
     for line in proc.stdout:
         if line.startswith("half"):
             break
-    proc.send_signal(signal.SIGKILL)
+    proc.send_signal(sig)
     proc.wait(timeout=30)
+    return proc
+
+
+def test_a_killed_build_leaves_nothing_served(tmp_path):
+    _stop_halfway(_builder(tmp_path, 40, 0.1), signal.SIGKILL)
     folder = store_folder(tmp_path, {"test": 1}, "toy")
     assert not folder.exists() and open_store(folder, {"test": 1}) is None
     assert len(list(tmp_path.glob("*.partial-*"))) == 1  # the cut-off build's files, never served
@@ -295,12 +300,7 @@ def test_a_killed_build_leaves_nothing_served(tmp_path):
 
     # Ctrl-C (KeyboardInterrupt) during a build: its partial files are removed at once
     other = tmp_path / "interrupted"
-    proc = _builder(other, 40, 0.1)
-    for line in proc.stdout:
-        if line.startswith("half"):
-            break
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=30)
+    proc = _stop_halfway(_builder(other, 40, 0.1), signal.SIGINT)
     assert proc.returncode != 0
     assert not [p for p in other.iterdir() if p.is_dir()]
 

@@ -129,20 +129,26 @@ def test_rollout_rejects_a_folder_that_is_no_checkpoint(tmp_path):
         imagine_rollout(tmp_path, "reach-v3")
 
 
-def test_cli_dataset_mode(toy_dataset_root, tmp_path, capsys):
-    """--dataset_root still gives the dataset pictures: current | imagined, true futures below; an MP4."""
+def _toy_checkpoint(tmp_path, **overrides):
+    """A tiny PAD checkpoint folder (weights + processors) for the toy dataset's features."""
     inputs = {
         "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
         "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
     }
     outputs = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
-    config = tiny_config(input_features=inputs, output_features=outputs)  # k=2, interval 2
+    config = tiny_config(input_features=inputs, output_features=outputs, **overrides)
     one = {"min": -torch.ones(2), "max": torch.ones(2), "mean": torch.zeros(2), "std": torch.ones(2)}
     stats = {"observation.state": one, "action": one}
     checkpoint = tmp_path / "ckpt"
     PadPolicy(config, dataset_stats=stats).save_pretrained(checkpoint)
     for processor in make_pad_pre_post_processors(config, dataset_stats=stats):
         processor.save_pretrained(checkpoint)
+    return checkpoint, config
+
+
+def test_cli_dataset_mode(toy_dataset_root, tmp_path, capsys):
+    """--dataset_root still gives the dataset pictures: current | imagined, true futures below; an MP4."""
+    checkpoint, _ = _toy_checkpoint(tmp_path)  # k=2, interval 2
 
     out = tmp_path / "imagined"
     main(["--checkpoint", str(checkpoint), "--dataset_root", str(toy_dataset_root), "--repo_id", TOY_REPO_ID,
@@ -156,18 +162,7 @@ def test_cli_dataset_mode(toy_dataset_root, tmp_path, capsys):
 
 def test_cli_dataset_mode_imagines_the_episodes_own_actions(toy_dataset_root, tmp_path, capsys, monkeypatch):
     """--mode forward_dynamics: the imagined row is predicted from the episode's own action chunks."""
-    inputs = {
-        "observation.image": PolicyFeature(FeatureType.VISUAL, (3, 32, 32)),
-        "observation.state": PolicyFeature(FeatureType.STATE, (2,)),
-    }
-    outputs = {"action": PolicyFeature(FeatureType.ACTION, (2,))}
-    config = tiny_config(input_features=inputs, output_features=outputs, noise_levels="independent")
-    one = {"min": -torch.ones(2), "max": torch.ones(2), "mean": torch.zeros(2), "std": torch.ones(2)}
-    stats = {"observation.state": one, "action": one}
-    checkpoint = tmp_path / "ckpt"
-    PadPolicy(config, dataset_stats=stats).save_pretrained(checkpoint)
-    for processor in make_pad_pre_post_processors(config, dataset_stats=stats):
-        processor.save_pretrained(checkpoint)
+    checkpoint, config = _toy_checkpoint(tmp_path, noise_levels="independent")
     calls = []
     original = PadPolicy.predict
 
