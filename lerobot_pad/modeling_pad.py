@@ -39,10 +39,10 @@ from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
-from lerobot_pad.training_latents import TrainingLatents
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
+from lerobot_pad.training_latents import TrainingLatents
 
 @dataclass
 class FrozenEncoders:
@@ -209,7 +209,9 @@ class PadPolicy(PreTrainedPolicy):
         shared-noise model runs them by inpainting, less well.
         """
         c, s = self.config, self.spec
-        current, present, text = self._conditioning(batch)
+        # Inverse dynamics is given the future frames: their latents and the current one in one pass.
+        latents = self._future_and_current_latents(batch) if mode == "inverse_dynamics" else None
+        current, present, text = self._conditioning(batch, current_latent=None if latents is None else latents[:, 0])
         shapes = {
             IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.latent_size),
             POSE: (s.pose_target_dim,),
@@ -218,7 +220,8 @@ class PadPolicy(PreTrainedPolicy):
             shapes[EXTRA] = (s.n_future * s.extra_channels, s.extra_size, s.extra_size)
         given = {}
         if mode in ("forward_dynamics", "inverse_dynamics"):
-            targets = self._targets(batch, present, only=(POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA))
+            only = (POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA)
+            targets = self._targets(batch, present, only, image_latents=None if latents is None else latents[:, 1:])
             given = {n: v for n, v in targets.items() if n in shapes}
         steps = num_inference_steps or c.num_inference_steps
         x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given)
