@@ -136,8 +136,8 @@ class PadConfig(PreTrainedConfig):
         beta_schedule, beta_start, beta_end: DDPM noise schedule (the authors: linear 1e-4..0.02).
         num_inference_steps: Solver steps at execution (the paper: 75 DDIM steps).
         solver: The diffusers solver that samples at execution: "ddim" (the paper), "dpmsolver++"
-            (DPMSolverMultistepScheduler) or "unipc" (UniPCMultistepScheduler), multistep solvers that reach
-            DDIM's quality in fewer steps. It holds no weights: a checkpoint trained with any samples with
+            (DPMSolverMultistepScheduler) or "unipc" (UniPCMultistepScheduler), multistep solvers made to
+            reach DDIM's quality in fewer steps (docs/results.md: one measurement). It holds no weights: a checkpoint trained with any samples with
             any (`lerobot-eval --policy.path=... --policy.solver=dpmsolver++ --policy.num_inference_steps=10`).
         noise_levels: "shared" (the paper: one diffusion timestep per sample for the image, pose and extra
             modalities) or "independent" (the image/extra and the pose modality each at their own level,
