@@ -250,20 +250,17 @@ class PadDiffusion(nn.Module):
         denoised = [n for n in x if n not in given and n not in held]
         for name in denoised:
             self.samplers[name].set_timesteps(num_inference_steps, device=device)
-        last = self.schedule.num_train_timesteps - 1
+        # Levels that stay put through the loop: held modalities at the last one, given ones (independent) at 0.
+        fixed = {n: torch.full((b,), self.schedule.num_train_timesteps - 1, device=device, dtype=torch.long) for n in held}
+        if independent:
+            fixed |= {n: torch.zeros(b, device=device, dtype=torch.long) for n in given}
         for t in self.samplers[denoised[0]].timesteps:
             t_b = t.expand(b)
             inputs = dict(x)
             for n, value in given.items():
                 inputs[n] = value if independent else self.noise_scheduler.add_noise(value, torch.randn_like(value), t_b)
-
-            def level(n: str, t_b: Tensor = t_b) -> Tensor:
-                if n in held:
-                    return torch.full_like(t_b, last)
-                return torch.zeros_like(t_b) if n in given and independent else t_b
-
             bundle = {n: Modality(v, current[n], present[n]) for n, v in inputs.items()}
-            out = self.model(bundle, level(IMAGE), text, pose_timesteps=level(POSE))
+            out = self.model(bundle, fixed.get(IMAGE, t_b), text, pose_timesteps=fixed.get(POSE, t_b))
             for n in denoised:
                 x0 = self._clean_estimate(n, out[n], x[n], t)
                 x[n] = self.samplers[n].step(x0, t, x[n]).prev_sample
