@@ -245,7 +245,7 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
         name = _flag(c.cmd, "--name")
         ckpt = out / "train" / name / "checkpoints" / f"{recipe.record['runs'][name]['checkpoint_step']:06d}"
         assert c.cmd[2:] == [f"--policy.path={ckpt / 'pretrained_model'}", "--tasks", TASKS,
-                             "--n_episodes", "5", "--batch_size", "5", "--name", name,
+                             "--n_episodes", "5", "--batch_size", "1", "--name", name,
                              "--output_dir", str(out / "eval" / name), "--policy.device=cpu"]
         assert c.log == out / f"eval_{name}.log" and c.env["OMP_NUM_THREADS"] == "1"
     for c in launcher.of("lerobot-pad-evaluate-dataset"):

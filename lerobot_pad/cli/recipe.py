@@ -54,6 +54,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--eval_episodes", type=int, default=5, help="lerobot-eval episodes per task (at least 5)")
     p.add_argument("--eval_jobs", type=int, default=3,
                    help="evaluations at once (lerobot-eval's sync envs render on one core each)")
+    p.add_argument("--eval_batch_size", type=int, default=1,
+                   help="envs stepped together per evaluation (lerobot-eval's --eval.batch_size); 1 runs the "
+                   "episodes one after another, so an episode that succeeds ends early instead of stepping "
+                   "on until the batch's slowest episode is done")
     p.add_argument("--image_size", type=int, default=64,
                    help="stored camera resolution (the CPU presets see 32 px; each stored frame is decoded "
                    "again for every delta timestamp)")
@@ -91,11 +95,14 @@ def parse_args(argv: list[str] | None = None) -> tuple[Settings, list[Run], list
     if args.eval_episodes < 5:
         print(f"note: --eval_episodes {args.eval_episodes} is below the fair protocol's 5 per task",
               file=sys.stderr)
-    if args.eval_jobs < 1 or args.minutes <= 0 or args.save_freq < 1:
-        parser.error("--eval_jobs and --save_freq must be >= 1 and --minutes > 0")
+    batch_ok = 1 <= args.eval_batch_size <= args.eval_episodes
+    if args.eval_jobs < 1 or args.minutes <= 0 or args.save_freq < 1 or not batch_ok:
+        parser.error("--eval_jobs and --save_freq must be >= 1, --minutes > 0, and --eval_batch_size between 1 "
+                     "and --eval_episodes")
     settings = Settings(
         tasks=args.tasks, episodes_per_task=args.episodes_per_task, minutes=args.minutes, preset=args.preset,
-        eval_episodes=args.eval_episodes, eval_jobs=args.eval_jobs, image_size=args.image_size,
+        eval_episodes=args.eval_episodes, eval_jobs=args.eval_jobs, eval_batch_size=args.eval_batch_size,
+        image_size=args.image_size,
         output_dir=args.output_dir, save_freq=args.save_freq, dataset_root=args.dataset_root,
         repo_id=args.repo_id, configs_dir=args.configs_dir, bin_dir=args.bin_dir,
     )

@@ -128,6 +128,9 @@ class Settings:
     preset: str = "tiny"
     eval_episodes: int = 5
     eval_jobs: int = 3
+    # lerobot-eval's --eval.batch_size. 1: episodes one after another, so one that succeeds ends early;
+    # LeRobot's vector env steps (and renders) every env until the last one is done.
+    eval_batch_size: int = 1
     image_size: int = 64
     output_dir: Path = Path("outputs/metaworld_cpu")
     save_freq: int = 100
@@ -449,7 +452,8 @@ class Recipe:
                 record.pop(key, None)
             record.update(checkpoint_evaluated=str(ckpt), eval_log=str(log))
             jobs.append((run.name, [suite, "run", f"--policy.path={ckpt}", "--tasks", self.s.tasks,
-                                    "--n_episodes", n, "--batch_size", n, "--name", run.name,
+                                    "--n_episodes", n, "--batch_size", str(self.s.eval_batch_size),
+                                    "--name", run.name,
                                     "--output_dir", str(eval_dir), "--policy.device=cpu"], log))
         codes = self.run_all(jobs, self.s.eval_jobs, one_thread=True)
         for name, code in codes.items():
