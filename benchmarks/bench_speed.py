@@ -304,12 +304,18 @@ class Result:
         return out | ({"solver": solver} if solver else {})
 
 
+def autocast():
+    """The --autocast context of every timed forward (training steps and plans of both policies)."""
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=MODE.get("autocast") == "bf16")
+
+
 def train_step_fn(policy: nn.Module, batch: dict):
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=1e-4, weight_decay=0.0)
     params = [p for g in optimizer.param_groups for p in g["params"]]
 
     def step():
-        loss, _ = policy.forward(batch)
+        with autocast():
+            loss, _ = policy.forward(batch)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
         optimizer.step()
@@ -347,7 +353,8 @@ def bench_pad(policy: PadPolicy, args, equal_steps: int) -> Result:
 
     def plan():
         policy.reset()
-        policy.select_action(obs)
+        with autocast():
+            policy.select_action(obs)
 
     r.plan_default_s = measure(plan, 1, args.plan_repeats)
     if equal_steps == r.default_steps:
@@ -390,7 +397,8 @@ def bench_dp(policy: DiffusionPolicy, spec: dict, image_size: int, args, equal_s
 
     def plan():
         policy.reset()  # empty action queue: select_action runs one full denoising
-        policy.select_action(dict(obs))
+        with autocast():
+            policy.select_action(dict(obs))
 
     r.plan_default_s = measure(plan, 1, args.plan_repeats)
     if equal_steps == r.default_steps:
@@ -569,6 +577,9 @@ def parse_args(argv=None):
     p.add_argument("--cpu_time", action="store_true", help="time with thread CPU time and 1 thread: robust on a busy machine")
     p.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"], help="PAD's sampler (default: ddim)")
     p.add_argument("--pad_steps", type=int, default=None, help="PAD's default denoising steps (default: the config's, 75)")
+    p.add_argument("--autocast", default="none", choices=["none", "bf16"],
+                   help="run every timed forward under torch.autocast(cpu, bfloat16), as lerobot-train does with "
+                   "ACCELERATE_MIXED_PRECISION=bf16")
     p.add_argument("--json", default=None, help="also write the figures per preset (PAD and DP) to this file")
     args = p.parse_args(argv)
     args.repeats = args.repeats or (3 if args.quick else 5)
@@ -584,6 +595,7 @@ def main(argv=None) -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     MODE["budget"] = args.budget
+    MODE["autocast"] = args.autocast
     if args.cpu_time:
         MODE["clock"] = "cpu"
         torch.set_num_threads(1)
