@@ -26,10 +26,10 @@ $BIN/lerobot-train --config_path=configs/pad_metaworld_cpu.json \
     --steps="$STEPS" --save_freq="$STEPS" --num_workers=2 --output_dir="$OUT/train"
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
-echo "== 3/4 lerobot-eval, $EVAL_EPISODES episodes of $TASK"
+echo "== 3/4 lerobot-eval, $EVAL_EPISODES episodes of $TASK (one after another: a success ends its episode early)"
 rm -rf "$OUT/eval"
 $BIN/lerobot-eval --policy.path="$CKPT" --policy.device=cpu --env.type=metaworld --env.task="$TASK" \
-    --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size="$EVAL_EPISODES" \
+    --eval.n_episodes="$EVAL_EPISODES" --eval.batch_size=1 \
     --output_dir="$OUT/eval"
 
 echo "== 4/4 what the model imagines: a demo episode and the first 120 steps of a rollout"
