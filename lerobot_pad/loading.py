@@ -1,5 +1,6 @@
 """A saved policy and the dataset it is measured on: a checkpoint folder -> (policy, preprocessor,
-postprocessor), and a LeRobotDataset opened with that policy's delta timestamps.
+postprocessor), and a LeRobotDataset opened with that policy's delta timestamps (for PAD the k+1 true
+frames of every sample, also when its latent cache makes lerobot-train load only the current one).
 
 Works for any LeRobot policy type the installed LeRobot knows (PAD registers itself when lerobot_pad is
 imported; LeRobot's diffusion policy is built in), through LeRobot's own `get_policy_class` and
@@ -15,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.policies.pretrained import PreTrainedPolicy
     from lerobot.processor import PolicyProcessorPipeline
 
@@ -84,6 +85,20 @@ def train_repo_id(checkpoint: str | Path | None) -> str | None:
     return json.loads(train_config.read_text()).get("dataset", {}).get("repo_id")
 
 
+def frame_delta_timestamps(policy_config: PreTrainedConfig, meta: LeRobotDatasetMetadata) -> dict[str, list] | None:
+    """LeRobot's delta timestamps of the policy (resolve_delta_timestamps), with every observation key at
+    the frames a sample is made of when the policy says (PAD's `frame_delta_indices`: now and the k future
+    frames, whether its latent cache is on or not; lerobot-train asks only `observation_delta_indices`)."""
+    from lerobot.datasets.factory import resolve_delta_timestamps
+    from lerobot.utils.constants import OBS_PREFIX
+
+    deltas = resolve_delta_timestamps(policy_config, meta) or {}
+    frames = getattr(policy_config, "frame_delta_indices", None)
+    if frames is not None:
+        deltas |= {key: [i / meta.fps for i in frames] for key in meta.features if key.startswith(OBS_PREFIX)}
+    return deltas or None
+
+
 def open_dataset(
     policy_config: PreTrainedConfig,
     root: str | Path,
@@ -99,7 +114,6 @@ def open_dataset(
     Raises:
         ValueError: An episode the dataset does not have.
     """
-    from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
     repo_id = repo_id or train_repo_id(getattr(policy_config, "pretrained_path", None)) or DEFAULT_REPO_ID
@@ -111,5 +125,5 @@ def open_dataset(
         repo_id,
         root=root,
         episodes=None if episodes is None else list(episodes),
-        delta_timestamps=resolve_delta_timestamps(policy_config, meta),
+        delta_timestamps=frame_delta_timestamps(policy_config, meta),
     )

@@ -1,7 +1,8 @@
 """PAD policy: the LeRobot glue around PAD's joint diffusion over images and poses.
 
-    training  : LeRobot batch (frames now, t+i, ..., t+k*i) -> frozen encoders -> the modality bundle
-                -> PadDiffusion.compute_loss -> weighted by the lambda ramp -> (loss, logged losses)
+    training  : LeRobot batch (frames now, t+i, ..., t+k*i; or only now, the rest from the latent cache)
+                -> frozen encoders -> the modality bundle -> PadDiffusion.compute_loss -> weighted by the
+                lambda ramp -> (loss, logged losses)
     execution : observation -> PadDiffusion.sample -> PadPrediction -> executor -> (B, action_dim)
 
 PadPolicy is the only place that knows LeRobot's batch keys. Normalisation is LeRobot's: its processors
@@ -44,6 +45,16 @@ from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_imag
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
 from lerobot_pad.training_latents import TrainingLatents
 
+
+@dataclass
+class SampleLatents:
+    """A training sample's k+1 frames as the denoiser sees them (now first), and its future states."""
+
+    image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames
+    extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None: the batch has none
+    future_states: Tensor | None  # (B, k, S) observation.state, normalised; None unless pose_target="state"
+
+
 @dataclass
 class FrozenEncoders:
     """Frozen pretrained encoders. Kept outside the module tree so that they are not saved into
@@ -70,7 +81,7 @@ class PadPolicy(PreTrainedPolicy):
         extra = PixelEncoder(config.extra_channels, config.extra_size) if config.extra_feature else None
         self.encoders = FrozenEncoders(image, load_text_encoder(config.text_encoder, config.text_max_length), extra)
         # The dataset's encoded frames, when training on one (config.latent_cache); never at execution.
-        self._latent_cache = TrainingLatents.for_policy(config, dataset_meta, image)
+        self._latent_cache = TrainingLatents.for_policy(config, dataset_meta, image, extra)
         self.spec = JointDiTSpec(
             depth=config.depth,
             hidden_size=config.hidden_size,
@@ -147,6 +158,11 @@ class PadPolicy(PreTrainedPolicy):
         step = normalizer_step(UnnormalizerProcessorStep, self.config, OBS_STATE, self.state_stats)
         return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
 
+    def normalize_state(self, state: Tensor) -> Tensor:
+        """observation.state in robot units to the policy's space, as LeRobot's preprocessor does."""
+        step = normalizer_step(NormalizerProcessorStep, self.config, OBS_STATE, self.state_stats)
+        return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
+
     def normalize_action(self, action: Tensor) -> Tensor:
         """An action in robot units to the policy's space (the postprocessor undoes it)."""
         step = normalizer_step(NormalizerProcessorStep, self.config, ACTION, self.action_stats)
@@ -179,9 +195,9 @@ class PadPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
-        latents = self._future_and_current_latents(batch)  # (B, k+1, C, h, w)
-        current, present, text = self._conditioning(batch, current_latent=latents[:, 0])
-        clean = self._targets(batch, present, image_latents=latents[:, 1:])
+        sample = self._sample_latents(batch)  # the k+1 latents, decoded now or from the cache
+        current, present, text = self._conditioning(batch, sample)
+        clean = self._targets(batch, present, sample=sample)
         terms = self.diffusion.compute_loss(clean, current, present, text)
         w_image, w_pose, w_extra = self.loss_weights()
         weights = {IMAGE: w_image, POSE: w_pose, EXTRA: w_extra}
@@ -203,15 +219,17 @@ class PadPolicy(PreTrainedPolicy):
         mode (see `PREDICT_MODES`): "policy" denoises both from noise (what select_action runs);
         "forward_dynamics" denoises the frames given the batch's pose targets (its action chunk, or its future
         states); "inverse_dynamics" the pose targets given the batch's future frames (and extra frames);
-        "video" the frames alone. The conditioning modes need a training-style batch (the delta frames and
-        actions LeRobot loads with the policy's delta timestamps), and return the given modality as it is.
+        "video" the frames alone. The conditioning modes need a training-style batch (the k+1 frames and
+        the actions, as `lerobot_pad.loading.open_dataset` loads them with `config.frame_delta_indices`; or
+        only the current frame with the latent cache of a policy built with the dataset's metadata), and
+        return the given modality as it is.
         Modes other than "policy" are what a model trained with `noise_levels="independent"` learned; a
         shared-noise model runs them by inpainting, less well.
         """
         c, s = self.config, self.spec
         # Inverse dynamics is given the future frames: their latents and the current one in one pass.
-        latents = self._future_and_current_latents(batch) if mode == "inverse_dynamics" else None
-        current, present, text = self._conditioning(batch, current_latent=None if latents is None else latents[:, 0])
+        sample = self._sample_latents(batch) if mode == "inverse_dynamics" else None
+        current, present, text = self._conditioning(batch, sample)
         shapes = {
             IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.latent_size),
             POSE: (s.pose_target_dim,),
@@ -221,7 +239,7 @@ class PadPolicy(PreTrainedPolicy):
         given = {}
         if mode in ("forward_dynamics", "inverse_dynamics"):
             only = (POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA)
-            targets = self._targets(batch, present, only, image_latents=None if latents is None else latents[:, 1:])
+            targets = self._targets(batch, present, only, sample=sample)
             given = {n: v for n, v in targets.items() if n in shapes}
         steps = num_inference_steps or c.num_inference_steps
         x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given)
@@ -266,8 +284,8 @@ class PadPolicy(PreTrainedPolicy):
 
     # --- batch -> modality bundle --------------------------------------------------------------------
     def _current_pose(self, batch: dict[str, Tensor]) -> Tensor:
-        """The current observation.state, (B, S): the first of the delta frames in training, the only
-        one at execution. The one place that decides which state row is "now"."""
+        """The current observation.state, (B, S): the first of the delta frames in training (the only one
+        with the latent cache), the only one at execution. The one place that decides which state row is "now"."""
         if OBS_STATE not in batch:
             raise KeyError(f"PAD needs {OBS_STATE!r} in the batch; got keys {sorted(batch)}.")
         state = batch[OBS_STATE]
@@ -280,26 +298,60 @@ class PadPolicy(PreTrainedPolicy):
         return state
 
     def _future_and_current_latents(self, batch: dict[str, Tensor]) -> Tensor:
-        """The image latents of a training batch's k+1 frames (now, then the k future ones), (B, k+1, C, h, w):
-        from the latent cache for a dataset sample when there is one, else encoded now."""
+        """The image latents of a training batch's k+1 frames (now, then the k future ones), (B, k+1, C, h, w)."""
+        return self._sample_latents(batch).image
+
+    def _sample_latents(self, batch: dict[str, Tensor]) -> SampleLatents:
+        """The latents of a training batch's k+1 frames (and its k future states): encoded now (or taken
+        from the latent cache, checked) when the batch holds the k+1 decoded frames; from the latent cache
+        when it holds only the current one (LeRobot loads that when the cache is on)."""
         c = self.config
         if c.camera_key not in batch:
             raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
-        frames = batch[c.camera_key]  # (B, k+1, 3, H, W)
+        frames = batch[c.camera_key]  # (B, k+1, 3, H, W), or (B, 3, H, W): only the current frame
+        if frames.ndim == 4:
+            return self._cached_sample(batch)
         if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
             raise ValueError(
-                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample, got {tuple(frames.shape)}: "
-                "load the dataset with the policy's delta_timestamps (LeRobot's make_dataset does)."
+                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample (or only the current "
+                f"one, with the latent cache), got {tuple(frames.shape)}: load the dataset with the policy's "
+                "delta timestamps (LeRobot's make_dataset does; lerobot_pad.loading.open_dataset loads the k+1)."
             )
         cached = None if self._latent_cache is None else self._latent_cache.latents(batch, frames)
-        return _encode(self.encoders.image, frames) if cached is None else cached
+        image = _encode(self.encoders.image, frames) if cached is None else cached
+        extra = self._extra_frames(batch)  # (B, k+1, Ce, H, W)
+        if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):
+            raise ValueError(f"{c.extra_feature} should hold the k+1 frames of {c.camera_key}, got {tuple(extra.shape)}.")
+        future_states = None
+        if c.pose_target == "state":
+            states = batch[OBS_STATE]
+            if states.ndim != 3:
+                raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {tuple(states.shape)}.")
+            future_states = states[:, 1:]  # (B, k, S)
+        return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
+
+    def _cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
+        """A batch holding only the current frame of each observation key, completed from the latent cache."""
+        c = self.config
+        if self._latent_cache is None or not TrainingLatents.serves(batch):
+            why = "the policy was built without dataset_meta" if self._latent_cache is None else (
+                "the batch has no 'index' / 'episode_index' of a LeRobotDataset sample")
+            raise ValueError(
+                f"{c.camera_key} holds only the current frame {tuple(batch[c.camera_key].shape)}, as LeRobot loads a "
+                f"dataset when the latent cache is on (latent_cache={c.latent_cache!r}), but {why}, so there is no "
+                "cache to take the k future frames from: build the policy with dataset_meta (LeRobot's make_policy "
+                "does), or train with --policy.latent_cache=off so that LeRobot loads the k+1 frames."
+            )
+        cached = self._latent_cache.sample(batch)
+        states = None if cached.future_states is None else self.normalize_state(cached.future_states)
+        return SampleLatents(cached.image, cached.extra, states)
 
     def _conditioning(
-        self, batch: dict[str, Tensor], current_latent: Tensor | None = None
+        self, batch: dict[str, Tensor], sample: SampleLatents | None = None
     ) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
         """(current, present, text): the clean current value and the presence (B,) of each modality,
-        and the instruction embedding (B, text_dim). current_latent: the current image's latent (B, C, h, w)
-        when the caller has it (training), else the current frame is encoded."""
+        and the instruction embedding (B, text_dim). sample: the batch's latents when the caller has them
+        (training), else the current frames are encoded."""
         c = self.config
         if c.camera_key not in batch:
             raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
@@ -310,20 +362,24 @@ class PadPolicy(PreTrainedPolicy):
         b, device, dtype = image.shape[0], image.device, image.dtype
         pose_present = _presence(batch.get(POSE_IS_PAD), b, device)
         current = {
-            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0] if current_latent is None else current_latent,
+            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0] if sample is None else sample.image[:, 0],
             POSE: self._current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
         }
         present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
         if c.extra_feature:
             # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
-            extra = self._extra_frames(batch)
-            if extra is None:
+            if sample is not None:
+                extra_now = None if sample.extra is None else sample.extra[:, 0]
+            else:
+                extra = self._extra_frames(batch)
+                extra = None if extra is None else extra[:, :1] if extra.ndim == 5 else extra[:, None]
+                extra_now = None if extra is None else _encode(self.encoders.extra, extra)[:, 0]
+            if extra_now is None:
                 present[EXTRA] = torch.zeros(b, device=device)
                 current[EXTRA] = torch.zeros(b, *self._extra_latent_shape(1)[1:], device=device, dtype=dtype)
             else:
-                extra = extra[:, :1] if extra.ndim == 5 else extra[:, None]
                 present[EXTRA] = _presence(batch.get(EXTRA_IS_PAD), b, device)
-                current[EXTRA] = _encode(self.encoders.extra, extra)[:, 0] * present[EXTRA][:, None, None, None]
+                current[EXTRA] = extra_now.to(dtype) * present[EXTRA][:, None, None, None]
         tasks = batch.get("task")
         tasks = [""] * b if tasks is None else [tasks] * b if isinstance(tasks, str) else list(tasks)
         text = self.encoders.text(tasks).to(device=device, dtype=dtype)  # (B, text_dim)
@@ -334,31 +390,34 @@ class PadPolicy(PreTrainedPolicy):
         batch: dict[str, Tensor],
         present: dict[str, Tensor],
         only: tuple[str, ...] = (IMAGE, POSE, EXTRA),
-        image_latents: Tensor | None = None,
+        sample: SampleLatents | None = None,
     ) -> dict[str, Tensor]:
         """The clean future values the denoiser learns, of the modalities in `only`: image (B, k*C, h, w)
-        from the k future frames (`image_latents` (B, k, C, h, w) when the caller has them), pose (B, n*d)
-        from the action chunk or the future states, extra (B, k*Ce, he, we)."""
+        from the k future frames, pose (B, n*d) from the action chunk or the future states, extra
+        (B, k*Ce, he, we). sample: the batch's latents when the caller has them (else made here if needed)."""
         c = self.config
         out = {}
         dtype = batch[c.camera_key].dtype
+        needs_sample = IMAGE in only or (EXTRA in only and c.extra_feature) or (POSE in only and c.pose_target == "state")
+        if sample is None and needs_sample:
+            sample = self._sample_latents(batch)
         if IMAGE in only:
-            if image_latents is None:
-                image_latents = self._future_and_current_latents(batch)[:, 1:]
-            out[IMAGE] = image_latents.flatten(1, 2).to(dtype)
+            out[IMAGE] = sample.image[:, 1:].flatten(1, 2).to(dtype)
         if POSE in only:
             if c.pose_target == "action":
                 if ACTION not in batch:
                     raise KeyError(f"PAD needs the action chunk {ACTION!r} in the batch; got keys {sorted(batch)}.")
                 poses = batch[ACTION]  # (B, horizon, A)
             else:
-                poses = batch[OBS_STATE]
-                if poses.ndim != 3:
-                    raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {tuple(poses.shape)}.")
-                poses = poses[:, 1:]  # (B, k, S)
+                poses = sample.future_states  # (B, k, S)
             out[POSE] = poses.flatten(1).to(dtype) * present[POSE][:, None]  # video-only: zeros
         if EXTRA in only and c.extra_feature:
-            out[EXTRA] = self._extra_targets(batch, dtype)  # (B, k*Ce, he, we)
+            if sample.extra is None:  # a batch without the extra key: zeros (masked by its presence)
+                b, device = batch[c.camera_key].shape[0], batch[c.camera_key].device
+                out[EXTRA] = torch.zeros(b, *self._extra_latent_shape(c.n_future_frames), dtype=dtype,
+                                         device=device).flatten(1, 2)
+            else:
+                out[EXTRA] = sample.extra[:, 1:].flatten(1, 2).to(dtype)  # (B, k*Ce, he, we)
         return out
 
     def _extra_frames(self, batch: dict[str, Tensor]) -> Tensor | None:
@@ -366,15 +425,6 @@ class PadPolicy(PreTrainedPolicy):
         the batch lacks the key."""
         extra = batch.get(self.config.extra_feature)
         return None if extra is None else extra[..., : self.config.extra_channels, :, :]
-
-    def _extra_targets(self, batch: dict[str, Tensor], dtype: torch.dtype) -> Tensor:
-        """The k future extra latents (B, k*Ce, he, we); zeros for a batch without the extra key."""
-        extra = self._extra_frames(batch)
-        if extra is None:
-            b = batch[self.config.camera_key].shape[0]
-            return torch.zeros(b, *self._extra_latent_shape(self.config.n_future_frames), dtype=dtype,
-                               device=batch[self.config.camera_key].device).flatten(1, 2)
-        return _encode(self.encoders.extra, extra[:, 1:]).flatten(1, 2).to(dtype)
 
     def _extra_latent_shape(self, frames: int) -> tuple[int, int, int, int]:
         s = self.spec

@@ -1,11 +1,18 @@
-"""The latent cache of PAD's frozen image encoder during training: every stored frame of the dataset is
-encoded once per dataset (and encoder), not k+1 times per training sample.
+"""The latent cache of PAD's frozen encoders during training: every stored frame of the dataset is decoded
+and encoded once per dataset (and encoder), not k+1 times per training sample.
 
     lerobot-pad-cache-latents (lerobot_pad.cli.cache_latents) builds it ahead, or the first training
-    forward builds it (a tqdm bar); PadPolicy.forward then takes the batch's k+1 latents from it:
+    forward builds it (a tqdm bar). With the cache on, LeRobot loads only the current frame of each
+    observation key (PadConfig.observation_delta_indices is None) and PadPolicy.forward completes the
+    sample from the cache (`TrainingLatents.sample`):
 
     batch["index"], batch["episode_index"] -> EpisodeBounds -> (B, k+1) global frame indices
-        -> LatentStore.check(thumbnails of the batch's decoded frames) -> LatentStore.gather -> latents
+        -> LatentStore.check(thumbnail of the batch's current frame) -> LatentStore.gather -> latents
+        (the camera's store, and the extra modality's when there is one; the k future states, for
+        pose_target="state", from the dataset's observation.state column, read once)
+
+A batch that still holds the k+1 decoded frames (a dataset opened with PadConfig.frame_delta_indices) is
+checked on all of them and served too (`TrainingLatents.latents`).
 
 Only training batches carry "index", and only a policy built with the dataset's metadata (LeRobot's
 make_policy during lerobot-train) has a cache: execution (select_action on env frames) never uses it.
@@ -16,34 +23,19 @@ from __future__ import annotations
 
 import json
 import logging
-import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
-from lerobot_pad.configuration_pad import PadConfig
-from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames
+from lerobot.utils.constants import OBS_STATE
+from lerobot_pad.configuration_pad import LATENT_CACHE_ENV, PadConfig, cache_root
+from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.latent_cache import FORMAT, THUMBNAIL, LatentStore, module_fingerprint, open_or_build
 
-ENV_DIR = "LEROBOT_PAD_LATENT_CACHE"  # overrides the folder of latent_cache="auto"
-OFF = (None, "", "off", "none", "null", "false")
-
-
-def cache_root(config: PadConfig) -> Path | None:
-    """The folder of the caches, or None when the config turns the cache off."""
-    setting = config.latent_cache
-    if setting is None or str(setting).lower() in OFF:
-        return None
-    if setting == "auto":
-        if config.image_encoder == "pixels":  # its encode is a resize: nothing to save
-            return None
-        if os.environ.get(ENV_DIR):
-            return Path(os.environ[ENV_DIR]).expanduser()
-        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-        return base / "lerobot_pad" / "latents"
-    return Path(setting).expanduser()
+ENV_DIR = LATENT_CACHE_ENV  # overrides the folder of latent_cache="auto"
 
 
 def encoder_identity(encoder: PixelEncoder | VaeEncoder, name: str) -> dict:
@@ -61,13 +53,14 @@ def encoder_identity(encoder: PixelEncoder | VaeEncoder, name: str) -> dict:
     }
 
 
-def cache_key(config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder) -> dict:
-    """Everything the cached latents depend on, as JSON values (compared with the stored key.json)."""
+def cache_key(config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder, camera_key: str | None = None) -> dict:
+    """Everything the cached latents of `camera_key` (default: the policy's camera) depend on, as JSON
+    values (compared with the stored key.json)."""
     key = {
         "format": FORMAT,
         "dataset": dataset_identity(meta),
-        "camera": config.camera_key,
-        "image_size": config.image_size,
+        "camera": camera_key or config.camera_key,
+        "image_size": encoder.size,
         "encoder": encoder_identity(encoder, config.vae),
         "latent_shape": [encoder.latent_channels, encoder.latent_size, encoder.latent_size],
         "dtype": config.latent_cache_dtype,
@@ -83,50 +76,110 @@ def open_latent_cache(
     root: Path | None = None,
     batch_size: int = 32,
     num_workers: int = 0,
+    camera_key: str | None = None,
 ) -> LatentStore:
-    """The cache of `config`'s camera and encoder for the dataset of `meta`, built now if missing."""
+    """The cache of `camera_key`'s frames (default: the policy's camera) encoded by `encoder`, for the
+    dataset of `meta`, built now if missing. The encoder sees the frames' first `latent_channels`
+    channels (the extra modality's depth is stored as 3 equal channels and encoded as one)."""
     root = root or cache_root(config)
     if root is None:
-        raise ValueError("The latent cache is off (latent_cache=off, or 'auto' with image_encoder=pixels).")
-    key = cache_key(config, meta, encoder)
+        raise ValueError("The latent cache is off (latent_cache=off): pass a folder or 'auto' to use one.")
+    camera_key = camera_key or config.camera_key
+    key = cache_key(config, meta, encoder, camera_key)
     parameter = next(encoder.parameters(), None)
     device = parameter.device if parameter is not None else torch.device("cpu")
+    channels = encoder.latent_channels
+    frame_channels = int(meta.features[camera_key]["shape"][-1])  # LeRobot stores (H, W, C)
 
     @torch.no_grad()
     def encode(frames: Tensor) -> Tensor:
         with torch.autocast(device.type, enabled=False):  # the latents do not depend on the caller's autocast
-            return encoder.encode(frames.to(device)).float()
+            return encoder.encode(frames[:, :channels].to(device)).float()
 
     def fill(writer) -> None:
         with torch.random.fork_rng(devices=[]):  # a build on first use leaves the training's random stream as it was
-            encode_dataset_frames(meta, config.camera_key, encode, writer.add, batch_size, num_workers)
+            encode_dataset_frames(meta, camera_key, encode, writer.add, batch_size, num_workers)
 
     shape = (encoder.latent_channels, encoder.latent_size, encoder.latent_size)
-    label = f"{meta.repo_id}-{config.camera_key}"
-    store = open_or_build(root, key, label, int(meta.total_frames), shape, config.latent_cache_dtype, fill, logging.info)
+    label = f"{meta.repo_id}-{camera_key}"
+    store = open_or_build(
+        root, key, label, int(meta.total_frames), shape, config.latent_cache_dtype, fill, logging.info, frame_channels
+    )
     logging.info("PAD latent cache: %s (%d frames, %.1f MB)", store.folder, len(store), store.nbytes / 1e6)
     return store
 
 
-class TrainingLatents:
-    """PadPolicy's view of the cache: the latents of a training batch's k+1 frames, or None when the batch
-    is not a dataset sample (no "index"). Opens (or builds) the store on first use."""
+@dataclass
+class CachedSample:
+    """What the cache gives of a batch that holds only the current frame of each observation key."""
 
-    def __init__(self, config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder):
-        self.config, self.meta, self.encoder = config, meta, encoder
+    image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames: now, then the k future ones
+    extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None without one
+    future_states: Tensor | None  # (B, k, S) observation.state at the k future frames, unnormalised;
+    # None unless pose_target="state"
+
+
+class TrainingLatents:
+    """PadPolicy's view of the cache: the latents of a training batch's k+1 frames. Opens (or builds) the
+    stores on first use: the camera's (`store`), the extra modality's (`extra_store`)."""
+
+    def __init__(self, config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder, extra: PixelEncoder | None = None):
+        self.config, self.meta, self.encoder, self.extra_encoder = config, meta, encoder, extra
         self.bounds = EpisodeBounds(meta)
         self.store: LatentStore | None = None
+        self.extra_store: LatentStore | None = None
+        self._states: Tensor | None = None  # (total_frames, S) observation.state, unnormalised
 
     @classmethod
-    def for_policy(cls, config: PadConfig, meta, encoder) -> TrainingLatents | None:
-        return None if meta is None or cache_root(config) is None else cls(config, meta, encoder)
+    def for_policy(cls, config: PadConfig, meta, encoder, extra: PixelEncoder | None = None) -> TrainingLatents | None:
+        return None if meta is None or cache_root(config) is None else cls(config, meta, encoder, extra)
+
+    @staticmethod
+    def serves(batch: dict[str, Tensor]) -> bool:
+        """Whether `batch` is a dataset sample the cache can complete (it carries its frame indices)."""
+        return "index" in batch and "episode_index" in batch
+
+    def _image_store(self) -> LatentStore:
+        if self.store is None:
+            self.store = open_latent_cache(self.config, self.meta, self.encoder)
+        return self.store
+
+    def _extra_store(self) -> LatentStore:
+        if self.extra_store is None:
+            key = self.config.extra_feature
+            self.extra_store = open_latent_cache(self.config, self.meta, self.extra_encoder, camera_key=key)
+        return self.extra_store
+
+    def _frame_indices(self, batch: dict[str, Tensor]) -> Tensor:
+        """(B, k+1) global indices of the batch's frames, clamped to each sample's episode as LeRobot does."""
+        return self.bounds.frame_indices(batch["index"], batch["episode_index"], self.config.frame_delta_indices)
 
     def latents(self, batch: dict[str, Tensor], frames: Tensor) -> Tensor | None:
         """frames (B, k+1, 3, H, W) of the batch -> their latents (B, k+1, C, h, w), checked, or None."""
-        if "index" not in batch or "episode_index" not in batch:
+        if not self.serves(batch):
             return None
-        if self.store is None:
-            self.store = open_latent_cache(self.config, self.meta, self.encoder)
-        indices = self.bounds.frame_indices(batch["index"], batch["episode_index"], self.config.observation_delta_indices)
-        self.store.check(indices, frames)
-        return self.store.gather(indices).to(device=frames.device, dtype=frames.dtype)
+        store = self._image_store()
+        indices = self._frame_indices(batch)
+        store.check(indices, frames)
+        return store.gather(indices).to(device=frames.device, dtype=frames.dtype)
+
+    def sample(self, batch: dict[str, Tensor]) -> CachedSample:
+        """A batch holding only the current frame (B, 3, H, W) of each observation key -> its k+1 latents
+        (and future states), after checking the current frames against the stores."""
+        c = self.config
+        frame = batch[c.camera_key]  # (B, 3, H, W)
+        indices = self._frame_indices(batch)  # (B, k+1)
+        store = self._image_store()
+        store.check(indices[:, 0], frame)
+        image = store.gather(indices).to(device=frame.device, dtype=frame.dtype)
+        extra = None
+        if c.extra_feature and c.extra_feature in batch:
+            extra_store = self._extra_store()
+            extra_store.check(indices[:, 0], batch[c.extra_feature])
+            extra = extra_store.gather(indices).to(device=frame.device, dtype=frame.dtype)
+        future_states = None
+        if c.pose_target == "state":
+            if self._states is None:
+                self._states = read_column(self.meta, OBS_STATE)
+            future_states = self._states[indices[:, 1:]].to(device=frame.device, dtype=frame.dtype)  # (B, k, S)
+        return CachedSample(image, extra, future_states)

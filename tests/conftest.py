@@ -117,6 +117,13 @@ def randomize(policy: PadPolicy, std: float = 0.1, seed: int = 0) -> PadPolicy:
     return policy
 
 
+@pytest.fixture(autouse=True)
+def latent_cache_in_tmp(tmp_path_factory, monkeypatch):
+    """latent_cache="auto" (on for both encoders) writes into a throwaway folder, never ~/.cache; the
+    subprocesses a test starts inherit it."""
+    monkeypatch.setenv("LEROBOT_PAD_LATENT_CACHE", str(tmp_path_factory.getbasetemp() / "latent_cache_auto"))
+
+
 @pytest.fixture
 def make_policy():
     def _make(extra: bool = False, stats: bool = True, **overrides) -> PadPolicy:

@@ -1,12 +1,12 @@
-"""Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder, into the
-latent cache lerobot-train then reads (lerobot_pad.training_latents; the first training step builds it
-otherwise). The policy is named as lerobot-train names it:
+"""Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder (and of its
+extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train then
+reads (lerobot_pad.training_latents; the first training step builds it otherwise). The policy is named as lerobot-train names it:
 
     lerobot-pad-cache-latents --dataset.repo_id=<repo> [--dataset.root=<dir>] --policy.path=<pretrained_model>
     lerobot-pad-cache-latents --dataset.repo_id=<repo> --policy.type=pad --policy.model_size=XL/2 \\
         [--policy.vae=<id or dir>] [--policy.image_size=256] [--policy.latent_cache=<dir>] [--batch_size=32]
 
-Only the image encoder is built (not the DiT). Prints the cache folder.
+Only the frozen encoders are built (not the DiT). Prints the cache folder(s).
 """
 
 from __future__ import annotations
@@ -49,12 +49,12 @@ def parse(argv: list[str]) -> CacheLatentsConfig:
     return cfg
 
 
-def cache_latents(cfg: CacheLatentsConfig) -> Path:
+def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
     from lerobot.datasets.utils import dataset_to_policy_features
 
     from lerobot_pad.training_latents import cache_root, open_latent_cache
-    from lerobot_pad.model.image_encoders import load_image_encoder
+    from lerobot_pad.model.image_encoders import PixelEncoder, load_image_encoder
 
     config = cfg.policy
     meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision)
@@ -65,20 +65,26 @@ def cache_latents(cfg: CacheLatentsConfig) -> Path:
     config.validate_features()
     if cache_root(config) is None:
         raise SystemExit(
-            f"The latent cache is off for this policy (latent_cache={config.latent_cache!r}, image_encoder="
-            f"{config.image_encoder!r}): pass --policy.latent_cache=<dir> to cache anyway."
+            f"The latent cache is off for this policy (latent_cache={config.latent_cache!r}): pass "
+            "--policy.latent_cache=auto or --policy.latent_cache=<dir>."
         )
-    encoder = load_image_encoder(config.image_encoder, config.vae, config.image_size)
-    encoder.to(cfg.device or config.device or "cpu")
-    store = open_latent_cache(config, meta, encoder, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
-    return store.folder
+    encoders = {config.camera_key: load_image_encoder(config.image_encoder, config.vae, config.image_size)}
+    if config.extra_feature:
+        encoders[config.extra_feature] = PixelEncoder(config.extra_channels, config.extra_size)
+    folders = []
+    for key, encoder in encoders.items():
+        encoder.to(cfg.device or config.device or "cpu")
+        store = open_latent_cache(config, meta, encoder, batch_size=cfg.batch_size, num_workers=cfg.num_workers,
+                                  camera_key=key)
+        folders.append(store.folder)
+    return folders
 
 
 def main(argv: list[str] | None = None) -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = parse(list(sys.argv[1:] if argv is None else argv))
-    folder = cache_latents(cfg)
-    print(f"latent cache: {folder}")
+    for folder in cache_latents(cfg):
+        print(f"latent cache: {folder}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """The LeRobotDataset side of the latent cache: what identifies a dataset's frames, which stored frames a
-training sample holds, and encoding every stored frame once (the encoder is a callable given by the
-caller; the store is lerobot_pad.model.latent_cache)."""
+training sample holds, encoding every stored frame once (the encoder is a callable given by the caller;
+the store is lerobot_pad.model.latent_cache), and a vector column (observation.state) read once."""
 
 from __future__ import annotations
 
@@ -100,3 +100,20 @@ def encode_dataset_frames(
             add(frames, encode(frames))
             expected += len(index)
             bar.update(len(index))
+
+
+def read_column(meta, key: str) -> Tensor:
+    """The stored values of a vector feature (e.g. observation.state) of every frame, (total_frames, D),
+    in global index order, as LeRobot stores them (unnormalised), read once from the parquet files."""
+    from lerobot.datasets.utils import load_nested_dataset
+
+    if key not in meta.features:
+        raise KeyError(f"{key!r} is not a feature of the dataset {sorted(meta.features)}.")
+    table = load_nested_dataset(Path(meta.root) / "data").select_columns(["index", key]).with_format("torch")[:]
+    index, values = table["index"].reshape(-1), table[key]
+    if len(index) != meta.total_frames or not torch.equal(index, torch.arange(len(index))):
+        raise ValueError(
+            f"the dataset's {key} rows are not its {meta.total_frames} frames in global index order from 0: "
+            "they cannot be indexed by frame."
+        )
+    return values.float().reshape(len(index), -1)

@@ -4,7 +4,7 @@ One store per (dataset, camera, resolution, encoder, dtype), in a folder named a
 
     <root>/<label>--<hash>/          served only when complete (created by an atomic rename)
         latents.npy                  (total_frames, C, h, w) float16 / float32, memory-mapped
-        thumbnails.npy               (total_frames, 3, 8, 8) float16: each frame average-pooled
+        thumbnails.npy               (total_frames, c, 8, 8) float16: each frame (c channels) average-pooled
         key.json                     the full key, compared on every open
         COMPLETE                     written last, before the rename
     <root>/<label>--<hash>.lock      fcntl lock: one builder at a time, the others wait and then read
@@ -46,7 +46,7 @@ class LatentCacheError(RuntimeError):
 
 
 def thumbnails(frames: Tensor) -> Tensor:
-    """(N, 3, H, W) in [0, 1] -> (N, 3, 8, 8) float32 block means: what a stored frame is checked by."""
+    """(N, c, H, W) in [0, 1] -> (N, c, 8, 8) float32 block means: what a stored frame is checked by."""
     return F.adaptive_avg_pool2d(frames.float(), THUMBNAIL)
 
 
@@ -101,7 +101,7 @@ class LatentStore:
         return self._rows(self.latents, indices).float()
 
     def check(self, indices: Tensor, frames: Tensor) -> None:
-        """Raises LatentCacheError unless `frames` (..., 3, H, W) are the stored frames at `indices` (...)."""
+        """Raises LatentCacheError unless `frames` (..., c, H, W) are the stored frames at `indices` (...)."""
         expected = self._rows(self.thumbnails, indices).float()
         got = thumbnails(frames.reshape(-1, *frames.shape[-3:])).cpu().half().float().view_as(expected)
         error = (got - expected).abs().flatten(indices.ndim).amax(-1)  # (...)
@@ -111,27 +111,27 @@ class LatentStore:
             raise LatentCacheError(
                 f"The frames of this batch are not the ones the latent cache {self.folder} holds for them "
                 f"(frame {int(indices[tuple(where)])}, thumbnail differs by {error.max().item():.3f}; "
-                f"{int(bad.sum())} of {bad.numel()} frames). The dataset files changed without the cache "
-                "noticing, or the frames reach the policy transformed (--dataset.image_transforms.enable=true "
-                "or a visual normalisation other than IDENTITY): delete that folder to rebuild the cache, or "
-                "train without it (--policy.latent_cache=off)."
+                f"{int(bad.sum())} of {bad.numel()} frames). With image transforms "
+                "(--dataset.image_transforms.enable=true) or a visual normalisation other than IDENTITY, set "
+                "--policy.latent_cache=off: the cache holds the untransformed frames. Otherwise the dataset "
+                "files changed without the cache noticing: delete that folder to rebuild the cache."
             )
 
 
 class LatentWriter:
     """Fills a store being built, in frame order; the builder feeds it (frames, latents) batches."""
 
-    def __init__(self, folder: Path, n_frames: int, latent_shape: tuple[int, ...], dtype: str):
+    def __init__(self, folder: Path, n_frames: int, latent_shape: tuple[int, ...], dtype: str, frame_channels: int = 3):
         self.n_frames, self.filled = n_frames, 0
         self.latents = np.lib.format.open_memmap(
             folder / "latents.npy", mode="w+", dtype=DTYPES[dtype], shape=(n_frames, *latent_shape)
         )
         self.thumbnails = np.lib.format.open_memmap(
-            folder / "thumbnails.npy", mode="w+", dtype=np.float16, shape=(n_frames, 3, THUMBNAIL, THUMBNAIL)
+            folder / "thumbnails.npy", mode="w+", dtype=np.float16, shape=(n_frames, frame_channels, THUMBNAIL, THUMBNAIL)
         )
 
     def add(self, frames: Tensor, latents: Tensor) -> None:
-        """frames (n, 3, H, W) in [0, 1] and their latents (n, C, h, w): the next n frames."""
+        """frames (n, c, H, W) in [0, 1] and their latents (n, C, h, w): the next n frames."""
         n = frames.shape[0]
         if latents.shape[0] != n or tuple(latents.shape[1:]) != self.latents.shape[1:]:
             raise ValueError(f"latents {tuple(latents.shape)} do not fit {n} frames of {self.latents.shape[1:]}")
@@ -194,6 +194,7 @@ def open_or_build(
     dtype: str,
     fill: Callable[[LatentWriter], None],
     log: Callable[[str], None] = print,
+    frame_channels: int = 3,
 ) -> LatentStore:
     """The store for `key` under `root`, built by `fill(writer)` if there is none yet.
 
@@ -220,7 +221,7 @@ def open_or_build(
         partial = folder.with_name(f"{folder.name}.partial-{os.getpid()}")
         partial.mkdir()
         try:
-            writer = LatentWriter(partial, n_frames, latent_shape, dtype)
+            writer = LatentWriter(partial, n_frames, latent_shape, dtype, frame_channels)
             fill(writer)
             writer.close()
             (partial / "key.json").write_text(json.dumps({"key": key, "hash": key_hash(key)}, indent=1, sort_keys=True))
