@@ -325,7 +325,7 @@ def test_video_only_marks_the_pose_padding(raw_tree, tmp_path):
 def test_dataset_loads_with_pad_delta_timestamps(converted):
     root, _ = converted
     meta = LeRobotDataset("local/bridge_test", root=root).meta
-    config = config_for_dataset(meta.features)
+    config = config_for_dataset(meta.features, latent_cache="off")  # LeRobot decodes the k+1 frames
     config.validate_features()
     delta_timestamps = resolve_delta_timestamps(config, meta)
     dataset = LeRobotDataset("local/bridge_test", root=root, delta_timestamps=delta_timestamps)

@@ -125,7 +125,7 @@ def test_instructions_of_every_task():
 
 def test_dataset_loads_with_pad_delta_timestamps(collected):
     meta = LeRobotDataset(TASK, root=collected).meta
-    config = config_for_dataset(meta.features)
+    config = config_for_dataset(meta.features, latent_cache="off")  # LeRobot decodes the k+1 frames
     config.validate_features()
     delta_timestamps = resolve_delta_timestamps(config, meta)
     assert delta_timestamps["action"] == [i / 80 for i in range(12)]

@@ -60,6 +60,7 @@ def test_paper_recipe_builds_the_papers_xl2():
     with torch.device("meta"):  # shapes only: no 2.7 GB of weights
         parameters = sum(p.numel() for p in JointDiT(spec).parameters())
     assert spec.num_tokens == 257 and parameters == pytest.approx(661e6, rel=0.03)
-    assert policy.observation_delta_indices == [0, 4, 8, 12] and policy.executor == "pose_controller"
+    assert policy.frame_delta_indices == [0, 4, 8, 12] and policy.executor == "pose_controller"
+    assert policy.observation_delta_indices is None  # the latent cache ("auto"): LeRobot decodes only "now"
     assert policy.num_inference_steps == 75 and policy.image_encoder == "sd-vae"
     assert policy.text_encoder == "openai/clip-vit-base-patch32"

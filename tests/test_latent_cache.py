@@ -70,12 +70,14 @@ def _policy(meta, vae, cache, **overrides) -> PadPolicy:
 
 
 def _all_samples(root: Path, config, preprocess=None) -> dict:
-    """Every sample of the dataset as one batch, in a shuffled order, as LeRobot's dataloader gives it."""
-    from lerobot.datasets.factory import resolve_delta_timestamps
+    """Every sample of the dataset as one batch with its k+1 decoded frames (what LeRobot's dataloader gives
+    with latent_cache=off), in a shuffled order."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from lerobot_pad.loading import frame_delta_timestamps
+
     meta = _meta(root)
-    dataset = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps=resolve_delta_timestamps(config, meta))
+    dataset = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps=frame_delta_timestamps(config, meta))
     loader = torch.utils.data.DataLoader(dataset, batch_size=len(dataset), shuffle=True,
                                          generator=torch.Generator().manual_seed(0))
     return next(iter(loader))
@@ -202,17 +204,25 @@ def test_the_key_names_dataset_camera_size_encoder_and_dtype(dataset_root, vae_d
     assert not np.allclose(first.latents, second.latents)
 
 
-def test_pixels_default_off_and_auto_folder(dataset_root, vae_dir, tmp_path, monkeypatch):
+def test_auto_is_on_for_both_encoders_and_its_folder(dataset_root, vae_dir, tmp_path, monkeypatch):
     meta = _meta(dataset_root)
     monkeypatch.setenv("LEROBOT_PAD_LATENT_CACHE", str(tmp_path / "auto"))
     assert cache_root(_config(meta, vae_dir, "auto")) == tmp_path / "auto"
     assert cache_root(_config(meta, vae_dir, "off")) is None
     assert cache_root(_config(meta, vae_dir, None, image_encoder="pixels")) is None
-    assert cache_root(_config(meta, vae_dir, "auto", image_encoder="pixels")) is None
+    assert cache_root(_config(meta, vae_dir, "auto", image_encoder="pixels")) == tmp_path / "auto"
+    assert cache_root(_config(meta, vae_dir, str(tmp_path / "mine"), image_encoder="pixels")) == tmp_path / "mine"
+    monkeypatch.delenv("LEROBOT_PAD_LATENT_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_root(_config(meta, vae_dir, "auto")) == tmp_path / "xdg" / "lerobot_pad" / "latents"
     assert _config(meta, vae_dir, "auto").latent_cache == "auto"
     from lerobot_pad.configuration_pad import PadConfig
 
-    assert PadConfig(device="cpu").latent_cache == "auto"  # the default (off for pixels, the CPU presets')
+    default = PadConfig(device="cpu")  # the CPU presets' pixels encoder
+    assert default.latent_cache == "auto" and default.image_encoder == "pixels"
+    # on: LeRobot loads only the current observation frame; the true k+1 are still known
+    assert default.observation_delta_indices is None and default.frame_delta_indices == [0, 4, 8, 12]
+    assert PadConfig(device="cpu", latent_cache="off").observation_delta_indices == [0, 4, 8, 12]
     with pytest.raises(ValueError, match="latent_cache_dtype"):
         _config(meta, vae_dir, None, latent_cache_dtype="bfloat16")
 

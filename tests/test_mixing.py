@@ -406,6 +406,7 @@ def test_pose_is_pad_reaches_the_policy_through_the_preprocessor(mixed):
         n_future_frames=2,
         frame_interval=2,
         num_inference_steps=2,
+        latent_cache="off",  # LeRobot decodes the k+1 frames (a policy without dataset_meta has no cache)
     )
     dataset = LeRobotDataset("local/mix", root=mixed, delta_timestamps=resolve_delta_timestamps(cfg, meta))
     plan = plan_of(mixed)

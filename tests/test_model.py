@@ -365,10 +365,13 @@ def test_same_instruction_is_embedded_once(make_policy):
     assert not torch.allclose(first[0], first[2])
 
 
+@pytest.mark.parametrize("latent_cache", ["off", "auto"])
 @pytest.mark.parametrize("pose_target", ["action", "state"])
-def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target):
+def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target, latent_cache):
     """What LeRobot's make_dataset loads for each target trains the policy: action targets get the action
-    chunk, state targets only the current action (no action sequence, so no extra image decodes)."""
+    chunk, state targets only the current action (no action sequence, so no extra image decodes). With the
+    latent cache ("auto", on for pixels) LeRobot loads only the current frame and state; the policy (built
+    with the dataset's metadata, as make_policy builds it) takes the k+1 latents and future states from it."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.datasets.utils import dataset_to_policy_features
@@ -383,13 +386,15 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target):
         pose_target=pose_target,  # executor: the one that fits (training needs none)
         input_features={k: v for k, v in features.items() if k.startswith("observation")},
         output_features={"action": features["action"]},
+        latent_cache=latent_cache,
     )
     dataset = LeRobotDataset(TOY_REPO_ID, root=toy_dataset_root, delta_timestamps=resolve_delta_timestamps(config, meta))
     batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=4)))
     k, a = config.n_future_frames, config.action_dim
-    assert batch["observation.image"].shape[:2] == (4, k + 1)
+    frames = (4, k + 1) if latent_cache == "off" else (4, 3)
+    assert batch["observation.image"].shape[:2] == frames
     assert batch["action"].shape == ((4, config.action_horizon, a) if pose_target == "action" else (4, a))
-    policy = PadPolicy(config, dataset_stats=meta.stats)
+    policy = PadPolicy(config, dataset_stats=meta.stats, dataset_meta=meta if latent_cache == "auto" else None)
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and info["pose_loss"] > 0
 
