@@ -322,12 +322,8 @@ class PadPolicy(PreTrainedPolicy):
         extra = self._extra_frames(batch)  # (B, k+1, Ce, H, W)
         if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):
             raise ValueError(f"{c.extra_feature} should hold the k+1 frames of {c.camera_key}, got {tuple(extra.shape)}.")
-        future_states = None
-        if c.pose_target == "state":
-            states = batch[OBS_STATE]
-            if states.ndim != 3:
-                raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {tuple(states.shape)}.")
-            future_states = states[:, 1:]  # (B, k, S)
+        states = batch.get(OBS_STATE)
+        future_states = states[:, 1:] if c.pose_target == "state" and states is not None and states.ndim == 3 else None
         return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
 
     def _cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
@@ -410,6 +406,9 @@ class PadPolicy(PreTrainedPolicy):
                 poses = batch[ACTION]  # (B, horizon, A)
             else:
                 poses = sample.future_states  # (B, k, S)
+                if poses is None:
+                    shape = tuple(batch[OBS_STATE].shape) if OBS_STATE in batch else None
+                    raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {shape}.")
             out[POSE] = poses.flatten(1).to(dtype) * present[POSE][:, None]  # video-only: zeros
         if EXTRA in only and c.extra_feature:
             if sample.extra is None:  # a batch without the extra key: zeros (masked by its presence)

@@ -89,7 +89,7 @@ def open_latent_cache(
     parameter = next(encoder.parameters(), None)
     device = parameter.device if parameter is not None else torch.device("cpu")
     channels = encoder.latent_channels
-    frame_channels = int(meta.features[camera_key]["shape"][-1])  # LeRobot stores (H, W, C)
+    frame_channels = int(config.input_features[camera_key].shape[0])  # (C, H, W)
 
     @torch.no_grad()
     def encode(frames: Tensor) -> Tensor:
