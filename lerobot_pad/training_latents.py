@@ -121,11 +121,12 @@ class CachedSample:
 
 class TrainingLatents:
     """PadPolicy's view of the cache: the latents of a training batch's k+1 frames. Opens (or builds) the
-    stores on first use: the camera's (`store`), the extra modality's (`extra_store`)."""
+    stores (and reads the episode bounds) on first use: the camera's (`store`), the extra modality's
+    (`extra_store`)."""
 
     def __init__(self, config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder, extra: PixelEncoder | None = None):
         self.config, self.meta, self.encoder, self.extra_encoder = config, meta, encoder, extra
-        self.bounds = EpisodeBounds(meta)
+        self.bounds: EpisodeBounds | None = None
         self.store: LatentStore | None = None
         self.extra_store: LatentStore | None = None
         self._states: Tensor | None = None  # (total_frames, S) observation.state, unnormalised
@@ -152,6 +153,8 @@ class TrainingLatents:
 
     def _frame_indices(self, batch: dict[str, Tensor]) -> Tensor:
         """(B, k+1) global indices of the batch's frames, clamped to each sample's episode as LeRobot does."""
+        if self.bounds is None:
+            self.bounds = EpisodeBounds(self.meta)
         return self.bounds.frame_indices(batch["index"], batch["episode_index"], self.config.frame_delta_indices)
 
     def latents(self, batch: dict[str, Tensor], frames: Tensor) -> Tensor | None:
