@@ -117,11 +117,14 @@ def randomize(policy: PadPolicy, std: float = 0.1, seed: int = 0) -> PadPolicy:
     return policy
 
 
-@pytest.fixture(autouse=True)
-def latent_cache_in_tmp(tmp_path_factory, monkeypatch):
+@pytest.fixture(scope="session", autouse=True)
+def latent_cache_in_tmp(tmp_path_factory):
     """latent_cache="auto" (on for both encoders) writes into a throwaway folder, never ~/.cache; the
-    subprocesses a test starts inherit it."""
-    monkeypatch.setenv("LEROBOT_PAD_LATENT_CACHE", str(tmp_path_factory.getbasetemp() / "latent_cache_auto"))
+    subprocesses a test starts inherit it. Session-scoped, so that it is set before the module-scoped
+    fixtures that run lerobot-train (a function-scoped one would come after them)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("LEROBOT_PAD_LATENT_CACHE", str(tmp_path_factory.mktemp("latent_cache_auto")))
+        yield
 
 
 @pytest.fixture
