@@ -277,3 +277,19 @@ def test_lerobot_train_with_pixels_decodes_only_the_current_frame(tmp_path):
     (decoded,) = [line for line in log.splitlines() if line.startswith("DECODED")]
     assert decoded == "DECODED [(3, 32, 32)] [()]", decoded  # one frame per sample, no observation deltas
     assert len([p for p in cache.iterdir() if p.is_dir()]) == 1
+
+
+def test_cache_latents_command_builds_the_extra_store_too(depth_root, tmp_path):
+    from lerobot_pad.cli.cache_latents import cache_latents, parse
+
+    cache = tmp_path / "cache"
+    cfg = parse([f"--dataset.repo_id={DEPTH_REPO_ID}", f"--dataset.root={depth_root}", "--policy.type=pad",
+                 f"--policy.extra_feature={DEPTH}", "--policy.extra_size=16", "--policy.extra_patch_size=8",
+                 "--policy.image_size=16", "--policy.n_future_frames=2", f"--policy.latent_cache={cache}",
+                 "--policy.device=cpu", "--policy.push_to_hub=false"])
+    folders = cache_latents(cfg)
+    assert len(folders) == 2 and all(folder.parent == cache for folder in folders)
+    meta = _meta(depth_root)
+    policy = _policy(_config(meta, cache), meta)  # training finds the command's stores (same keys)
+    policy._sample_latents(_batch(depth_root, policy.config, meta))
+    assert [policy._latent_cache.store.folder, policy._latent_cache.extra_store.folder] == folders
