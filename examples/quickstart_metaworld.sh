@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Meta-World quickstart, offline on a CPU:
 #   set up .venv -> collect expert demos of one easy task through LeRobot's Meta-World env
-#   -> lerobot-train --policy.type=pad (tiny preset) -> lerobot-eval -> pictures of the imagined futures.
+#   -> lerobot-train --policy.type=pad (compact preset) -> lerobot-eval -> pictures of the imagined futures.
 # Outputs go to $OUT (default outputs/quickstart_metaworld). Knobs: TASK, EPISODES, STEPS, EVAL_EPISODES.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,7 +10,7 @@ export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_
 OUT=${OUT:-outputs/quickstart_metaworld}
 TASK=${TASK:-button-press-topdown-v3}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-600}
+STEPS=${STEPS:-1500}
 EVAL_EPISODES=${EVAL_EPISODES:-3}
 BIN=.venv/bin
 start=$(date +%s)
@@ -19,7 +19,7 @@ echo "== 1/4 collect $EPISODES expert demos of $TASK (resumes if $OUT/data exist
 $BIN/lerobot-pad-collect-metaworld --tasks "$TASK" --episodes_per_task "$EPISODES" --root "$OUT/data" \
     --repo_id local/quickstart_metaworld --image_size 64 --workers 2
 
-echo "== 2/4 train PAD (tiny preset, $STEPS steps) with LeRobot's own train loop"
+echo "== 2/4 train PAD (compact preset, $STEPS steps) with LeRobot's own train loop"
 rm -rf "$OUT/train"
 $BIN/lerobot-train --config_path=configs/pad_metaworld_cpu.json \
     --dataset.repo_id=local/quickstart_metaworld --dataset.root="$OUT/data" \

@@ -20,7 +20,8 @@ from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 # presets small enough to train on a laptop CPU. Any field can be overridden one by one. A patch token
 # carries (k+1) x latent channels x patch^2 numbers: they must fit in the hidden size, or the denoiser
 # cannot reproduce the noise at high noise levels (tiny with patch 4 on pixels: 192 > 128, and its
-# imagined frames stayed noise), hence tiny's patch 2.
+# imagined frames stayed noise), hence tiny's patch 2. "compact" keeps patch 4 and widens the tokens to
+# fit them (192 = 192): 65 tokens instead of tiny's 257, 2.1x cheaper a training step for 2.2x the weights.
 MODEL_SIZES: dict[str, tuple[int, int, int, int]] = {
     "XL/2": (28, 1152, 16, 2),
     "XL/4": (28, 1152, 16, 4),
@@ -32,9 +33,10 @@ MODEL_SIZES: dict[str, tuple[int, int, int, int]] = {
     "S/2": (12, 384, 6, 2),
     "S/4": (12, 384, 6, 4),
     "small": (8, 256, 8, 4),
+    "compact": (4, 192, 4, 4),
     "tiny": (4, 128, 4, 2),
 }
-CPU_PRESETS = ("small", "tiny")
+CPU_PRESETS = ("small", "compact", "tiny")
 
 IMAGE_ENCODERS = ("sd-vae", "pixels")
 POSE_TARGETS = ("action", "state")
@@ -69,8 +71,8 @@ class PadConfig(PreTrainedConfig):
 
     Args:
         model_size: A named size ("XL/2", "XL/4", "XL/8", "L/2", "L/4", "B/2", "B/4", "S/2", "S/4" as in
-            the paper and DiT, or the CPU presets "small" and "tiny"). `depth`, `hidden_size`, `num_heads`
-            and `patch_size` override the preset one by one.
+            the paper and DiT, or the CPU presets "small", "compact" and "tiny"). `depth`, `hidden_size`,
+            `num_heads` and `patch_size` override the preset one by one.
         depth: Number of DiT blocks (None: from `model_size`).
         hidden_size: Token width (None: from `model_size`).
         num_heads: Attention heads (None: from `model_size`).

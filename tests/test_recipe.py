@@ -200,9 +200,9 @@ def test_help_runs() -> None:
 def test_defaults_match_the_former_shell_recipe() -> None:
     settings, runs, stages = parse_args([])
     assert (settings.tasks, settings.episodes_per_task, settings.minutes, settings.preset) == (
-        "button-press-topdown-v3,drawer-close-v3,door-close-v3", 20, 40.0, "tiny")
+        "button-press-topdown-v3,drawer-close-v3,door-close-v3", 20, 40.0, "compact")
     s = settings
-    assert (s.eval_episodes, s.eval_jobs, s.image_size, s.save_freq) == (5, 3, 64, 100)
+    assert (s.eval_episodes, s.eval_jobs, s.eval_batch_size, s.image_size, s.save_freq) == (5, 3, 1, 64, 100)
     assert s.output_dir == Path("outputs/metaworld_cpu") and s.data_root == Path("outputs/metaworld_cpu/data")
     assert stages == ["collect", "train", "eval", "diagnose", "table"]
     assert [r.name for r in runs] == ["pad_action", "pad_pose", "diffusion"]
@@ -232,7 +232,7 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
         assert _flag(cmd, "--output_dir") == str(out / "train" / name)
         assert len({t.split("=")[0] for t in cmd[1:]}) == len(cmd) - 1  # no flag twice
     pad = [f"--config_path={Path(__file__).resolve().parents[1] / 'configs/pad_metaworld_cpu.json'}",
-           "--policy.model_size=tiny"]
+           "--policy.model_size=compact"]
     assert train["pad_action"][5:] == [*pad, "--save_freq=100", f"--output_dir={out / 'train/pad_action'}"]
     assert train["pad_pose"][5:9] == [*pad, "--policy.pose_target=state", "--policy.executor=pose_controller"]
     dp = train["diffusion"]

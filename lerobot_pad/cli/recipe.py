@@ -48,9 +48,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--episodes_per_task", type=int, default=20, help="expert demos per task")
     p.add_argument("--minutes", type=float, default=40.0,
                    help="training wall clock, all runs at once on the machine's cores")
-    p.add_argument("--preset", default="tiny", choices=CPU_PRESETS,
-                   help="PAD's size (--policy.model_size on configs/pad_metaworld_cpu.json): tiny, the one a "
-                   "2-core CPU trains in an hour, or small")
+    p.add_argument("--preset", default="compact", choices=CPU_PRESETS,
+                   help="PAD's size (--policy.model_size on configs/pad_metaworld_cpu.json): compact (the "
+                   "config's, 65 tokens), tiny (257 tokens, 2.1x the cost of a step) or small")
     p.add_argument("--eval_episodes", type=int, default=5, help="lerobot-eval episodes per task (at least 5)")
     p.add_argument("--eval_jobs", type=int, default=3,
                    help="evaluations at once (lerobot-eval's sync envs render on one core each)")

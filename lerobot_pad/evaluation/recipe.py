@@ -125,7 +125,7 @@ class Settings:
     tasks: str = DEFAULT_TASKS
     episodes_per_task: int = 20
     minutes: float = 40.0
-    preset: str = "tiny"
+    preset: str = "compact"
     eval_episodes: int = 5
     eval_jobs: int = 3
     # lerobot-eval's --eval.batch_size. 1: episodes one after another, so one that succeeds ends early;
