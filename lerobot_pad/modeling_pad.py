@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from huggingface_hub import ModelCard
@@ -43,16 +43,7 @@ from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
-from lerobot_pad.training_latents import TrainingLatents
-
-
-@dataclass
-class SampleLatents:
-    """A training sample's k+1 frames as the denoiser sees them (now first), and its future states."""
-
-    image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames
-    extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None: the batch has none
-    future_states: Tensor | None  # (B, k, S) observation.state, normalised; None unless pose_target="state"
+from lerobot_pad.training_latents import SampleLatents, TrainingLatents
 
 
 @dataclass
@@ -340,7 +331,7 @@ class PadPolicy(PreTrainedPolicy):
             )
         cached = self._latent_cache.sample(batch)
         states = None if cached.future_states is None else self.normalize_state(cached.future_states)
-        return SampleLatents(cached.image, cached.extra, states)
+        return replace(cached, future_states=states)
 
     def _conditioning(
         self, batch: dict[str, Tensor], sample: SampleLatents | None = None

@@ -110,13 +110,14 @@ def open_latent_cache(
 
 
 @dataclass
-class CachedSample:
-    """What the cache gives of a batch that holds only the current frame of each observation key."""
+class SampleLatents:
+    """A training sample's k+1 frames as the denoiser sees them (now first), and its future states."""
 
     image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames: now, then the k future ones
-    extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None without one
-    future_states: Tensor | None  # (B, k, S) observation.state at the k future frames, unnormalised;
-    # None unless pose_target="state"
+    extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None: the batch has none
+    future_states: Tensor | None  # (B, k, S) observation.state at the k future frames; None unless
+    # pose_target="state". From TrainingLatents.sample unnormalised (the dataset's column); PadPolicy
+    # normalises them as LeRobot's preprocessor normalises the batch.
 
 
 class TrainingLatents:
@@ -166,7 +167,7 @@ class TrainingLatents:
         store.check(indices, frames)
         return store.gather(indices).to(device=frames.device, dtype=frames.dtype)
 
-    def sample(self, batch: dict[str, Tensor]) -> CachedSample:
+    def sample(self, batch: dict[str, Tensor]) -> SampleLatents:
         """A batch holding only the current frame (B, 3, H, W) of each observation key -> its k+1 latents
         (and future states), after checking the current frames against the stores."""
         c = self.config
@@ -185,4 +186,4 @@ class TrainingLatents:
             if self._states is None:
                 self._states = read_column(self.meta, OBS_STATE)
             future_states = self._states[indices[:, 1:]].to(device=frame.device, dtype=frame.dtype)  # (B, k, S)
-        return CachedSample(image, extra, future_states)
+        return SampleLatents(image, extra, future_states)
