@@ -10,7 +10,7 @@ export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_
 OUT=${OUT:-outputs/quickstart_metaworld}
 TASK=${TASK:-button-press-topdown-v3}
 EPISODES=${EPISODES:-10}
-STEPS=${STEPS:-1500}
+STEPS=${STEPS:-2000}
 EVAL_EPISODES=${EVAL_EPISODES:-3}
 BIN=.venv/bin
 start=$(date +%s)
