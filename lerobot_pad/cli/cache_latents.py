@@ -1,6 +1,7 @@
 """Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder (and of its
-extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train then
-reads (lerobot_pad.training_latents; the first training step builds it otherwise). The policy is named as lerobot-train names it:
+extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train
+then reads (lerobot_pad.training_latents; the first training step builds it otherwise). The policy is
+named as lerobot-train names it:
 
     lerobot-pad-cache-latents --dataset.repo_id=<repo> [--dataset.root=<dir>] --policy.path=<pretrained_model>
     lerobot-pad-cache-latents --dataset.repo_id=<repo> --policy.type=pad --policy.model_size=XL/2 \\
