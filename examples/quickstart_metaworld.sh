@@ -38,7 +38,7 @@ $BIN/lerobot-pad-imagine --checkpoint "$CKPT" --dataset_root "$OUT/data" --episo
 $BIN/lerobot-pad-imagine --checkpoint "$CKPT" --env.task="$TASK" --max_steps 120 \
     --output_dir "$OUT/imagined/rollout"
 
-success=$($BIN/python -c "import json; print(json.load(open('$OUT/eval/eval_info.json'))['overall']['pc_success'])")
+success=$($BIN/python -c "import json; print(round(json.load(open('$OUT/eval/eval_info.json'))['overall']['pc_success'], 1))")
 echo
 echo "success rate on $TASK: $success% over $EVAL_EPISODES episodes ($(( ($(date +%s) - start) / 60 )) min in all)"
 echo "demos:             $OUT/data"
