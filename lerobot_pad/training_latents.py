@@ -30,12 +30,11 @@ import torch
 from torch import Tensor
 
 from lerobot.utils.constants import OBS_STATE
-from lerobot_pad.configuration_pad import LATENT_CACHE_ENV, PadConfig, cache_root
+from lerobot_pad.configuration_pad import PadConfig, cache_root
 from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.latent_cache import FORMAT, THUMBNAIL, LatentStore, module_fingerprint, open_or_build
 
-ENV_DIR = LATENT_CACHE_ENV  # overrides the folder of latent_cache="auto"
 
 
 def encoder_identity(encoder: PixelEncoder | VaeEncoder, name: str) -> dict:
