@@ -385,7 +385,15 @@ class PadPolicy(PreTrainedPolicy):
         c = self.config
         out = {}
         dtype = batch[c.camera_key].dtype
-        needs_sample = IMAGE in only or (EXTRA in only and c.extra_feature) or (POSE in only and c.pose_target == "state")
+        # Future states a batch holds itself (the k+1 delta rows) need no latents: forward dynamics with
+        # state targets asks for the poses only, and should not encode the k+1 frames to get them.
+        states = batch.get(OBS_STATE)
+        states_in_batch = states is not None and states.ndim == 3
+        needs_sample = (
+            IMAGE in only
+            or (EXTRA in only and c.extra_feature)
+            or (POSE in only and c.pose_target == "state" and not states_in_batch)
+        )
         if sample is None and needs_sample:
             sample = self._sample_latents(batch)
         if IMAGE in only:
@@ -396,7 +404,7 @@ class PadPolicy(PreTrainedPolicy):
                     raise KeyError(f"PAD needs the action chunk {ACTION!r} in the batch; got keys {sorted(batch)}.")
                 poses = batch[ACTION]  # (B, horizon, A)
             else:
-                poses = sample.future_states  # (B, k, S)
+                poses = states[:, 1:] if sample is None else sample.future_states  # (B, k, S)
                 if poses is None:
                     shape = tuple(batch[OBS_STATE].shape) if OBS_STATE in batch else None
                     raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {shape}.")
