@@ -120,7 +120,7 @@ def measured(args) -> dict:
 
     t0 = time.perf_counter()
     with contextlib.redirect_stderr(open(os.devnull, "w")):  # noqa: SIM115
-        on._future_and_current_latents(data[0])  # builds the cache (what the first training step does)
+        on._sample_latents(data[0]).image  # builds the cache (what the first training step does)
     build_s = time.perf_counter() - t0
     store = on._latent_cache.store
 
@@ -187,6 +187,7 @@ def counted(args) -> dict:
     from lerobot.configs.types import FeatureType, PolicyFeature
 
     from lerobot_pad import PadConfig, PadPolicy
+    from lerobot_pad.training_latents import SampleLatents
 
     with tempfile.TemporaryDirectory() as tmp:
         small_vae((8, 8, 8, 8)).save_pretrained(tmp)  # x8 like sd-vae: the DiT sees 32x32x4 latents at 256 px
@@ -210,7 +211,7 @@ def counted(args) -> dict:
     }
     policy.encoders.text(batch["task"])  # the text embedding is cached per instruction
     latents = torch.randn(1, k1, s.latent_channels, s.latent_size, s.latent_size)
-    policy._future_and_current_latents = lambda batch: latents  # what the cache serves
+    policy._sample_latents = lambda batch: SampleLatents(latents, None, None)  # what the cache serves
     counter = flop_counter()
     with counter:
         loss, _ = policy.forward(batch)

@@ -371,10 +371,18 @@ class PadConfig(PreTrainedConfig):
         return None if cache_root(self) is not None else self.frame_delta_indices
 
     @property
-    def action_delta_indices(self) -> list[int] | None:
-        # State targets need no action sequence: asking LeRobot for one would also make it decode the
-        # camera image of every extra action row (it formats whole rows), 12 more images per sample.
+    def action_chunk_indices(self) -> list[int] | None:
+        """The action rows a training sample's chunk is made of (pose_target="action"): now and the next
+        action_horizon - 1. What the offline tools load, whether the latent cache is on or not; None for
+        state targets, which need no action sequence."""
         return list(range(self.action_horizon)) if self.pose_target == "action" else None
+
+    @property
+    def action_delta_indices(self) -> list[int] | None:
+        # With the latent cache on, the policy takes the chunk from the dataset's action column (read
+        # once), as it takes the future states: LeRobot 0.4.4 queries a delta key's column per sample,
+        # about 10 ms for 12 rows, which made the action-chunk runs' data workers the bottleneck.
+        return None if cache_root(self) is not None else self.action_chunk_indices
 
     @property
     def reward_delta_indices(self) -> None:

@@ -88,14 +88,18 @@ def train_repo_id(checkpoint: str | Path | None) -> str | None:
 def frame_delta_timestamps(policy_config: PreTrainedConfig, meta: LeRobotDatasetMetadata) -> dict[str, list] | None:
     """LeRobot's delta timestamps of the policy (resolve_delta_timestamps), with every observation key at
     the frames a sample is made of when the policy says (PAD's `frame_delta_indices`: now and the k future
-    frames, whether its latent cache is on or not; lerobot-train asks only `observation_delta_indices`)."""
+    frames, whether its latent cache is on or not; lerobot-train asks only `observation_delta_indices`),
+    and the action chunk at `action_chunk_indices` (lerobot-train asks `action_delta_indices`)."""
     from lerobot.datasets.factory import resolve_delta_timestamps
-    from lerobot.utils.constants import OBS_PREFIX
+    from lerobot.utils.constants import ACTION, OBS_PREFIX
 
     deltas = resolve_delta_timestamps(policy_config, meta) or {}
     frames = getattr(policy_config, "frame_delta_indices", None)
     if frames is not None:
         deltas |= {key: [i / meta.fps for i in frames] for key in meta.features if key.startswith(OBS_PREFIX)}
+    chunk = getattr(policy_config, "action_chunk_indices", None)
+    if chunk is not None:
+        deltas[ACTION] = [i / meta.fps for i in chunk]
     return deltas or None
 
 

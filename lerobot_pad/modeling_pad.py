@@ -288,10 +288,6 @@ class PadPolicy(PreTrainedPolicy):
             )
         return state
 
-    def _future_and_current_latents(self, batch: dict[str, Tensor]) -> Tensor:
-        """The image latents of a training batch's k+1 frames (now, then the k future ones), (B, k+1, C, h, w)."""
-        return self._sample_latents(batch).image
-
     def _sample_latents(self, batch: dict[str, Tensor]) -> SampleLatents:
         """The latents of a training batch's k+1 frames (and its k future states): encoded now (or taken
         from the latent cache, checked) when the batch holds the k+1 decoded frames; from the latent cache
@@ -331,7 +327,8 @@ class PadPolicy(PreTrainedPolicy):
             )
         cached = self._latent_cache.sample(batch)
         states = None if cached.future_states is None else self.normalize_state(cached.future_states)
-        return replace(cached, future_states=states)
+        actions = None if cached.actions is None else self.normalize_action(cached.actions)
+        return replace(cached, future_states=states, actions=actions)
 
     def _conditioning(
         self, batch: dict[str, Tensor], sample: SampleLatents | None = None
@@ -385,29 +382,31 @@ class PadPolicy(PreTrainedPolicy):
         c = self.config
         out = {}
         dtype = batch[c.camera_key].dtype
-        # Future states a batch holds itself (the k+1 delta rows) need no latents: forward dynamics with
-        # state targets asks for the poses only, and should not encode the k+1 frames to get them.
-        states = batch.get(OBS_STATE)
-        states_in_batch = states is not None and states.ndim == 3
-        needs_sample = (
-            IMAGE in only
-            or (EXTRA in only and c.extra_feature)
-            or (POSE in only and c.pose_target == "state" and not states_in_batch)
-        )
+        # Pose targets a batch holds itself (the action chunk, or the k+1 delta states) need no latents:
+        # forward dynamics asks for the poses only, and should not encode the k+1 frames to get them.
+        key, in_batch = (ACTION if c.pose_target == "action" else OBS_STATE), None
+        if POSE in only:
+            if key not in batch:
+                raise KeyError(f"PAD needs {key!r} in the batch for its pose targets; got keys {sorted(batch)}.")
+            in_batch = batch[key] if batch[key].ndim == 3 else None  # (B, horizon, A) or (B, k+1, S)
+            if in_batch is not None and c.pose_target == "state":
+                in_batch = in_batch[:, 1:]  # (B, k, S)
+        needs_sample = IMAGE in only or (EXTRA in only and c.extra_feature) or (POSE in only and in_batch is None)
         if sample is None and needs_sample:
             sample = self._sample_latents(batch)
         if IMAGE in only:
             out[IMAGE] = sample.image[:, 1:].flatten(1, 2).to(dtype)
         if POSE in only:
-            if c.pose_target == "action":
-                if ACTION not in batch:
-                    raise KeyError(f"PAD needs the action chunk {ACTION!r} in the batch; got keys {sorted(batch)}.")
-                poses = batch[ACTION]  # (B, horizon, A)
-            else:
-                poses = states[:, 1:] if sample is None else sample.future_states  # (B, k, S)
-                if poses is None:
-                    shape = tuple(batch[OBS_STATE].shape) if OBS_STATE in batch else None
-                    raise ValueError(f"{OBS_STATE} should hold the k+1 delta states per sample, got {shape}.")
+            poses = in_batch
+            if poses is None:  # only the current row: the latent cache took the targets from the dataset
+                poses = sample.actions if c.pose_target == "action" else sample.future_states
+            if poses is None:
+                what = "the action chunk" if c.pose_target == "action" else "the k+1 delta states"
+                raise ValueError(
+                    f"{key} should hold {what} per sample, got {tuple(batch[key].shape)}: load the dataset with "
+                    "the policy's delta timestamps (lerobot_pad.loading.frame_delta_timestamps), or train with the "
+                    "latent cache of a policy built with dataset_meta."
+                )
             out[POSE] = poses.flatten(1).to(dtype) * present[POSE][:, None]  # video-only: zeros
         if EXTRA in only and c.extra_feature:
             if sample.extra is None:  # a batch without the extra key: zeros (masked by its presence)

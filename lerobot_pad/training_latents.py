@@ -2,14 +2,14 @@
 and encoded once per dataset (and encoder), not k+1 times per training sample.
 
     lerobot-pad-cache-latents (lerobot_pad.cli.cache_latents) builds it ahead, or the first training
-    forward builds it (a tqdm bar). With the cache on, LeRobot loads only the current frame of each
-    observation key (PadConfig.observation_delta_indices is None) and PadPolicy.forward completes the
-    sample from the cache (`TrainingLatents.sample`):
+    forward builds it (a tqdm bar). With the cache on, LeRobot loads only the current row of each
+    observation key and of the action (PadConfig.observation_delta_indices and action_delta_indices are
+    None) and PadPolicy.forward completes the sample from the cache (`TrainingLatents.sample`):
 
     batch["index"], batch["episode_index"] -> EpisodeBounds -> (B, k+1) global frame indices
         -> LatentStore.check(thumbnail of the batch's current frame) -> LatentStore.gather -> latents
         (the camera's store, and the extra modality's when there is one; the k future states, for
-        pose_target="state", from the dataset's observation.state column, read once)
+        pose_target="state", or the action chunk, for "action", from the dataset's column, read once)
 
 A batch that still holds the k+1 decoded frames (a dataset opened with PadConfig.frame_delta_indices) is
 checked on all of them and served too (`TrainingLatents.latents`).
@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from lerobot.utils.constants import OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_pad.configuration_pad import PadConfig, cache_root
 from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
@@ -117,6 +117,9 @@ class SampleLatents:
     future_states: Tensor | None  # (B, k, S) observation.state at the k future frames; None unless
     # pose_target="state". From TrainingLatents.sample unnormalised (the dataset's column); PadPolicy
     # normalises them as LeRobot's preprocessor normalises the batch.
+    actions: Tensor | None = None  # (B, horizon, A) the action chunk from now; None unless pose_target=
+    # "action" and the sample came from the cache (else the batch holds it). Unnormalised from
+    # TrainingLatents.sample, normalised by PadPolicy, like future_states.
 
 
 class TrainingLatents:
@@ -129,7 +132,7 @@ class TrainingLatents:
         self.bounds: EpisodeBounds | None = None
         self.store: LatentStore | None = None
         self.extra_store: LatentStore | None = None
-        self._states: Tensor | None = None  # (total_frames, S) observation.state, unnormalised
+        self._columns: dict[str, Tensor] = {}  # (total_frames, D) observation.state / action, unnormalised
 
     @classmethod
     def for_policy(cls, config: PadConfig, meta, encoder, extra: PixelEncoder | None = None) -> TrainingLatents | None:
@@ -151,11 +154,18 @@ class TrainingLatents:
             self.extra_store = open_latent_cache(self.config, self.meta, self.extra_encoder, camera_key=key)
         return self.extra_store
 
-    def _frame_indices(self, batch: dict[str, Tensor]) -> Tensor:
-        """(B, k+1) global indices of the batch's frames, clamped to each sample's episode as LeRobot does."""
+    def _frame_indices(self, batch: dict[str, Tensor], deltas: list[int] | None = None) -> Tensor:
+        """(B, T) global indices of the batch's frames at `deltas` (default: the k+1 frames of a sample),
+        clamped to each sample's episode as LeRobot does."""
         if self.bounds is None:
             self.bounds = EpisodeBounds(self.meta)
-        return self.bounds.frame_indices(batch["index"], batch["episode_index"], self.config.frame_delta_indices)
+        deltas = self.config.frame_delta_indices if deltas is None else deltas
+        return self.bounds.frame_indices(batch["index"], batch["episode_index"], deltas)
+
+    def _column(self, key: str) -> Tensor:
+        if key not in self._columns:
+            self._columns[key] = read_column(self.meta, key)
+        return self._columns[key]
 
     def latents(self, batch: dict[str, Tensor], frames: Tensor) -> Tensor | None:
         """frames (B, k+1, 3, H, W) of the batch -> their latents (B, k+1, C, h, w), checked, or None."""
@@ -168,7 +178,7 @@ class TrainingLatents:
 
     def sample(self, batch: dict[str, Tensor]) -> SampleLatents:
         """A batch holding only the current frame (B, 3, H, W) of each observation key -> its k+1 latents
-        (and future states), after checking the current frames against the stores."""
+        (and its future states or action chunk), after checking the current frames against the stores."""
         c = self.config
         frame = batch[c.camera_key]  # (B, 3, H, W)
         indices = self._frame_indices(batch)  # (B, k+1)
@@ -180,9 +190,10 @@ class TrainingLatents:
             extra_store = self._extra_store()
             extra_store.check(indices[:, 0], batch[c.extra_feature])
             extra = extra_store.gather(indices).to(device=frame.device, dtype=frame.dtype)
-        future_states = None
+        future_states = actions = None
         if c.pose_target == "state":
-            if self._states is None:
-                self._states = read_column(self.meta, OBS_STATE)
-            future_states = self._states[indices[:, 1:]].to(device=frame.device, dtype=frame.dtype)  # (B, k, S)
-        return SampleLatents(image, extra, future_states)
+            future_states = self._column(OBS_STATE)[indices[:, 1:]].to(device=frame.device, dtype=frame.dtype)
+        else:  # (B, horizon, A): the rows LeRobot's action delta timestamps load, clamped to the episode
+            rows = self._frame_indices(batch, c.action_chunk_indices)
+            actions = self._column(ACTION)[rows].to(device=frame.device, dtype=frame.dtype)
+        return SampleLatents(image, extra, future_states, actions)

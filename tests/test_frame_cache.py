@@ -1,8 +1,8 @@
 """Decoding each stored frame once: with the latent cache on (the default, for both encoders) LeRobot loads
-only the current frame of each observation key, and PadPolicy takes the k+1 latents of the camera and of
-the extra modality, and the k future states, from the cache. Training sees the same tensors and the same
-loss as when LeRobot decodes the k+1 frames (latent_cache=off); the cache never serves another frame's
-latent; the offline tools still load the true k+1 frames."""
+only the current row of each observation key and of the action, and PadPolicy takes the k+1 latents of the
+camera and of the extra modality, and the k future states or the action chunk, from the cache. Training
+sees the same tensors and the same loss as when LeRobot decodes the k+1 frames (latent_cache=off); the
+cache never serves another frame's latent; the offline tools still load the true k+1 frames and chunks."""
 
 from __future__ import annotations
 
@@ -110,10 +110,15 @@ def test_the_cache_gives_the_tensors_and_loss_of_decoding_every_frame(depth_root
     tolerance = dict(rtol=0, atol=1e-3)  # float16 storage of values in [-1, 1]
     torch.testing.assert_close(got.image, want.image, **tolerance)  # per sample, per frame, incl. clamped ones
     torch.testing.assert_close(got.extra, want.extra, **tolerance)
-    if pose_target == "state":  # read from the state column, normalised as LeRobot's preprocessor does
+    # pose targets read from the dataset's state / action column, normalised as LeRobot's preprocessor does
+    if pose_target == "state":
         torch.testing.assert_close(got.future_states, want.future_states, rtol=0, atol=1e-6)
+        assert got.actions is None and want.future_states.shape == (30, k, 2)
     else:
-        assert got.future_states is None and want.future_states is None
+        assert on_batch["action"].shape == (30, 2)  # LeRobot loaded only the current action
+        assert off_batch["action"].shape == (30, off_config.action_horizon, 2)
+        torch.testing.assert_close(got.actions, off_batch["action"], rtol=0, atol=1e-6)  # clamped chunks too
+        assert got.future_states is None and want.future_states is None and want.actions is None
     torch.testing.assert_close(on._current_pose(on_batch), off._current_pose(off_batch))
 
     torch.manual_seed(3)
@@ -126,11 +131,11 @@ def test_the_cache_gives_the_tensors_and_loss_of_decoding_every_frame(depth_root
     assert loss_on.item() == pytest.approx(loss_off.item(), rel=1e-4)
     # the comparison can fail: the same batch without motion (every future frame and state = now) differs
     still = dict(off_batch)
-    for key in (off_config.camera_key, DEPTH, "observation.state"):
+    for key in (off_config.camera_key, DEPTH, "observation.state", "action"):
         still[key] = off_batch[key][:, :1].expand_as(off_batch[key])
     torch.manual_seed(3)
     info_still = off.forward(still)[1]
-    for name in ("image_loss", "extra_loss") + (("pose_loss",) if pose_target == "state" else ()):
+    for name in names:
         assert info_still[name] != pytest.approx(info_off[name], rel=1e-4), name
 
 
@@ -218,6 +223,9 @@ def test_the_offline_tools_still_load_the_true_future_frames(depth_root, tmp_pat
     assert on_config.observation_delta_indices is None and on_config.frame_delta_indices == [0, 4, 8]
     off_deltas = resolve_delta_timestamps(_config(meta, "off", pose_target="state"), meta)  # lerobot-train, off
     assert frame_delta_timestamps(on_config, meta) == off_deltas
+    action_on = _config(meta, tmp_path / "cache")  # action targets: the chunk too
+    assert action_on.action_delta_indices is None and len(action_on.action_chunk_indices) == action_on.action_horizon
+    assert frame_delta_timestamps(action_on, meta) == resolve_delta_timestamps(_config(meta, "off"), meta)
     dataset = open_dataset(on_config, depth_root, DEPTH_REPO_ID)
     item = dataset[25]  # 4 frames before the end of the last episode: its last future is clamped
     assert item["observation.image"].shape == (3, 3, 32, 32) and item[DEPTH].shape == (3, 3, 32, 32)

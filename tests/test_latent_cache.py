@@ -101,7 +101,7 @@ def test_the_cache_serves_each_samples_own_frames_and_the_same_loss(dataset_root
     assert batch["observation.image_is_pad"].any()  # some future frames are clamped to their episode's end
     encoded = _encoded(policy, frames)
 
-    cached = policy._future_and_current_latents(batch)  # builds the cache on first use
+    cached = policy._sample_latents(batch).image  # builds the cache on first use
     (folder,) = _folders(tmp_path / "cache")
     assert (folder / COMPLETE).is_file() and policy._latent_cache.store.folder == folder
     torch.testing.assert_close(cached, encoded, rtol=1e-5, atol=1e-5)  # per sample, per frame, incl. clamped ones
@@ -118,7 +118,7 @@ def test_the_cache_serves_each_samples_own_frames_and_the_same_loss(dataset_root
 
     # float16 storage: the same latents to float16 precision, another cache (dtype is in the key)
     half = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float16")
-    torch.testing.assert_close(half._future_and_current_latents(batch), encoded, rtol=2e-3, atol=2e-3)
+    torch.testing.assert_close(half._sample_latents(batch).image, encoded, rtol=2e-3, atol=2e-3)
     assert len(_folders(tmp_path / "cache")) == 2
     half.load_state_dict(policy.state_dict())
     torch.manual_seed(3)
@@ -129,22 +129,22 @@ def test_it_never_serves_a_mismatched_frame(dataset_root, vae_dir, tmp_path):
     meta = _meta(dataset_root)
     policy = _policy(meta, vae_dir, tmp_path / "cache")
     batch = _all_samples(dataset_root, policy.config)
-    policy._future_and_current_latents(batch)
+    policy._sample_latents(batch).image
     key = policy.config.camera_key
 
     shifted = dict(batch, index=batch["index"] + 1)  # an off-by-one index
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        policy._future_and_current_latents(shifted)
+        policy._sample_latents(shifted).image
     other_episode = dict(batch, episode_index=(batch["episode_index"] + 1) % 3)  # other episode bounds
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        policy._future_and_current_latents(other_episode)
+        policy._sample_latents(other_episode).image
     swapped = batch[key].clone()
     swapped[0, 1] = swapped[1, 2]  # one future frame of one sample replaced by another frame
     with pytest.raises(LatentCacheError, match="1 of 90 frames"):
-        policy._future_and_current_latents(dict(batch, **{key: swapped}))
+        policy._sample_latents(dict(batch, **{key: swapped})).image
     augmented = (batch[key] * 0.9).clamp(0, 1)  # image transforms: the frames are not the stored ones
     with pytest.raises(LatentCacheError, match="image_transforms"):
-        policy._future_and_current_latents(dict(batch, **{key: augmented}))
+        policy._sample_latents(dict(batch, **{key: augmented})).image
 
     # a tampered store is caught too
     store = policy._latent_cache.store
@@ -153,13 +153,13 @@ def test_it_never_serves_a_mismatched_frame(dataset_root, vae_dir, tmp_path):
     thumbs.flush()
     fresh = _policy(meta, vae_dir, tmp_path / "cache")
     with pytest.raises(LatentCacheError, match="frame 5"):
-        fresh._future_and_current_latents(batch)
+        fresh._sample_latents(batch).image
 
     # execution never touches the cache; a batch that is no dataset sample is encoded
     executing = _policy(meta, vae_dir, tmp_path / "cache").eval()
     executing.select_action(observation(executing.config, image_hw=(32, 32)))
     no_index = {k: v for k, v in batch.items() if k not in ("index", "episode_index")}
-    torch.testing.assert_close(executing._future_and_current_latents(no_index), _encoded(policy, batch[key]))
+    torch.testing.assert_close(executing._sample_latents(no_index).image, _encoded(policy, batch[key]))
     assert executing._latent_cache.store is None
 
 
@@ -233,13 +233,13 @@ def test_rebuilt_when_the_dataset_changes(vae_dir, tmp_path):
     meta = _meta(root)
     policy = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float32")
     batch = _all_samples(root, policy.config)
-    policy._future_and_current_latents(batch)
+    policy._sample_latents(batch).image
 
     make_toy_dataset(root, episodes=2, length=10, image_size=32, seed=1, overwrite=True)  # same size, new frames
     meta = _meta(root)
     policy = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float32")
     batch = _all_samples(root, policy.config)
-    served = policy._future_and_current_latents(batch)
+    served = policy._sample_latents(batch).image
     assert len(_folders(tmp_path / "cache")) == 2
     frames = batch[policy.config.camera_key]
     expected = _encoded(policy, frames)

@@ -370,8 +370,9 @@ def test_same_instruction_is_embedded_once(make_policy):
 def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target, latent_cache):
     """What LeRobot's make_dataset loads for each target trains the policy: action targets get the action
     chunk, state targets only the current action (no action sequence, so no extra image decodes). With the
-    latent cache ("auto", on for pixels) LeRobot loads only the current frame and state; the policy (built
-    with the dataset's metadata, as make_policy builds it) takes the k+1 latents and future states from it."""
+    latent cache ("auto", on for pixels) LeRobot loads only the current frame, state and action; the policy
+    (built with the dataset's metadata, as make_policy builds it) takes the k+1 latents and the future
+    states or the action chunk from it."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
     from lerobot.datasets.utils import dataset_to_policy_features
@@ -393,7 +394,8 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target, l
     k, a = config.n_future_frames, config.action_dim
     frames = (4, k + 1) if latent_cache == "off" else (4, 3)
     assert batch["observation.image"].shape[:2] == frames
-    assert batch["action"].shape == ((4, config.action_horizon, a) if pose_target == "action" else (4, a))
+    chunk = pose_target == "action" and latent_cache == "off"  # with the cache, the policy reads the chunk
+    assert batch["action"].shape == ((4, config.action_horizon, a) if chunk else (4, a))
     policy = PadPolicy(config, dataset_stats=meta.stats, dataset_meta=meta if latent_cache == "auto" else None)
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and info["pose_loss"] > 0
