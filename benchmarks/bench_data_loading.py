@@ -4,11 +4,13 @@ vs decoding only the current frame, the k+1 latents then gathered from the laten
 For each stored resolution a small synthetic LeRobotDataset (the toy dataset, PNG images) is written, and
 a torch DataLoader over LeRobotDataset is timed, side by side in the same run:
 
-    old : LeRobotDataset with PAD's delta timestamps (k+1 frames of observation.image and state, the
-          action chunk): LeRobot decodes k+1 images per sample (plus the current row's own)
-    new : LeRobotDataset as lerobot-train opens it with the cache on (only the action chunk), plus what
-          PadPolicy.forward adds in the main process: the thumbnail check of the current frame and the
-          gather of the k+1 latents (TrainingLatents.sample)
+    old    : LeRobotDataset with PAD's delta timestamps (k+1 frames of observation.image and state, the
+             action chunk): LeRobot decodes k+1 images per sample (plus the current row's own)
+    frames : the current frame only, the action chunk still loaded by LeRobot (0.4's first cache, which
+             served the frames and the future states), plus the main process's check and gather
+    new    : LeRobotDataset as lerobot-train opens it with the cache on (no delta keys: one row per
+             sample), plus what PadPolicy.forward adds in the main process: the thumbnail check of the
+             current frame, the gather of the k+1 latents and of the action chunk (TrainingLatents.sample)
 
 The pixels encoder's cache (image_size 32) is built once per dataset before timing (not counted).
 
@@ -74,9 +76,12 @@ def measure(size: int, args, tmp: Path) -> list[dict]:
         make_toy_dataset(root, episodes=args.episodes, length=args.length, image_size=size)
     meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=root)
     off, on = pad_config(meta, "off"), pad_config(meta, str(tmp / "cache"))
-    old = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps=resolve_delta_timestamps(off, meta))
+    old_deltas = resolve_delta_timestamps(off, meta)
+    old = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps=old_deltas)
+    frames_only = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps={"action": old_deltas["action"]})
     new = LeRobotDataset(TOY_REPO_ID, root=root, delta_timestamps=resolve_delta_timestamps(on, meta))
     assert old[0]["observation.image"].ndim == 4 and new[0]["observation.image"].ndim == 3
+    assert frames_only[0]["action"].ndim == 2 and new[0]["action"].ndim == 1
     cache = TrainingLatents(on, meta, PixelEncoder(3, on.image_size))
     t0 = time.perf_counter()
     with contextlib.redirect_stderr(open(os.devnull, "w")):  # noqa: SIM115
@@ -93,11 +98,15 @@ def measure(size: int, args, tmp: Path) -> list[dict]:
             cache.sample(batch)
             gathered.append(time.perf_counter() - t)
 
+        frames_s = seconds_per_batch(frames_only, args.batch_size, workers, args.batches, after=gather)
+        gathered.clear()
         total_s = seconds_per_batch(new, args.batch_size, workers, args.batches, after=gather)
-        rows.append({"size": size, "workers": workers, "old_s": old_s, "new_loader_s": new_s,
-                     "gather_check_s": sum(gathered[1:]) / max(1, len(gathered) - 1), "new_total_s": total_s,
-                     "ratio": old_s / total_s, "cache_build_s": build_s, "frames": int(meta.total_frames)})
-        print(f"  {size:>4} px, {workers} workers: old {old_s:.3f} s, new {total_s:.3f} s", flush=True)
+        rows.append({"size": size, "workers": workers, "old_s": old_s, "frames_only_s": frames_s,
+                     "new_loader_s": new_s, "gather_check_s": sum(gathered[1:]) / max(1, len(gathered) - 1),
+                     "new_total_s": total_s, "ratio": old_s / total_s, "frames_only_ratio": old_s / frames_s,
+                     "cache_build_s": build_s, "frames": int(meta.total_frames)})
+        print(f"  {size:>4} px, {workers} workers: old {old_s:.3f} s, frames only {frames_s:.3f} s, "
+              f"new {total_s:.3f} s", flush=True)
     return rows
 
 
@@ -105,16 +114,18 @@ def table(rows: list[dict], args) -> str:
     k1 = pad_config_frames()
     lines = [
         f"Seconds per batch of {args.batch_size} (mean of {args.batches} batches after a first one), toy dataset "
-        f"{args.episodes}x{args.length} frames, PNG; old: LeRobot decodes the k+1={k1} frames; new: only the "
-        "current one, plus the cache's thumbnail check and gather (in the main process).",
+        f"{args.episodes}x{args.length} frames, PNG; old: LeRobot decodes the k+1={k1} frames and loads the "
+        "action chunk; frames only: the current frame, LeRobot still loads the chunk; new: one row per sample, "
+        "plus the cache's thumbnail check and gather of latents and chunk (in the main process).",
         "",
-        "| stored px | workers | old: k+1 decoded (s) | new: loader (s) | new: check + gather (s) | new total (s) "
-        "| old / new |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| stored px | workers | old: k+1 decoded (s) | frames only (s) | new: loader (s) | new: check + gather (s) "
+        "| new total (s) | old / frames only | old / new |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
-        lines.append(f"| {r['size']} | {r['workers']} | {r['old_s']:.3f} | {r['new_loader_s']:.3f} | "
-                     f"{r['gather_check_s']:.4f} | {r['new_total_s']:.3f} | {r['ratio']:.2f} |")
+        lines.append(f"| {r['size']} | {r['workers']} | {r['old_s']:.3f} | {r['frames_only_s']:.3f} | "
+                     f"{r['new_loader_s']:.3f} | {r['gather_check_s']:.4f} | {r['new_total_s']:.3f} | "
+                     f"{r['frames_only_ratio']:.2f} | {r['ratio']:.2f} |")
     return "\n".join(lines)
 
 
