@@ -289,9 +289,10 @@ class PadPolicy(PreTrainedPolicy):
         return state
 
     def _sample_latents(self, batch: dict[str, Tensor]) -> SampleLatents:
-        """The latents of a training batch's k+1 frames (and its k future states): encoded now (or taken
-        from the latent cache, checked) when the batch holds the k+1 decoded frames; from the latent cache
-        when it holds only the current one (LeRobot loads that when the cache is on)."""
+        """The latents of a training batch's k+1 frames: encoded now (or taken from the latent cache,
+        checked) when the batch holds the k+1 decoded frames; from the latent cache, with the pose targets
+        (future states or action chunk), when it holds only the current one (LeRobot loads that when the
+        cache is on)."""
         c = self.config
         if c.camera_key not in batch:
             raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
