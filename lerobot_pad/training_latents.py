@@ -110,7 +110,8 @@ def open_latent_cache(
 
 @dataclass
 class SampleLatents:
-    """A training sample's k+1 frames as the denoiser sees them (now first), and its future states."""
+    """A training sample's k+1 frames as the denoiser sees them (now first), and its pose targets when
+    they came from the cache (future states or action chunk)."""
 
     image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames: now, then the k future ones
     extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None: the batch has none
