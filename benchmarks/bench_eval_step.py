@@ -6,11 +6,11 @@ renders the env once more per step for the episode video (lerobot-eval records u
 `max_episodes_rendered` is not a flag). This times both on the env lerobot-eval builds
 (`lerobot.envs.factory.make_env`), and, in the same run, one PAD plan at batch 1 of the CPU config's
 preset (random weights: the cost does not depend on them) with its solver, spread over the actions a
-plan executes (configs/pad_metaworld_cpu.json: compact, DDIM 20, 4 actions per plan). The 500-step figures are the floor of a failing episode and the policy's share of it.
+plan executes (configs/pad_metaworld_cpu.json: compact, DPM-Solver++ 10, 4 actions per plan). The 500-step figures are the floor of a failing episode and the policy's share of it.
 
 Usage (from the repo root, MUJOCO_GL=egl on a machine without a display):
     MUJOCO_GL=egl HF_HUB_OFFLINE=1 .venv/bin/python benchmarks/bench_eval_step.py
-    ... --task door-close-v3 --steps 50 --preset compact --solver dpmsolver++ --pad_steps 10
+    ... --task door-close-v3 --steps 50 --preset compact --solver ddim --pad_steps 20
 """
 
 from __future__ import annotations
@@ -72,8 +72,8 @@ def main() -> None:
     parser.add_argument("--task", default="button-press-topdown-v3")
     parser.add_argument("--steps", type=int, default=100, help="env steps (and renders) timed")
     parser.add_argument("--preset", default="compact", help="PAD model_size of the plan timed")
-    parser.add_argument("--solver", default="ddim", choices=["ddim", "dpmsolver++", "unipc"])
-    parser.add_argument("--pad_steps", type=int, default=20, help="denoising steps per plan (the config's: 20)")
+    parser.add_argument("--solver", default="dpmsolver++", choices=["ddim", "dpmsolver++", "unipc"])
+    parser.add_argument("--pad_steps", type=int, default=10, help="denoising steps per plan (the config's: 10)")
     parser.add_argument("--actions_per_plan", type=int, default=4, help="n_action_steps (the config's: 4)")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()

@@ -38,6 +38,11 @@ def test_cpu_config_trains_offline_and_its_variants_are_overrides():
     loss, _ = policy.forward(train_batch(policy_cfg, batch_size=2))
     assert torch.isfinite(loss)
     assert policy.spec.latent_size == 32 and policy.config.executor == "action_queue"
+    # It samples with DPM-Solver++ at 10 steps (docs/results.md: as good as DDIM 20 on held-out demos).
+    from diffusers import DPMSolverMultistepScheduler
+
+    assert policy.config.num_inference_steps == 10
+    assert all(isinstance(s, DPMSolverMultistepScheduler) for s in policy.diffusion.samplers.values())
 
     pose = parse("pad_metaworld_cpu.json", "--policy.pose_target=state").policy
     assert pose.executor == "pose_controller" and pose.action_delta_indices is None
