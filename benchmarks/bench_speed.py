@@ -351,9 +351,9 @@ def bench_pad(policy: PadPolicy, args, equal_steps: int) -> Result:
     r.default_steps = policy.config.num_inference_steps
     r.n_action_steps = policy.config.n_action_steps
 
-    def plan():
+    def plan():  # as lerobot-eval's rollout calls it: under torch.inference_mode
         policy.reset()
-        with autocast():
+        with torch.inference_mode(), autocast():
             policy.select_action(obs)
 
     r.plan_default_s = measure(plan, 1, args.plan_repeats)
@@ -395,9 +395,9 @@ def bench_dp(policy: DiffusionPolicy, spec: dict, image_size: int, args, equal_s
     r.default_steps = model.num_inference_steps
     r.n_action_steps = policy.config.n_action_steps
 
-    def plan():
+    def plan():  # as lerobot-eval's rollout calls it: under torch.inference_mode
         policy.reset()  # empty action queue: select_action runs one full denoising
-        with autocast():
+        with torch.inference_mode(), autocast():
             policy.select_action(dict(obs))
 
     r.plan_default_s = measure(plan, 1, args.plan_repeats)
