@@ -59,8 +59,8 @@ def env_costs(task: str, steps: int) -> tuple[float, float]:
 
 
 def plan_seconds(preset: str, solver: str, pad_steps: int, actions_per_plan: int, repeats: int) -> float:
-    """Seconds per PAD plan at batch 1: one select_action with an empty queue (median of `repeats` after
-    a warm-up)."""
+    """Seconds per PAD plan at batch 1: one select_action with an empty queue, under torch.inference_mode
+    as lerobot-eval's rollout calls it (median of `repeats` after a warm-up)."""
     policy = make_pad(preset, None, solver=solver, num_inference_steps=pad_steps, n_action_steps=actions_per_plan)
     policy.eval()
     obs = pad_obs(policy)
@@ -68,7 +68,8 @@ def plan_seconds(preset: str, solver: str, pad_steps: int, actions_per_plan: int
     for i in range(repeats + 1):
         policy.reset()
         start = time.perf_counter()
-        policy.select_action(obs)
+        with torch.inference_mode():
+            policy.select_action(obs)
         if i:
             times.append(time.perf_counter() - start)
     return float(np.median(times))
