@@ -34,7 +34,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_speed import make_pad, pad_obs  # noqa: E402
+from bench_speed import make_pad, pad_obs, timed_into  # noqa: E402
+
+from lerobot_pad.diffusion import SOLVERS  # noqa: E402
 
 
 def env_costs(task: str, steps: int) -> tuple[float, float]:
@@ -95,19 +97,11 @@ def episode_split(checkpoint: str, task: str, seed: int, overrides: dict) -> dic
         cfg, pretrained_path=checkpoint, preprocessor_overrides={"device_processor": {"device": "cpu"}}
     )
     env_pre, env_post = make_env_pre_post_processors(env_cfg=env_cfg, policy_cfg=cfg)
-    spent = {"env.step (renders the observation)": 0.0, "render for the episode video": 0.0, "select_action": 0.0}
-
-    def timed(fn, key):
-        def call(*args, **kwargs):
-            start = time.perf_counter()
-            out = fn(*args, **kwargs)
-            spent[key] += time.perf_counter() - start
-            return out
-        return call
-
-    env.step = timed(env.step, "env.step (renders the observation)")
-    policy.select_action = timed(policy.select_action, "select_action")
-    render = timed(lambda e: e.envs[0].render(), "render for the episode video")
+    step, video, act = "env.step (renders the observation)", "render for the episode video", "select_action"
+    spent = {step: 0.0, video: 0.0, act: 0.0}
+    env.step = timed_into(spent, step, env.step)
+    policy.select_action = timed_into(spent, act, policy.select_action)
+    render = timed_into(spent, video, lambda e: e.envs[0].render())
     start = time.perf_counter()
     with torch.no_grad():
         out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed], render_callback=render)
@@ -124,13 +118,13 @@ def main() -> None:
     parser.add_argument("--task", default="button-press-topdown-v3")
     parser.add_argument("--steps", type=int, default=100, help="env steps (and renders) timed")
     parser.add_argument("--preset", default="compact", help="PAD model_size of the plan timed")
-    parser.add_argument("--solver", default="dpmsolver++", choices=["ddim", "dpmsolver++", "unipc"])
+    parser.add_argument("--solver", default="dpmsolver++", choices=sorted(SOLVERS))
     parser.add_argument("--pad_steps", type=int, default=10, help="denoising steps per plan (the config's: 10)")
     parser.add_argument("--actions_per_plan", type=int, default=4, help="n_action_steps (the config's: 4)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--checkpoint", help="also time one lerobot-eval episode of this pretrained_model folder")
     parser.add_argument("--seed", type=int, default=1000, help="the episode's env seed (lerobot-eval's first: 1000)")
-    parser.add_argument("--checkpoint_solver", choices=["ddim", "dpmsolver++", "unipc"],
+    parser.add_argument("--checkpoint_solver", choices=sorted(SOLVERS),
                         help="sample the checkpoint with this solver (default: its own)")
     parser.add_argument("--checkpoint_steps", type=int, help="... and this many steps (default: its own)")
     args = parser.parse_args()

@@ -49,6 +49,7 @@ from lerobot.policies.utils import get_output_shape  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from lerobot_pad.configuration_pad import PadConfig  # noqa: E402
+from lerobot_pad.diffusion import SOLVERS  # noqa: E402
 from lerobot_pad.model.dit import IMAGE, POSE, Modality  # noqa: E402
 from lerobot_pad.modeling_pad import PadPolicy  # noqa: E402
 
@@ -304,6 +305,18 @@ class Result:
         return out | ({"solver": solver} if solver else {})
 
 
+def timed_into(spent: dict[str, float], key: str, fn):
+    """`fn`, adding the seconds of each call to spent[key] (to split a measured run by part)."""
+
+    def wrapper(*args, **kwargs):
+        start = time.perf_counter()
+        out = fn(*args, **kwargs)
+        spent[key] += time.perf_counter() - start
+        return out
+
+    return wrapper
+
+
 def autocast():
     """The --autocast context of every timed forward (training steps and plans of both policies)."""
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=MODE.get("autocast") == "bf16")
@@ -463,19 +476,9 @@ def profile_pad(policy: PadPolicy, args, rows: int = 20) -> None:
     obs = pad_obs(policy)
     spent = {"model": 0.0, "sampler.step": 0.0}
     model_forward = policy.model.forward
-
-    def timed(key, fn):
-        def wrapper(*a, **k):
-            t0 = time.perf_counter()
-            out = fn(*a, **k)
-            spent[key] += time.perf_counter() - t0
-            return out
-
-        return wrapper
-
-    policy.model.forward = timed("model", model_forward)
+    policy.model.forward = timed_into(spent, "model", model_forward)
     for sampler in policy.diffusion.samplers.values():
-        sampler.step = timed("sampler.step", sampler.step)
+        sampler.step = timed_into(spent, "sampler.step", sampler.step)
     try:
         policy.reset()
         policy.select_action(obs)  # warm-up
@@ -575,7 +578,7 @@ def parse_args(argv=None):
     p.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     p.add_argument("--budget", type=float, default=15.0, help="seconds one measurement may spend redoing repeats disturbed by other processes")
     p.add_argument("--cpu_time", action="store_true", help="time with thread CPU time and 1 thread: robust on a busy machine")
-    p.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"], help="PAD's sampler (default: ddim)")
+    p.add_argument("--solver", default=None, choices=sorted(SOLVERS), help="PAD's sampler (default: ddim)")
     p.add_argument("--pad_steps", type=int, default=None, help="PAD's default denoising steps (default: the config's, 75)")
     p.add_argument("--autocast", default="none", choices=["none", "bf16"],
                    help="run every timed forward under torch.autocast(cpu, bfloat16), as lerobot-train does with "
