@@ -130,6 +130,8 @@ def keep_legacy_position_layout(policy, model_file: str) -> None:
     logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
     policy.config.position_layout = "rows_first"
     policy.model.use_position_layout("rows_first")
+    if policy.ema is not None:
+        policy.ema.module.use_position_layout("rows_first")
     policy.spec = policy.model.spec
 
 

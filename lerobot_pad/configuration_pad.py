@@ -189,6 +189,11 @@ class PadConfig(PreTrainedConfig):
         loss_log_freq: Every this many optimiser steps the main process logs the mean loss of each
             modality and the current weights (0: never). They also reach wandb through LeRobot's
             train loop at every log step.
+        ema_decay: Keep an exponential moving average of the denoiser's weights, updated after every
+            optimiser step, and act (select_action, predict, lerobot-pad-imagine) with it, as DiT and the
+            diffusion policy paper do; 0 acts with the last step's weights. The decay warms up as
+            min(ema_decay, (1 + n) / (10 + n)) over the n updates; fine-tuning on another dataset restarts
+            it. The average is saved with the weights (model.safetensors holds both).
     """
 
     # Architecture.
@@ -274,6 +279,7 @@ class PadConfig(PreTrainedConfig):
     optimizer_grad_clip_norm: float = 1.0
     scheduler_name: str = "constant"
     scheduler_warmup_steps: int = 0
+    ema_decay: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -320,6 +326,8 @@ class PadConfig(PreTrainedConfig):
         _check_choice("pose_embedding", self.pose_embedding, POSE_EMBEDDINGS)
         _check_choice("position_layout", self.position_layout, POSITION_LAYOUTS)
         _check_choice("latent_cache_dtype", self.latent_cache_dtype, LATENT_CACHE_DTYPES)
+        if not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1) (e.g. 0.999; 0 turns the average off), got {self.ema_decay}.")
         if self.snr_gamma is not None and self.snr_gamma <= 0:
             raise ValueError(f"snr_gamma must be > 0 (e.g. 5) or None, got {self.snr_gamma}.")
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):

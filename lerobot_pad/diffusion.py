@@ -227,6 +227,7 @@ class PadDiffusion(nn.Module):
         num_inference_steps: int,
         mode: str = "policy",
         given: dict[str, Tensor] | None = None,
+        model: JointDiT | None = None,
     ) -> dict[str, Tensor]:
         """Denoises from Gaussian noise what `mode` asks (see `PREDICT_MODES`); shapes: per modality, the
         shape of one sample's noisy input; given: the clean values of the modalities the mode conditions on
@@ -234,7 +235,8 @@ class PadDiffusion(nn.Module):
 
         A given modality reaches an independent-noise model clean at timestep 0; a shared-timestep model
         never saw clean inputs beside noisy ones, so it gets the given value noised to the current level
-        at every step (the replacement method of inpainting).
+        at every step (the replacement method of inpainting). model: the denoiser to sample with, if not
+        `self.model` (e.g. the average of its weights).
         """
         if mode not in PREDICT_MODES:
             raise ValueError(f"Unknown prediction mode {mode!r}: choose one of {list(PREDICT_MODES)}.")
@@ -245,6 +247,7 @@ class PadDiffusion(nn.Module):
             raise ValueError(f"Prediction mode {mode!r} needs the clean {missing} (given: {sorted(given)}).")
         independent = self.schedule.noise_levels == "independent"
         held = {POSE} if mode == "video" and independent else set()  # pure noise at the last timestep
+        denoiser = self.model if model is None else model
         b, device, dtype = text.shape[0], text.device, text.dtype
         x = {n: torch.randn(b, *shape, device=device, dtype=dtype) for n, shape in shapes.items()}
         denoised = [n for n in x if n not in given and n not in held]
@@ -260,7 +263,7 @@ class PadDiffusion(nn.Module):
             for n, value in given.items():
                 inputs[n] = value if independent else self.noise_scheduler.add_noise(value, torch.randn_like(value), t_b)
             bundle = {n: Modality(v, current[n], present[n]) for n, v in inputs.items()}
-            out = self.model(bundle, fixed.get(IMAGE, t_b), text, pose_timesteps=fixed.get(POSE, t_b))
+            out = denoiser(bundle, fixed.get(IMAGE, t_b), text, pose_timesteps=fixed.get(POSE, t_b))
             for n in denoised:
                 x0 = self._clean_estimate(n, out[n], x[n], t)
                 x[n] = self.samplers[n].step(x0, t, x[n]).prev_sample

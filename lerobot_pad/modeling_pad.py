@@ -41,6 +41,7 @@ from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
+from lerobot_pad.model.ema import DenoiserEma
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
 from lerobot_pad.training_latents import SampleLatents, TrainingLatents
@@ -109,6 +110,8 @@ class PadPolicy(PreTrainedPolicy):
             clip_range=config.clip_sample_range,
             solver=config.solver,
         )
+        # The weights PAD acts with once trained (config.ema_decay > 0): an average of the denoiser's.
+        self.ema = DenoiserEma(self.diffusion.model, config.ema_decay) if config.ema_decay > 0 else None
         # Optimiser steps taken: drives the loss-weight ramp; saved in model.safetensors so it survives
         # save / load and --resume=true.
         self.register_buffer("optimizer_steps", torch.zeros((), dtype=torch.long))
@@ -130,6 +133,11 @@ class PadPolicy(PreTrainedPolicy):
     @property
     def model(self) -> JointDiT:
         return self.diffusion.model
+
+    @property
+    def acting_model(self) -> JointDiT:
+        """The denoiser `predict` samples with: the weights' average once it has been updated, else the model."""
+        return self.ema.module if self.ema is not None and self.ema.started else self.diffusion.model
 
     @property
     def pose_shape(self) -> tuple[int, int]:
@@ -169,6 +177,8 @@ class PadPolicy(PreTrainedPolicy):
     def update(self) -> None:
         """Called by LeRobot's train loop after every optimiser step."""
         self.optimizer_steps += 1
+        if self.ema is not None:
+            self.ema.update_parameters(self.diffusion.model)
         freq = self.config.loss_log_freq
         if freq > 0 and self._loss_sums and int(self.optimizer_steps) % freq == 0:
             if int(os.environ.get("RANK", "0")) == 0:
@@ -233,7 +243,7 @@ class PadPolicy(PreTrainedPolicy):
             targets = self._targets(batch, present, only, sample=sample)
             given = {n: v for n, v in targets.items() if n in shapes}
         steps = num_inference_steps or c.num_inference_steps
-        x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given)
+        x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given, model=self.acting_model)
         b = text.shape[0]
         return PadPrediction(
             poses=x[POSE].view(b, *self.pose_shape),
@@ -456,6 +466,8 @@ class PadPolicy(PreTrainedPolicy):
                 int(self.optimizer_steps),
             )
             self.optimizer_steps.zero_()
+        if new_dataset and self.ema is not None:
+            self.ema.restart()  # the average starts again from the weights fine-tuning starts from
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags) -> ModelCard:  # noqa: A002
         card = super().generate_model_card(dataset_repo_id, model_type, license, list(tags or []) + ["pad", "diffusion-transformer"])

@@ -64,7 +64,7 @@ def _dataset_batch(root: Path, policy: PadPolicy, pretrained: Path) -> dict:
 def trained_run(toy_dataset_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "run"
     cmd = [str(BIN / "lerobot-train"), *TINY, f"--dataset.repo_id={TOY_REPO_ID}", f"--dataset.root={toy_dataset_root}",
-           "--steps=6", "--save_freq=3", f"--output_dir={out}"]
+           "--steps=6", "--save_freq=3", "--policy.ema_decay=0.9", f"--output_dir={out}"]
     result = _run(cmd, cwd=tmp_path_factory.mktemp("cwd"))
     return out, result
 
@@ -85,6 +85,7 @@ def test_lerobot_train_finds_pad_and_writes_a_loadable_checkpoint(trained_run, t
 
     policy = PadPolicy.from_pretrained(pretrained)
     assert int(policy.optimizer_steps) == 6 and policy.config.hidden_size == 32
+    assert int(policy.ema.n_averaged) == 6  # LeRobot's loop updated the weights' average after every step
     assert not torch.isnan(policy.state_stats.min).any()  # dataset stats reached the policy
     batch, postprocessor = _dataset_batch(toy_dataset_root, policy, pretrained)
     torch.manual_seed(0)
@@ -101,6 +102,7 @@ def test_lerobot_train_resume_keeps_the_step_count(trained_run, tmp_path):
           f"--output_dir={resumed}"], cwd=tmp_path)
     policy = PadPolicy.from_pretrained(resumed / "checkpoints" / "last" / "pretrained_model")
     assert int(policy.optimizer_steps) == 9  # 6 before the resume + 3 after
+    assert int(policy.ema.n_averaged) == 9  # the average was resumed, not restarted
     assert policy.loss_weights()[1] == pytest.approx(2.0)  # ramp over 4 steps reached its end value
 
 
