@@ -43,6 +43,10 @@ def test_cpu_config_trains_offline_and_its_variants_are_overrides():
 
     assert policy.config.num_inference_steps == 10
     assert all(isinstance(s, DPMSolverMultistepScheduler) for s in policy.diffusion.samplers.values())
+    # It acts with the average of the weights once trained (docs/results.md: the weights' average).
+    assert policy.config.ema_decay == 0.999 and policy.ema is not None
+    policy.update()
+    assert policy.acting_model is policy.ema.module
 
     pose = parse("pad_metaworld_cpu.json", "--policy.pose_target=state").policy
     assert pose.executor == "pose_controller" and pose.action_delta_indices is None
