@@ -93,3 +93,21 @@ def test_the_average_is_saved_resumed_and_restarted_on_another_dataset(tmp_path)
     tuned.update()
     for got, want in zip(tuned.ema.module.parameters(), tuned.model.parameters(), strict=True):
         torch.testing.assert_close(got, want, rtol=0, atol=0)
+
+
+def test_an_averaged_checkpoint_acts_with_its_last_weights_when_asked(tmp_path):
+    """`lerobot-eval --policy.path=<ckpt> --policy.ema_decay=0`: the same file, the last step's weights."""
+    from lerobot.configs.policies import PreTrainedConfig
+
+    policy = randomize(PadPolicy(tiny_config(ema_decay=0.9)))
+    policy.update()
+    randomize(policy, seed=1)  # the last weights now differ from their average
+    policy.save_pretrained(tmp_path)
+    config = PreTrainedConfig.from_pretrained(tmp_path)
+    config.ema_decay = 0.0
+    last = PadPolicy.from_pretrained(tmp_path, config=config)
+    assert last.ema is None
+    for got, want in zip(last.model.parameters(), policy.model.parameters(), strict=True):
+        torch.testing.assert_close(got, want, rtol=0, atol=0)
+    obs = observation(policy.config)
+    assert not torch.equal(_actions(last, obs), _actions(policy.eval(), obs))  # the average acts otherwise
