@@ -194,6 +194,10 @@ class PadConfig(PreTrainedConfig):
             diffusion policy paper do; 0 acts with the last step's weights. The decay warms up as
             min(ema_decay, (1 + n) / (10 + n)) over the n updates; fine-tuning on another dataset restarts
             it. The average is saved with the weights (model.safetensors holds both).
+        random_shift: Training augmentation: move all k+1 frames of a sample (and its extra frames) by the
+            same random offset of up to this many latent pixels in each direction, the border replicated
+            (DrQ's random shift; the diffusion policy's random crop does the same). Pixels of the image
+            for the pixels encoder, 8 image pixels each for SD-VAE. 0: off. Execution never shifts.
     """
 
     # Architecture.
@@ -280,6 +284,7 @@ class PadConfig(PreTrainedConfig):
     scheduler_name: str = "constant"
     scheduler_warmup_steps: int = 0
     ema_decay: float = 0.0
+    random_shift: int = 0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -328,6 +333,8 @@ class PadConfig(PreTrainedConfig):
         _check_choice("latent_cache_dtype", self.latent_cache_dtype, LATENT_CACHE_DTYPES)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1) (e.g. 0.999; 0 turns the average off), got {self.ema_decay}.")
+        if self.random_shift < 0:
+            raise ValueError(f"random_shift must be >= 0 latent pixels (e.g. 2; 0 turns it off), got {self.random_shift}.")
         if self.snr_gamma is not None and self.snr_gamma <= 0:
             raise ValueError(f"snr_gamma must be > 0 (e.g. 5) or None, got {self.snr_gamma}.")
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):

@@ -40,6 +40,7 @@ from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.model.augment import draw_shifts, shift_frames
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.ema import DenoiserEma
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
@@ -95,6 +96,11 @@ class PadPolicy(PreTrainedPolicy):
             position_layout=config.position_layout,
         )
         _check_patch_size(config, image)
+        if 2 * config.random_shift >= image.latent_size:
+            raise ValueError(
+                f"random_shift={config.random_shift} latent pixels moves the {image.latent_size}x{image.latent_size} "
+                f"latents by half their size or more: use at most {max(0, (image.latent_size - 1) // 2)} (e.g. 2)."
+            )
         pose_mode = config.normalization_mapping["ACTION" if config.pose_target == "action" else "STATE"]
         self.diffusion = PadDiffusion(
             JointDiT(self.spec),
@@ -197,6 +203,8 @@ class PadPolicy(PreTrainedPolicy):
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
         sample = self._sample_latents(batch)  # the k+1 latents, decoded now or from the cache
+        if self.training and c.random_shift > 0:
+            sample = self._randomly_shifted(sample)
         current, present, text = self._conditioning(batch, sample)
         clean = self._targets(batch, present, sample=sample)
         terms = self.diffusion.compute_loss(clean, current, present, text)
@@ -323,6 +331,15 @@ class PadPolicy(PreTrainedPolicy):
         states = batch.get(OBS_STATE)
         future_states = states[:, 1:] if c.pose_target == "state" and states is not None and states.ndim == 3 else None
         return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
+
+    def _randomly_shifted(self, sample: SampleLatents) -> SampleLatents:
+        """The sample's k+1 frames moved by one random offset per sample (config.random_shift); the extra
+        modality's by the same fraction of its size."""
+        shifts = draw_shifts(sample.image.shape[0], self.config.random_shift, sample.image.device)  # (B, 2)
+        extra = sample.extra
+        if extra is not None:
+            extra = shift_frames(extra, torch.round(shifts * (extra.shape[-1] / sample.image.shape[-1])))
+        return replace(sample, image=shift_frames(sample.image, shifts), extra=extra)
 
     def _cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
         """A batch holding only the current frame of each observation key, completed from the latent cache."""
