@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+from types import SimpleNamespace
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 # A suite started where SIGINT is ignored (a shell's background job) would hand that to every child it
@@ -79,6 +80,21 @@ def tiny_stats(state_dim=STATE_DIM, action_dim=ACTION_DIM) -> dict:
         return {"min": -torch.ones(dim), "max": torch.ones(dim), "mean": torch.zeros(dim), "std": torch.ones(dim)}
 
     return {"observation.state": one(state_dim), "action": one(action_dim)}
+
+
+def _flat_stats(dim: int, low: float, high: float) -> dict:
+    return {"min": torch.full((dim,), low), "max": torch.full((dim,), high), "mean": torch.zeros(dim), "std": torch.ones(dim)}
+
+
+def dataset_meta_like(repo_id: str, state_dim: int, action_dim: int, low: float, high: float, frames: int = 100):
+    """What PadPolicy reads of a LeRobotDatasetMetadata: features, stats, repo id, frame count."""
+    features = {
+        "observation.image": {"dtype": "image", "shape": (24, 24, 3), "names": ["height", "width", "channels"]},
+        "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
+        "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
+    }
+    stats = {"observation.state": _flat_stats(state_dim, low, high), "action": _flat_stats(action_dim, low, high)}
+    return SimpleNamespace(repo_id=repo_id, total_frames=frames, features=features, stats=stats)
 
 
 def train_batch(config: PadConfig, batch_size: int = 4, generator: torch.Generator | None = None) -> dict:

@@ -7,10 +7,9 @@ import pytest
 import torch
 from torch import nn
 
-from conftest import observation, randomize, tiny_config
+from conftest import dataset_meta_like, observation, randomize, tiny_config
 from lerobot_pad import PadConfig, PadPolicy
 from lerobot_pad.model.ema import DenoiserEma, ema_decay_at
-from test_finetuning import _meta
 
 
 def test_the_decay_warms_up_to_its_ceiling():
@@ -68,7 +67,7 @@ def test_pad_acts_with_the_average_once_it_is_updated(make_policy):
 
 
 def test_the_average_is_saved_resumed_and_restarted_on_another_dataset(tmp_path):
-    meta = _meta("robot/a", 4, 3, -1.0, 1.0)
+    meta = dataset_meta_like("robot/a", 4, 3, -1.0, 1.0)
     policy = randomize(PadPolicy(tiny_config(ema_decay=0.9), dataset_stats=meta.stats, dataset_meta=meta))
     for seed in range(4):
         randomize(policy, seed=seed)
@@ -87,7 +86,7 @@ def test_the_average_is_saved_resumed_and_restarted_on_another_dataset(tmp_path)
     for got, want in zip(resumed.ema.parameters(), policy.ema.parameters(), strict=True):
         torch.testing.assert_close(got, want, rtol=0, atol=0)
 
-    new = _meta("robot/b", 4, 3, -5.0, 3.0)
+    new = dataset_meta_like("robot/b", 4, 3, -5.0, 3.0)
     tuned = PadPolicy.from_pretrained(tmp_path, dataset_stats=new.stats, dataset_meta=new)
     assert not tuned.ema.started and tuned.acting_model is tuned.model  # restarts from the loaded weights
     tuned.update()

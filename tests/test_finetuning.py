@@ -9,36 +9,20 @@ import os
 import subprocess
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import observation, randomize, tiny_config, tiny_features
+from conftest import dataset_meta_like, observation, randomize, tiny_config, tiny_features
 from lerobot_pad import PadPolicy
 from lerobot_pad.datasets.toy import TOY_REPO_ID
 
 BIN = Path(sys.executable).parent
 
 
-def _stats(dim: int, low: float, high: float) -> dict:
-    return {"min": torch.full((dim,), low), "max": torch.full((dim,), high), "mean": torch.zeros(dim), "std": torch.ones(dim)}
-
-
-def _meta(repo_id: str, state_dim: int, action_dim: int, low: float, high: float, frames: int = 100):
-    """What PadPolicy reads of a LeRobotDatasetMetadata: features, stats, repo id, frame count."""
-    features = {
-        "observation.image": {"dtype": "image", "shape": (24, 24, 3), "names": ["height", "width", "channels"]},
-        "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
-        "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
-    }
-    stats = {"observation.state": _stats(state_dim, low, high), "action": _stats(action_dim, low, high)}
-    return SimpleNamespace(repo_id=repo_id, total_frames=frames, features=features, stats=stats)
-
-
 def _pretrained(tmp_path, steps: int = 7, **overrides) -> tuple[PadPolicy, Path]:
-    meta = _meta("robot/a", 4, 3, -1.0, 1.0)
+    meta = dataset_meta_like("robot/a", 4, 3, -1.0, 1.0)
     policy = randomize(PadPolicy(tiny_config(**overrides), dataset_stats=meta.stats, dataset_meta=meta))
     for _ in range(steps):
         policy.update()
@@ -50,7 +34,7 @@ def test_fine_tuning_uses_the_new_statistics_and_restarts_the_ramp(tmp_path):
     """Bug: fine-tuning kept the old dataset's statistics and step count from model.safetensors while
     LeRobot's normaliser switched to the new statistics."""
     _, path = _pretrained(tmp_path)
-    new = _meta("robot/b", 4, 3, -5.0, 3.0)
+    new = dataset_meta_like("robot/b", 4, 3, -5.0, 3.0)
     tuned = PadPolicy.from_pretrained(path, dataset_stats=new.stats, dataset_meta=new)
     torch.testing.assert_close(tuned.state_stats.min, torch.full((4,), -5.0))
     torch.testing.assert_close(tuned.action_stats.max, torch.full((3,), 3.0))
@@ -59,7 +43,7 @@ def test_fine_tuning_uses_the_new_statistics_and_restarts_the_ramp(tmp_path):
     assert int(tuned.optimizer_steps) == 0  # the paper restarts the ramp for adaptation
 
     # Resuming, or continuing on the same dataset, keeps the step count; so does the opt-out.
-    same = _meta("robot/a", 4, 3, -1.0, 1.0)
+    same = dataset_meta_like("robot/a", 4, 3, -1.0, 1.0)
     assert int(PadPolicy.from_pretrained(path, dataset_stats=same.stats, dataset_meta=same).optimizer_steps) == 7
     _, kept = _pretrained(tmp_path / "kept", restart_loss_ramp_on_new_dataset=False)
     assert int(PadPolicy.from_pretrained(kept, dataset_stats=new.stats, dataset_meta=new).optimizer_steps) == 7
@@ -73,7 +57,7 @@ def test_fine_tuning_uses_the_new_statistics_and_restarts_the_ramp(tmp_path):
 def test_adapting_to_another_state_size_loads_what_fits_and_initialises_the_pose_layers(tmp_path, caplog):
     """Stage 2 of the paper: a checkpoint of another robot (here state 4 / action 3 -> state 6 / action 5)."""
     stage1, path = _pretrained(tmp_path)
-    robot = _meta("robot/c", 6, 5, -2.0, 2.0)
+    robot = dataset_meta_like("robot/c", 6, 5, -2.0, 2.0)
     with caplog.at_level(logging.INFO):
         stage2 = PadPolicy.from_pretrained(path, dataset_stats=robot.stats, dataset_meta=robot)
     assert stage2.config.state_dim == 6 and stage2.config.action_dim == 5
