@@ -75,3 +75,24 @@ def test_lerobot_eval_one_metaworld_episode(tmp_path, overrides):
     assert "| reach-v3 | 1 |" in md and "**average**" in md
     assert (table / "success.csv").read_text().startswith("task,episodes,PAD")
     assert (table / "success.png").stat().st_size > 1000
+
+    if "n_action_steps" in overrides:  # lerobot-pad-eval: the same episode, without its video
+        fast = tmp_path / "eval_no_video"
+        result = subprocess.run([*cmd[:-1], f"--output_dir={fast}", "--max_episodes_rendered=0"], env=env,
+                                capture_output=True, text=True, timeout=900)
+        assert result.returncode == 0, result.stderr[-5000:]
+        metrics = lambda d: json.loads((d / "eval_info.json").read_text())["per_task"][0]["metrics"]  # noqa: E731
+        assert metrics(fast)["sum_rewards"] == metrics(out)["sum_rewards"]  # same seeds, same actions
+        assert metrics(fast)["max_rewards"] == metrics(out)["max_rewards"]
+        assert not list(fast.rglob("*.mp4")) and metrics(fast)["video_paths"] == []
+
+
+def test_the_render_flag_is_taken_out_of_lerobot_eval_flags():
+    from lerobot_pad.cli.eval import take_render_flag
+
+    assert take_render_flag(["--env.type=metaworld", "--max_episodes_rendered=3", "--seed=1"]) == (
+        3, ["--env.type=metaworld", "--seed=1"])
+    assert take_render_flag(["--max_episodes_rendered", "2"]) == (2, [])
+    assert take_render_flag(["--eval.n_episodes=5"]) == (0, ["--eval.n_episodes=5"])
+    with pytest.raises(SystemExit, match="takes a number of episodes"):
+        take_render_flag(["--max_episodes_rendered=all"])

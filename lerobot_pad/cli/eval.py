@@ -1,0 +1,63 @@
+"""lerobot-pad-eval: LeRobot's lerobot-eval, unchanged, with the number of episodes it renders to video
+as a flag. lerobot-eval renders the first 10 episodes of every task (its code sets 10; no flag changes
+it), and in LeRobot's Meta-World env that render costs as much as the env step itself: about half of a
+500-step episode on a CPU. The episodes, their seeds and eval_info.json are lerobot-eval's; without
+videos the `video_paths` lists are empty.
+
+    lerobot-pad-eval --policy.path=outputs/train/pad/checkpoints/last/pretrained_model \\
+        --env.type=metaworld --env.task=button-press-topdown-v3 --eval.n_episodes=10 --eval.batch_size=1 \\
+        [--max_episodes_rendered=0]
+
+--max_episodes_rendered=N (default 0: no videos) renders the first N episodes of each task, as lerobot-eval
+renders 10. Every other flag is lerobot-eval's.
+"""
+
+from __future__ import annotations
+
+import functools
+import inspect
+import sys
+
+FLAG = "--max_episodes_rendered"
+
+
+def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
+    """(episodes to render, the other arguments) from `argv`: `--max_episodes_rendered=N` or
+    `--max_episodes_rendered N`, default 0."""
+    rendered, rest, i = 0, [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == FLAG or arg.startswith(FLAG + "="):
+            value = arg.split("=", 1)[1] if "=" in arg else (argv[i + 1] if i + 1 < len(argv) else "")
+            i += 1 if "=" in arg else 2
+            if not value.isdigit():
+                raise SystemExit(f"{FLAG} takes a number of episodes (0: no videos), got {value!r}.")
+            rendered = int(value)
+            continue
+        rest.append(arg)
+        i += 1
+    return rendered, rest
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot.scripts import lerobot_eval
+
+    rendered, rest = take_render_flag(sys.argv[1:] if argv is None else argv)
+    evaluate = lerobot_eval.eval_policy_all
+    if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
+        raise SystemExit(
+            "This LeRobot's lerobot_eval.eval_policy_all takes no max_episodes_rendered: run lerobot-eval itself "
+            "(it renders its own number of episodes), or install the LeRobot version in pyproject.toml."
+        )
+
+    @functools.wraps(evaluate)
+    def evaluate_rendering(*args, **kwargs):
+        kwargs["max_episodes_rendered"] = rendered
+        return evaluate(*args, **kwargs)
+
+    lerobot_eval.eval_policy_all = evaluate_rendering  # eval_main looks it up when it runs
+    sys.argv = [sys.argv[0], *rest]  # lerobot-eval's draccus parser reads sys.argv
+    try:
+        lerobot_eval.main()
+    finally:
+        lerobot_eval.eval_policy_all = evaluate
