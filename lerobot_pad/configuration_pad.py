@@ -151,6 +151,11 @@ class PadConfig(PreTrainedConfig):
             (DPMSolverMultistepScheduler) or "unipc" (UniPCMultistepScheduler), multistep solvers made to
             reach DDIM's quality in fewer steps (docs/results.md: one measurement). It holds no weights: a checkpoint trained with any samples with
             any (`lerobot-eval --policy.path=... --policy.solver=dpmsolver++ --policy.num_inference_steps=10`).
+        plan_samples: Plans drawn at once per observation at execution, from independent noise, whose poses
+            (actions or future states) are averaged into the plan the executor follows: the mean of the
+            policy's distribution instead of one draw from it. The imagined frames are the first draw's
+            (an average of frames is a blur). 1 (the paper): one draw. Costs a batch of that many in the
+            denoiser per plan; no effect on training.
         noise_levels: "shared" (the paper: one diffusion timestep per sample for the image, pose and extra
             modalities) or "independent" (the image/extra and the pose modality each at their own level,
             drawn per sample as `noise_level_mix` says; the model gains a second timestep embedding). With
@@ -257,6 +262,7 @@ class PadConfig(PreTrainedConfig):
     beta_end: float = 0.02
     num_inference_steps: int = 75
     solver: str = "ddim"
+    plan_samples: int = 1
     prediction_type: str = "epsilon"
     snr_gamma: float | None = None
     noise_levels: str = "shared"
@@ -337,7 +343,7 @@ class PadConfig(PreTrainedConfig):
             raise ValueError(f"random_shift must be >= 0 latent pixels (e.g. 2; 0 turns it off), got {self.random_shift}.")
         if self.snr_gamma is not None and self.snr_gamma <= 0:
             raise ValueError(f"snr_gamma must be > 0 (e.g. 5) or None, got {self.snr_gamma}.")
-        for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps"):
+        for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps", "plan_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
         if self.pose_target == "action" and self.n_action_steps > self.action_horizon:

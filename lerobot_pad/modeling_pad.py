@@ -251,8 +251,15 @@ class PadPolicy(PreTrainedPolicy):
             targets = self._targets(batch, present, only, sample=sample)
             given = {n: v for n, v in targets.items() if n in shapes}
         steps = num_inference_steps or c.num_inference_steps
+        b, n = text.shape[0], c.plan_samples if mode == "policy" else 1
+        if n > 1:  # n draws per observation in one batch: (B*n, ...), each observation's n in a row
+            current = {k: v.repeat_interleave(n, 0) for k, v in current.items()}
+            present = {k: v.repeat_interleave(n, 0) for k, v in present.items()}
+            text = text.repeat_interleave(n, 0)
         x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given, model=self.acting_model)
-        b = text.shape[0]
+        if n > 1:  # the poses' mean over the n draws; the first draw's frames
+            x = {k: v.view(b, n, *v.shape[1:]).mean(1) if k == POSE else v.view(b, n, *v.shape[1:])[:, 0]
+                 for k, v in x.items()}
         return PadPrediction(
             poses=x[POSE].view(b, *self.pose_shape),
             image_latents=x[IMAGE].view(b, s.n_future, s.latent_channels, s.latent_size, s.latent_size),
