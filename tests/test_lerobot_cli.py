@@ -138,6 +138,17 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     actions = torch.stack([plain[i]["action"] for i in range(plain.num_frames)])
     mean = torch.as_tensor(plain.meta.stats["action"]["mean"]).float()
     assert result["mean_action_first_mae"] == pytest.approx((actions - mean).abs().mean().item(), rel=1e-5)
+    # the image-blind baseline: the other episodes' action at the same frame index (clamped at their end)
+    everything = LeRobotDataset(TOY_REPO_ID, root=toy_dataset_root)
+    others = [
+        torch.stack([everything[i]["action"] for i in range(len(everything)) if everything[i]["episode_index"] == e])
+        for e in range(everything.meta.total_episodes) if e != 1
+    ]
+    assert others
+    blind = torch.stack([torch.stack([o[min(i, len(o) - 1)] for o in others]).mean(0) for i in range(16)])
+    assert result["same_frame_first_mae"] == pytest.approx((blind - actions).abs().mean().item(), rel=1e-5)
+    assert result["action_first_ratio_same_frame"] == pytest.approx(
+        result["action_first_mae"] / result["same_frame_first_mae"])
     # copying the current frame: frame i vs frame i + interval * j (clamped at the episode's end, as LeRobot pads)
     from lerobot_pad.model.image_encoders import resize
 
@@ -157,6 +168,7 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     )
     text = module.report(result)
     assert "over 16 frames" in text and "inverse dynamics" in text and "forward dynamics" in text
+    assert "at the same frame (image-blind)" in text
 
 
 def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path):
@@ -194,6 +206,7 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     assert result["mean_action_first_mae"] == pytest.approx((actions - mean).abs().mean().item(), rel=1e-5)
     # an untrained denoiser's actions are clipped noise: worse than the dataset's mean action
     assert result["action_first_ratio"] > 1
+    assert result["same_frame_first_mae"] > 0 and result["action_first_ratio_same_frame"] > 0
     assert "image_mse" not in result and "first action MAE" in module.report(result)
 
 

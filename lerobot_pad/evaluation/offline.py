@@ -2,7 +2,10 @@
 predictions against the baseline that needs no model. A ratio below 1 means the policy beats the baseline.
 
   - PAD, poses as action targets: mean absolute error of the first predicted action and of the whole
-    chunk (robot units) vs always predicting the dataset's mean action;
+    chunk (robot units) vs always predicting the dataset's mean action, and vs the image-blind "same
+    frame" baseline: the mean of the dataset's other episodes' chunks from the same frame index (a
+    policy that ignores the image and only knows how far into the episode it is; on demos that start
+    from the same pose it is hard to beat early in the episode);
   - PAD, poses as state targets: distance in cm between the first predicted future hand position and the
     true one vs the "stay where you are" baseline (the true displacement), the cosine between predicted
     and true displacement (what the pose controller executes), and the gripper-opening error;
@@ -53,20 +56,59 @@ def _require(config: PreTrainedConfig, policy_type: str, checkpoint: Path) -> No
         raise UnsupportedCheckpointError(f"{checkpoint} is a {config.type!r} checkpoint, not a {policy_type!r} one.")
 
 
-def _action_errors(chunk: torch.Tensor, truth: torch.Tensor, mean_action: torch.Tensor) -> dict[str, torch.Tensor]:
-    """Per-sample MAE of the first action and of the whole chunk, of the policy and of the mean action.
-    chunk, truth: (B, n, A) in robot units."""
-    return {
+class SameFrameChunks:
+    """The image-blind baseline: for a sample at frame f of episode e, the mean over the dataset's other
+    episodes of their actions at frames f, f+1, ... (clamped at each episode's end, as LeRobot pads)."""
+
+    def __init__(self, root: Path, repo_id: str | None, length: int):
+        from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+        data = LeRobotDataset(repo_id or "local/dataset", root=root).hf_dataset
+        actions = torch.stack(list(data["action"])).float()  # (N, A)
+        episodes = torch.as_tensor(data["episode_index"])
+        self.rows = {int(e): i for i, e in enumerate(episodes.unique().tolist())}
+        chunks = [actions[episodes == e] for e in self.rows]
+        longest = max(len(c) for c in chunks) + length
+        # (E, longest, A): each episode padded with its last action
+        self.padded = torch.stack([torch.cat([c, c[-1:].expand(longest - len(c), -1)]) for c in chunks])
+        self.length = length
+
+    def __call__(self, episode: torch.Tensor, frame: torch.Tensor) -> torch.Tensor | None:
+        """(B, length, A) for the samples' episode and frame indices (B,); None with a single episode."""
+        if len(self.rows) < 2:
+            return None
+        out = []
+        for e, f in zip(episode.tolist(), frame.tolist(), strict=True):
+            window = self.padded[:, f : f + self.length]  # (E, length, A)
+            own = self.rows.get(int(e))
+            others = window if own is None else torch.cat([window[:own], window[own + 1 :]])
+            out.append(others.mean(0))
+        return torch.stack(out)
+
+
+def _action_errors(
+    chunk: torch.Tensor, truth: torch.Tensor, mean_action: torch.Tensor, same_frame: torch.Tensor | None = None
+) -> dict[str, torch.Tensor]:
+    """Per-sample MAE of the first action and of the whole chunk, of the policy, of the mean action and
+    (if given) of the same-frame baseline. chunk, truth, same_frame: (B, n, A) in robot units."""
+    out = {
         "action_first_mae": (chunk[:, 0] - truth[:, 0]).abs().mean(-1),
         "action_chunk_mae": (chunk - truth).abs().mean((1, 2)),
         "mean_action_first_mae": (mean_action - truth[:, 0]).abs().mean(-1),
         "mean_action_chunk_mae": (mean_action - truth).abs().mean((1, 2)),
     }
+    if same_frame is not None:
+        out["same_frame_first_mae"] = (same_frame[:, 0] - truth[:, 0]).abs().mean(-1)
+        out["same_frame_chunk_mae"] = (same_frame - truth).abs().mean((1, 2))
+    return out
 
 
 def _add_action_ratios(out: dict) -> None:
     out["action_first_ratio"] = out["action_first_mae"] / out["mean_action_first_mae"]
     out["action_chunk_ratio"] = out["action_chunk_mae"] / out["mean_action_chunk_mae"]
+    if "same_frame_first_mae" in out:
+        out["action_first_ratio_same_frame"] = out["action_first_mae"] / out["same_frame_first_mae"]
+        out["action_chunk_ratio_same_frame"] = out["action_chunk_mae"] / out["same_frame_chunk_mae"]
 
 
 def _unnormalize_chunk(post: PolicyProcessorPipeline, normalized: torch.Tensor) -> torch.Tensor:
@@ -106,6 +148,8 @@ def prediction_quality(
     stats, loader = _frames(c, root, repo_id, episodes, max_frames, batch_size)
     torch.manual_seed(seed)
     mean_action = torch.as_tensor(stats["action"]["mean"]).float()
+    action_targets = c.pose_target == "action"
+    same_frame = SameFrameChunks(root, loader.dataset.dataset.repo_id, c.action_horizon) if action_targets else None
     sums: dict[str, torch.Tensor | float] = {}
 
     def add(name: str, value: torch.Tensor) -> None:  # value: per-sample figures, summed over the batch
@@ -115,7 +159,9 @@ def prediction_quality(
         state = raw["observation.state"]  # (B, k+1, S), robot units
         if c.pose_target == "action":
             truth = raw["action"]  # (B, horizon, A)
-            for name, value in _action_errors(_unnormalize_chunk(post, prediction.poses), truth, mean_action).items():
+            blind = same_frame(raw["episode_index"], raw["frame_index"])
+            chunk = _unnormalize_chunk(post, prediction.poses)
+            for name, value in _action_errors(chunk, truth, mean_action, blind).items():
                 add(prefix + name, value)
             return
         future = policy.unnormalize_state(prediction.poses.cpu())  # (B, k, S), robot units
@@ -189,6 +235,7 @@ def diffusion_action_quality(
     torch.manual_seed(seed)
     mean_action = torch.as_tensor(stats["action"]["mean"]).float()
     now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
+    same_frame = SameFrameChunks(root, loader.dataset.dataset.repo_id, config.n_action_steps)
     sums: dict[str, float] = {}
     n = 0
     for raw in tqdm(loader, desc="batches", unit="batch"):
@@ -197,7 +244,8 @@ def diffusion_action_quality(
         if config.image_features:  # (B, n_obs_steps, n_cameras, 3, H, W), as DiffusionPolicy.select_action
             obs["observation.images"] = torch.stack([obs[key] for key in config.image_features], dim=-4)
         normalized = policy.diffusion.generate_actions(obs)  # (B, n_action_steps, A)
-        for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action).items():
+        blind = same_frame(raw["episode_index"], raw["frame_index"])
+        for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action, blind).items():
             sums[name] = sums.get(name, 0.0) + value.sum().item()
         n += truth.shape[0]
     out: dict[str, float | int] = {"frames": n} | {name: total / n for name, total in sums.items()}
@@ -214,6 +262,12 @@ def report(result: dict) -> str:
             f" (ratio {result['action_first_ratio']:.2f}); whole chunk {result['action_chunk_mae']:.4f} vs "
             f"{result['mean_action_chunk_mae']:.4f} (ratio {result['action_chunk_ratio']:.2f})"
         )
+        if "same_frame_first_mae" in result:
+            lines.append(
+                f"vs the other episodes' actions at the same frame (image-blind): first {result['same_frame_first_mae']:.4f} "
+                f"(ratio {result['action_first_ratio_same_frame']:.2f}), chunk {result['same_frame_chunk_mae']:.4f} "
+                f"(ratio {result['action_chunk_ratio_same_frame']:.2f})"
+            )
     else:
         lines.append(
             f"first future hand position off by {result['state_first_cm']:.2f} cm vs {result['stay_first_cm']:.2f} cm "
