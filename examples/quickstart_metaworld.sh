@@ -9,7 +9,7 @@ bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_GL=${MUJOCO_GL:-egl}
 OUT=${OUT:-outputs/quickstart_metaworld}
 TASK=${TASK:-button-press-topdown-v3}
-EPISODES=${EPISODES:-10}
+EPISODES=${EPISODES:-20}
 STEPS=${STEPS:-2000}
 EVAL_EPISODES=${EVAL_EPISODES:-3}
 BIN=.venv/bin
