@@ -342,11 +342,13 @@ class PadPolicy(PreTrainedPolicy):
     def _randomly_shifted(self, sample: SampleLatents) -> SampleLatents:
         """The sample's k+1 frames moved by one random offset per sample (config.random_shift); the extra
         modality's by the same fraction of its size."""
-        shifts = draw_shifts(sample.image.shape[0], self.config.random_shift, sample.image.device)  # (B, 2)
+        most = self.config.random_shift
+        shifts = draw_shifts(sample.image.shape[0], most, sample.image.device)  # (B, 2)
         extra = sample.extra
         if extra is not None:
-            extra = shift_frames(extra, torch.round(shifts * (extra.shape[-1] / sample.image.shape[-1])))
-        return replace(sample, image=shift_frames(sample.image, shifts), extra=extra)
+            scale = extra.shape[-1] / sample.image.shape[-1]
+            extra = shift_frames(extra, torch.round(shifts * scale), round(most * scale))
+        return replace(sample, image=shift_frames(sample.image, shifts, most), extra=extra)
 
     def _cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
         """A batch holding only the current frame of each observation key, completed from the latent cache."""

@@ -16,14 +16,14 @@ from lerobot_pad.model.dit import EXTRA, IMAGE
 
 def test_a_shift_moves_the_scene_and_replicates_the_border():
     frames = torch.arange(2 * 2 * 1 * 4 * 4, dtype=torch.float32).view(2, 2, 1, 4, 4)
-    out = shift_frames(frames, torch.tensor([[1, 0], [0, -2]]))
+    out = shift_frames(frames, torch.tensor([[1, 0], [0, -2]]), 2)
     # Sample 0 one row down: row 0 repeats the old first row, the last row falls off.
     torch.testing.assert_close(out[0, :, :, 1:], frames[0, :, :, :3])
     torch.testing.assert_close(out[0, :, :, 0], frames[0, :, :, 0])
     # Sample 1 two columns left: the last column fills the two it uncovers; both frames move alike.
     torch.testing.assert_close(out[1, ..., :2], frames[1, ..., 2:])
     torch.testing.assert_close(out[1, ..., 2:], frames[1, ..., 3:].expand(2, 1, 4, 2))
-    assert torch.equal(shift_frames(frames, torch.zeros(2, 2, dtype=torch.long)), frames)
+    assert torch.equal(shift_frames(frames, torch.zeros(2, 2, dtype=torch.long), 2), frames)
 
 
 def test_drawn_shifts_cover_the_range_and_no_more():
@@ -72,12 +72,12 @@ def test_training_shifts_all_frames_of_a_sample_alike_and_execution_does_not(mak
     for b in range(8):  # the one offset that explains sample b's current image explains all its frames
         found = [
             s for s in itertools.product(range(-2, 3), repeat=2)
-            if torch.equal(shift_frames(image[b : b + 1, :1], torch.tensor([s])), image_s[b : b + 1, :1])
+            if torch.equal(shift_frames(image[b : b + 1, :1], torch.tensor([s]), 2), image_s[b : b + 1, :1])
         ]
         assert found, f"sample {b}: the current frame is not a shift of at most 2 pixels of the true one"
         s = torch.tensor([found[0]])
-        torch.testing.assert_close(image_s[b : b + 1], shift_frames(image[b : b + 1], s))
-        torch.testing.assert_close(extra_s[b : b + 1], shift_frames(extra[b : b + 1], s))  # same size: same offset
+        torch.testing.assert_close(image_s[b : b + 1], shift_frames(image[b : b + 1], s, 2))
+        torch.testing.assert_close(extra_s[b : b + 1], shift_frames(extra[b : b + 1], s, 2))  # same size: same offset
         offsets.append(found[0])
     assert any(s != (0, 0) for s in offsets)
     torch.testing.assert_close(clean_s["pose"], clean["pose"])  # the poses are not images

@@ -60,10 +60,10 @@ class SameFrameChunks:
     """The image-blind baseline: for a sample at frame f of episode e, the mean over the dataset's other
     episodes of their actions at frames f, f+1, ... (clamped at each episode's end, as LeRobot pads)."""
 
-    def __init__(self, root: Path, repo_id: str | None, length: int):
+    def __init__(self, root: Path, repo_id: str, length: int):
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-        data = LeRobotDataset(repo_id or "local/dataset", root=root).hf_dataset
+        data = LeRobotDataset(repo_id, root=root).hf_dataset
         actions = torch.stack(list(data["action"])).float()  # (N, A)
         episodes = torch.as_tensor(data["episode_index"])
         self.rows = {int(e): i for i, e in enumerate(episodes.unique().tolist())}

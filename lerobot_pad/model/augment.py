@@ -21,12 +21,13 @@ def draw_shifts(batch_size: int, max_shift: int, device: torch.device) -> Tensor
     return torch.randint(-max_shift, max_shift + 1, (batch_size, 2), device=device)
 
 
-def shift_frames(frames: Tensor, shifts: Tensor) -> Tensor:
-    """frames (B, T, C, h, w) moved by shifts (B, 2) = (dy, dx) pixels, the same for the T frames of a
-    sample: out[b, t, c, i, j] = frames[b, t, c, clamp(i - dy), clamp(j - dx)] (a positive dx moves the
-    scene right; the edge pixel fills what it uncovers)."""
+def shift_frames(frames: Tensor, shifts: Tensor, max_shift: int) -> Tensor:
+    """frames (B, T, C, h, w) moved by shifts (B, 2) = (dy, dx) pixels, each within [-max_shift, max_shift],
+    the same for the T frames of a sample: out[b, t, c, i, j] = frames[b, t, c, clamp(i - dy), clamp(j - dx)]
+    (a positive dx moves the scene right; the edge pixel fills what it uncovers). max_shift sets the
+    padding, so that the shifts never have to be read back from the device."""
     b, t, c, h, w = frames.shape
-    p = int(shifts.abs().max().item()) if shifts.numel() else 0
+    p = int(max_shift)
     if p == 0:
         return frames
     padded = F.pad(frames.reshape(b, t * c, h, w), (p, p, p, p), mode="replicate")  # (B, TC, h+2p, w+2p)
