@@ -81,6 +81,11 @@ class PadConfig(PreTrainedConfig):
         pose_embedding: How the pose token is made from [noisy future poses, current pose]: "mlp"
             (Linear-SiLU-Linear) or "linear" (the authors' code: one Linear plus the fixed 1-D sin-cos
             embedding of position 0; what `lerobot-pad-import-checkpoint --format pad-authors` sets).
+        pose_keypoints: Give the pose token where things are in the current frame: this many
+            spatial-softmax keypoints (LeRobot's SpatialSoftmax over two 3x3 convolutions of the current
+            latent, the diffusion policy's way of reading positions), their (x, y) concatenated to the pose
+            token's input. 0 (the paper): the pose token reads the frame through attention alone; checkpoints
+            imported from DiT or the authors have none.
         position_layout: The fixed 2-D sin-cos table of the image tokens: "dit" (DiT's, whose first half
             of features encodes the column: what imported DiT and authors' weights expect) or "rows_first"
             (the halves swapped: the table of checkpoints written by lerobot-pad 0.1, whose config.json has
@@ -213,6 +218,7 @@ class PadConfig(PreTrainedConfig):
     patch_size: int | None = None
     mlp_ratio: float = 4.0
     pose_embedding: str = "mlp"
+    pose_keypoints: int = 0
     position_layout: str = "dit"
 
     # Prediction structure.
@@ -339,6 +345,8 @@ class PadConfig(PreTrainedConfig):
         _check_choice("latent_cache_dtype", self.latent_cache_dtype, LATENT_CACHE_DTYPES)
         if not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1) (e.g. 0.999; 0 turns the average off), got {self.ema_decay}.")
+        if self.pose_keypoints < 0:
+            raise ValueError(f"pose_keypoints must be >= 0 (e.g. 32; 0 turns them off), got {self.pose_keypoints}.")
         if self.random_shift < 0:
             raise ValueError(f"random_shift must be >= 0 latent pixels (e.g. 2; 0 turns it off), got {self.random_shift}.")
         if self.snr_gamma is not None and self.snr_gamma <= 0:

@@ -94,6 +94,7 @@ class PadPolicy(PreTrainedPolicy):
             pose_timestep=config.noise_levels == "independent",
             pose_embedding=config.pose_embedding,
             position_layout=config.position_layout,
+            pose_keypoints=config.pose_keypoints,
         )
         _check_patch_size(config, image)
         if 2 * config.random_shift >= image.latent_size:

@@ -186,7 +186,7 @@ def provisional_spec(config: PadConfig) -> JointDiTSpec:
         pose_current_dim=config.state_dim, pose_target_dim=n * d, text_dim=0,
         extra_channels=config.extra_channels, extra_size=config.extra_size, extra_patch_size=config.extra_patch_size,
         image_attends_to_other_modalities=config.image_attends_to_other_modalities,
-        pose_embedding=config.pose_embedding,
+        pose_embedding=config.pose_embedding, pose_keypoints=config.pose_keypoints,
     )
 
 

@@ -2,8 +2,8 @@
 
 One DiT with adaLN-Zero blocks denoises three modalities at once:
     image  : k noisy future latents + the clean current latent, stacked on channels, patchified
-    pose   : k noisy future poses (or an action chunk) + the current pose -> MLP (or the authors' Linear)
-             -> ONE token
+    pose   : k noisy future poses (or an action chunk) + the current pose [+ keypoints of the current
+             frame] -> MLP (or the authors' Linear) -> ONE token
     extra  : (optional, e.g. depth) same layout as the image, its own patchifier
 The conditioning vector of every block is timestep embedding + projected text embedding. Tokens of a
 modality a sample lacks are padded: nobody attends to them and their predictions are discarded.
@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F  # noqa: N812
+from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 from torch import Tensor, nn
 
 
@@ -57,6 +58,7 @@ class JointDiTSpec:
     pose_timestep: bool = False  # a second timestep embedding: the pose's own noise level (independent)
     pose_embedding: str = "mlp"  # "mlp" (Linear-SiLU-Linear) or "linear" (the authors': Linear + 1-D sin-cos)
     position_layout: str = "dit"  # of the fixed 2-D sin-cos table, see sincos_2d
+    pose_keypoints: int = 0  # spatial-softmax keypoints of the current frame in the pose token's input (0: none)
 
     @property
     def image_tokens(self) -> int:
@@ -199,6 +201,22 @@ class PoseLinearEmbed(nn.Linear):
         return super().forward(x) + self.pos
 
 
+class CurrentFrameKeypoints(nn.Module):
+    """Where things are in the current frame, for the pose token: two 3x3 convolutions, then LeRobot's
+    SpatialSoftmax (the diffusion policy's keypoints): the expected (x, y) in [-1, 1] of each of
+    `num_keypoints` learned feature maps. (B, C, H, W) -> (B, 2 * num_keypoints)."""
+
+    def __init__(self, channels: int, size: int, num_keypoints: int, width: int = 32):
+        super().__init__()
+        self.features = nn.Sequential(
+            nn.Conv2d(channels, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, width, 3, padding=1), nn.SiLU()
+        )
+        self.softmax = SpatialSoftmax((width, size, size), num_kp=num_keypoints)
+
+    def forward(self, frame: Tensor) -> Tensor:
+        return self.softmax(self.features(frame)).flatten(1)
+
+
 def unpatchify(x: Tensor, channels: int, patch: int) -> Tensor:
     """(B, (H/p)*(W/p), p*p*C) -> (B, C, H, W)."""
     b, n, _ = x.shape
@@ -218,7 +236,9 @@ class JointDiT(nn.Module):
         grid = s.latent_size // s.patch_size
         image_pos = sincos_2d(d, grid, s.position_layout)
         self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.patch_size, d, image_pos)
-        pose_in = s.pose_target_dim + s.pose_current_dim
+        pose_in = s.pose_target_dim + s.pose_current_dim + 2 * s.pose_keypoints
+        if s.pose_keypoints:
+            self.keypoints = CurrentFrameKeypoints(s.latent_channels, s.latent_size, s.pose_keypoints)
         if s.pose_embedding == "linear":
             self.pose_embed = PoseLinearEmbed(pose_in, d)
         else:
@@ -309,7 +329,8 @@ class JointDiT(nn.Module):
         extra = x.get(EXTRA) if s.extra_channels else None
         # Channel order as the authors: the noisy futures first, the clean current frame last.
         tokens = [self.image_embed(torch.cat([image.noisy, image.current], dim=1))]  # (B, T_I, D)
-        tokens.append(self.pose_embed(torch.cat([pose.noisy, pose.current], dim=1))[:, None])  # (B, 1, D)
+        pose_in = [pose.noisy, pose.current] + ([self.keypoints(image.current)] if s.pose_keypoints else [])
+        tokens.append(self.pose_embed(torch.cat(pose_in, dim=1))[:, None])  # (B, 1, D)
         if s.extra_channels:
             tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
         h = torch.cat(tokens, dim=1)  # (B, L, D)
