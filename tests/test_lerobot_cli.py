@@ -147,8 +147,11 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     assert others
     blind = torch.stack([torch.stack([o[min(i, len(o) - 1)] for o in others]).mean(0) for i in range(16)])
     assert result["same_frame_first_mae"] == pytest.approx((blind - actions).abs().mean().item(), rel=1e-5)
+    assert result["same_frame_first_mae_per_dim"] == pytest.approx((blind - actions).abs().mean(0).tolist(), rel=1e-5)
     assert result["action_first_ratio_same_frame"] == pytest.approx(
         result["action_first_mae"] / result["same_frame_first_mae"])
+    per_dim = result["action_first_mae_per_dim"]  # the dimensions' errors average to the first action's
+    assert len(per_dim) == actions.shape[-1] and sum(per_dim) / len(per_dim) == pytest.approx(result["action_first_mae"])
     # copying the current frame: frame i vs frame i + interval * j (clamped at the episode's end, as LeRobot pads)
     from lerobot_pad.model.image_encoders import resize
 
@@ -207,7 +210,10 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     # an untrained denoiser's actions are clipped noise: worse than the dataset's mean action
     assert result["action_first_ratio"] > 1
     assert result["same_frame_first_mae"] > 0 and result["action_first_ratio_same_frame"] > 0
-    assert "image_mse" not in result and "first action MAE" in module.report(result)
+    for who in ("action", "same_frame"):  # per dimension, averaging to the first action's error
+        per_dim = result[f"{who}_first_mae_per_dim"]
+        assert len(per_dim) == actions.shape[-1] and sum(per_dim) / len(per_dim) == pytest.approx(result[f"{who}_first_mae"])
+    assert "image_mse" not in result and "first action MAE per action dimension" in module.report(result)
 
 
 def test_load_policy_and_open_dataset_read_the_training_run(trained_run, toy_dataset_root):

@@ -90,15 +90,18 @@ def _action_errors(
     chunk: torch.Tensor, truth: torch.Tensor, mean_action: torch.Tensor, same_frame: torch.Tensor | None = None
 ) -> dict[str, torch.Tensor]:
     """Per-sample MAE of the first action and of the whole chunk, of the policy, of the mean action and
-    (if given) of the same-frame baseline. chunk, truth, same_frame: (B, n, A) in robot units."""
+    (if given) of the same-frame baseline, and the first action's error per action dimension ("_per_dim",
+    (B, A)). chunk, truth, same_frame: (B, n, A) in robot units."""
     out = {
         "action_first_mae": (chunk[:, 0] - truth[:, 0]).abs().mean(-1),
+        "action_first_mae_per_dim": (chunk[:, 0] - truth[:, 0]).abs(),
         "action_chunk_mae": (chunk - truth).abs().mean((1, 2)),
         "mean_action_first_mae": (mean_action - truth[:, 0]).abs().mean(-1),
         "mean_action_chunk_mae": (mean_action - truth).abs().mean((1, 2)),
     }
     if same_frame is not None:
         out["same_frame_first_mae"] = (same_frame[:, 0] - truth[:, 0]).abs().mean(-1)
+        out["same_frame_first_mae_per_dim"] = (same_frame[:, 0] - truth[:, 0]).abs()
         out["same_frame_chunk_mae"] = (same_frame - truth).abs().mean((1, 2))
     return out
 
@@ -236,7 +239,7 @@ def diffusion_action_quality(
     mean_action = torch.as_tensor(stats["action"]["mean"]).float()
     now = config.n_obs_steps - 1  # the action chunk starts n_obs_steps - 1 steps in the past
     same_frame = SameFrameChunks(root, loader.dataset.dataset.repo_id, config.n_action_steps)
-    sums: dict[str, float] = {}
+    sums: dict[str, torch.Tensor | float] = {}
     n = 0
     for raw in tqdm(loader, desc="batches", unit="batch"):
         truth = raw["action"][:, now : now + config.n_action_steps]  # (B, n_action_steps, A)
@@ -246,11 +249,18 @@ def diffusion_action_quality(
         normalized = policy.diffusion.generate_actions(obs)  # (B, n_action_steps, A)
         blind = same_frame(raw["episode_index"], raw["frame_index"])
         for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action, blind).items():
-            sums[name] = sums.get(name, 0.0) + value.sum().item()
+            sums[name] = sums.get(name, 0.0) + value.sum(0)
         n += truth.shape[0]
-    out: dict[str, float | int] = {"frames": n} | {name: total / n for name, total in sums.items()}
+    out: dict[str, float | int | list[float]] = {"frames": n}
+    for name, total in sums.items():
+        mean = total / n
+        out[name] = mean.tolist() if mean.ndim else float(mean)
     _add_action_ratios(out)
     return out
+
+
+def _numbers(values: list[float]) -> str:
+    return "[" + ", ".join(f"{v:.3f}" for v in values) + "]"
 
 
 def report(result: dict) -> str:
@@ -268,6 +278,10 @@ def report(result: dict) -> str:
                 f"(ratio {result['action_first_ratio_same_frame']:.2f}), chunk {result['same_frame_chunk_mae']:.4f} "
                 f"(ratio {result['action_chunk_ratio_same_frame']:.2f})"
             )
+        per_dim = "first action MAE per action dimension: policy " + _numbers(result["action_first_mae_per_dim"])
+        if "same_frame_first_mae_per_dim" in result:
+            per_dim += ", same frame " + _numbers(result["same_frame_first_mae_per_dim"])
+        lines.append(per_dim)
     else:
         lines.append(
             f"first future hand position off by {result['state_first_cm']:.2f} cm vs {result['stay_first_cm']:.2f} cm "
