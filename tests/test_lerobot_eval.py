@@ -96,3 +96,17 @@ def test_the_render_flag_is_taken_out_of_lerobot_eval_flags():
     assert take_render_flag(["--eval.n_episodes=5"]) == (0, ["--eval.n_episodes=5"])
     with pytest.raises(SystemExit, match="takes a number of episodes"):
         take_render_flag(["--max_episodes_rendered=all"])
+
+
+def test_the_suite_evaluates_with_lerobot_pad_eval(monkeypatch, tmp_path):
+    """lerobot-pad-eval-suite run: lerobot-eval as lerobot-pad-eval (no videos), its flags passed on."""
+    from lerobot_pad.evaluation import suite
+
+    ran = []
+    monkeypatch.setattr(suite.subprocess, "run", lambda cmd, check: ran.append(cmd))
+    out = suite.run_lerobot_eval("ckpt", "reach-v3", 5, 1, tmp_path, ["--max_episodes_rendered=2", "--seed=7"])
+    (cmd,) = ran
+    assert out == tmp_path
+    assert Path(cmd[0]).name == "lerobot-pad-eval" and Path(cmd[0]).exists()  # installed next to this Python
+    assert cmd[1:] == ["--policy.path=ckpt", "--env.type=metaworld", "--env.task=reach-v3", "--eval.n_episodes=5",
+                       "--eval.batch_size=1", f"--output_dir={tmp_path}", "--max_episodes_rendered=2", "--seed=7"]

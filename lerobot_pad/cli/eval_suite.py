@@ -1,7 +1,9 @@
 """Evaluate policies on a Meta-World task suite with lerobot-eval and write the per-task success table
 (Markdown and CSV, like the paper's appendix table) and a bar chart.
 
-Run lerobot-eval (unchanged) on a checkpoint and tabulate it (flags it does not know go to lerobot-eval):
+Run lerobot-eval on a checkpoint and tabulate it (flags it does not know go to lerobot-eval). It runs as
+lerobot-pad-eval: LeRobot's lerobot-eval, the same episodes and rewards, without the videos of the first
+10 episodes that cost as much as the env steps (`--max_episodes_rendered=N` renders N):
 
     lerobot-pad-eval-suite run --policy.path=outputs/train/pad/checkpoints/last/pretrained_model \\
         --tasks button-press-topdown-v3,drawer-close-v3 --n_episodes 10 --output_dir outputs/eval/pad

@@ -12,8 +12,9 @@ figures on held-out demos -> one success table (Markdown, CSV, bar chart) and <o
         --dataset.root=data/video --dataset.repo_id=local/video" \\
         --adapt_run "adapted=--batch_size=32 --dataset.use_imagenet_stats=false"   # then the demos
 
-lerobot-eval renders every step at 480x480: on 2 cores an env step costs ~0.3 s per env, and an episode
-that fails runs all 500 steps. 5 episodes per task is the fair protocol's minimum.
+Evaluation is lerobot-eval run as lerobot-pad-eval, without videos: LeRobot's env renders its 480x480
+camera for the policy at every step anyway, and an episode that fails runs all 500 steps (1-2 minutes
+alone on 2 cores). 5 episodes per task is the fair protocol's minimum.
 LeRobot saves no checkpoint when interrupted: the steps after a run's last checkpoint are lost.
 A later invocation with some --stages needs the same --runs/--extra_run names (only names matter after
 training: the checkpoint trained for each is read from recipe.json).

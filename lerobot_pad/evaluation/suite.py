@@ -1,4 +1,5 @@
-"""A Meta-World task suite through lerobot-eval: run the installed lerobot-eval unchanged on a checkpoint,
+"""A Meta-World task suite through lerobot-eval: run it on a checkpoint (as lerobot-pad-eval: LeRobot's
+lerobot-eval without its videos unless --max_episodes_rendered=N is passed on),
 read its per-task successes from eval_info.json, and write the success table (Markdown, CSV, bar chart)
 with one column per policy, like the paper's appendix table."""
 
@@ -15,8 +16,9 @@ SuccessTable = dict[str, tuple[float, int]]  # {task: (success rate in [0, 1], e
 
 def run_lerobot_eval(policy_path: str, tasks: str, n_episodes: int, batch_size: int, output_dir: Path,
                      extra: list[str]) -> Path:
-    """Runs the installed lerobot-eval (`extra`: more of its flags, passed on); returns its output folder."""
-    lerobot_eval = Path(sys.executable).with_name("lerobot-eval")
+    """Runs the installed lerobot-pad-eval, lerobot-eval rendering no video by default (`extra`: more of its
+    flags, passed on, `--max_episodes_rendered=N` among them); returns its output folder."""
+    lerobot_eval = Path(sys.executable).with_name("lerobot-pad-eval")
     cmd = [str(lerobot_eval), f"--policy.path={policy_path}", "--env.type=metaworld", f"--env.task={tasks}",
            f"--eval.n_episodes={n_episodes}", f"--eval.batch_size={batch_size}", f"--output_dir={output_dir}",
            *extra]
