@@ -175,8 +175,9 @@ class PadConfig(PreTrainedConfig):
             clean, no image loss), "video" (the pose pure noise at the last level, no pose loss). Weights
             need not sum to 1.
         prediction_type: What the denoiser predicts, as diffusers names it: "epsilon" (the noise; the paper
-            and DiT), "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can) or
-            "v_prediction" (v = sqrt(abar) noise - sqrt(1 - abar) clean, Salimans & Ho 2022).
+            and DiT), "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can;
+            the CPU config's: with pixel latents and narrow tokens it learns actions and frames far better,
+            docs/results.md) or "v_prediction" (v = sqrt(abar) noise - sqrt(1 - abar) clean, Salimans & Ho 2022).
         snr_gamma: Min-SNR-gamma loss weighting (Hang et al., 2023; 5 in their paper): each sample's loss
             weighted as an x0 loss times min(SNR(t), gamma), so that the many easy low-noise levels do not
             dominate the gradient. None: every level weighs the same (the paper).
