@@ -20,7 +20,6 @@ from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
 from torch import Tensor, nn
 
 
@@ -207,6 +206,10 @@ class CurrentFrameKeypoints(nn.Module):
     `num_keypoints` learned feature maps. (B, C, H, W) -> (B, 2 * num_keypoints)."""
 
     def __init__(self, channels: int, size: int, num_keypoints: int, width: int = 32):
+        # Imported here, not at the top: importing LeRobot's diffusion policy logs through the root logger at
+        # import time, which configures it at WARNING before our command-line tools set INFO.
+        from lerobot.policies.diffusion.modeling_diffusion import SpatialSoftmax
+
         super().__init__()
         self.features = nn.Sequential(
             nn.Conv2d(channels, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, width, 3, padding=1), nn.SiLU()
