@@ -18,8 +18,8 @@ def run_lerobot_eval(policy_path: str, tasks: str, n_episodes: int, batch_size: 
                      extra: list[str]) -> Path:
     """Runs the installed lerobot-pad-eval, lerobot-eval rendering no video by default (`extra`: more of its
     flags, passed on, `--max_episodes_rendered=N` among them); returns its output folder."""
-    lerobot_eval = Path(sys.executable).with_name("lerobot-pad-eval")
-    cmd = [str(lerobot_eval), f"--policy.path={policy_path}", "--env.type=metaworld", f"--env.task={tasks}",
+    evaluator = Path(sys.executable).with_name("lerobot-pad-eval")
+    cmd = [str(evaluator), f"--policy.path={policy_path}", "--env.type=metaworld", f"--env.task={tasks}",
            f"--eval.n_episodes={n_episodes}", f"--eval.batch_size={batch_size}", f"--output_dir={output_dir}",
            *extra]
     print("+", " ".join(cmd), flush=True)
