@@ -92,17 +92,29 @@ def _action_errors(
     """Per-sample MAE of the first action and of the whole chunk, of the policy, of the mean action and
     (if given) of the same-frame baseline, and the first action's error per action dimension ("_per_dim",
     (B, A)). chunk, truth, same_frame: (B, n, A) in robot units."""
+    first = (chunk[:, 0] - truth[:, 0]).abs()  # (B, A)
     out = {
-        "action_first_mae": (chunk[:, 0] - truth[:, 0]).abs().mean(-1),
-        "action_first_mae_per_dim": (chunk[:, 0] - truth[:, 0]).abs(),
+        "action_first_mae": first.mean(-1),
+        "action_first_mae_per_dim": first,
         "action_chunk_mae": (chunk - truth).abs().mean((1, 2)),
         "mean_action_first_mae": (mean_action - truth[:, 0]).abs().mean(-1),
         "mean_action_chunk_mae": (mean_action - truth).abs().mean((1, 2)),
     }
     if same_frame is not None:
-        out["same_frame_first_mae"] = (same_frame[:, 0] - truth[:, 0]).abs().mean(-1)
-        out["same_frame_first_mae_per_dim"] = (same_frame[:, 0] - truth[:, 0]).abs()
+        blind_first = (same_frame[:, 0] - truth[:, 0]).abs()  # (B, A)
+        out["same_frame_first_mae"] = blind_first.mean(-1)
+        out["same_frame_first_mae_per_dim"] = blind_first
         out["same_frame_chunk_mae"] = (same_frame - truth).abs().mean((1, 2))
+    return out
+
+
+def _means(sums: dict[str, torch.Tensor | float], n: int) -> dict[str, float | list[float]]:
+    """Per-sample figures summed over the batches -> their means over the n samples (a list per dimension
+    for the per-dimension figures)."""
+    out: dict[str, float | list[float]] = {}
+    for name, total in sums.items():
+        mean = total / n
+        out[name] = mean.tolist() if torch.is_tensor(mean) and mean.ndim else float(mean)
     return out
 
 
@@ -198,10 +210,7 @@ def prediction_quality(
             pose_figures(policy.predict(batch, num_inference_steps, mode="inverse_dynamics"), raw, "inverse_dynamics_")
             image_figures(policy.predict(batch, num_inference_steps, mode="forward_dynamics"), raw, "forward_dynamics_")
 
-    out: Figures = {"frames": n}
-    for name, total in sums.items():
-        mean = total / n
-        out[name] = mean.tolist() if mean.ndim else float(mean)
+    out: Figures = {"frames": n} | _means(sums, n)
     if c.pose_target == "action":
         _add_action_ratios(out)
     else:
@@ -251,10 +260,7 @@ def diffusion_action_quality(
         for name, value in _action_errors(_unnormalize_chunk(post, normalized), truth, mean_action, blind).items():
             sums[name] = sums.get(name, 0.0) + value.sum(0)
         n += truth.shape[0]
-    out: dict[str, float | int | list[float]] = {"frames": n}
-    for name, total in sums.items():
-        mean = total / n
-        out[name] = mean.tolist() if mean.ndim else float(mean)
+    out: dict[str, float | int | list[float]] = {"frames": n} | _means(sums, n)
     _add_action_ratios(out)
     return out
 
