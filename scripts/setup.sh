@@ -20,6 +20,19 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1'; then
     fi
 fi
 
+# A fresh install takes about 9 GB (PyTorch's x86_64 wheel is a CUDA build); pip out of space fails
+# half-way with "[Errno 28] No space left on device", so say it first.
+NEED_GB=${LEROBOT_PAD_SETUP_NEED_GB:-10}
+if ! [ -x .venv/bin/python ] || ! .venv/bin/python -c 'import torch' 2>/dev/null; then
+    free_kb=$(df -Pk . | awk 'NR==2 {print $4}')
+    if [ -n "$free_kb" ] && [ "$free_kb" -lt $((NEED_GB * 1024 * 1024)) ]; then
+        echo "lerobot-pad's environment needs about ${NEED_GB} GB free in $(pwd); df reports" \
+             "$((free_kb / 1024 / 1024)) GB. Free some space (old clones' .venv, pip's cache)" \
+             "or set LEROBOT_PAD_SETUP_NEED_GB to override." >&2
+        exit 1
+    fi
+fi
+
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 .venv/bin/python -m pip install --quiet --disable-pip-version-check -e ".[test]"
 .venv/bin/python -m pip check --disable-pip-version-check >/dev/null || {

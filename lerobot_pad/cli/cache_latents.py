@@ -82,7 +82,8 @@ def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    # force: an import (LeRobot's import_utils logs at import time) may have configured the root logger already.
+    logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
     cfg = parse(list(sys.argv[1:] if argv is None else argv))
     for folder in cache_latents(cfg):
         print(f"latent cache: {folder}")
