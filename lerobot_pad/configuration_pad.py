@@ -138,7 +138,9 @@ class PadConfig(PreTrainedConfig):
         controller_tolerance: The target is reached closer than this, in metres (the authors: 0.005).
         controller_max_steps_per_target: Env steps per predicted target before replanning (the authors: 50).
         controller_max_replans: Predictions per episode; afterwards the hand is held still until the env
-            resets (the authors: 20, with 50-step budgets in 1000-step episodes). None: unlimited.
+            resets (the authors: 20, with 50-step budgets in 1000-step episodes). None: unlimited, as in
+            configs/pad_metaworld_cpu.json: with 4-frame targets even perfect predictions need 17-22 per
+            Meta-World episode, so the cap leaves a model no room for a short step (docs/results.md).
         extra_feature: Dataset key of an extra image-like modality, values in [0, 1], e.g. the depth our
             Meta-World collector records ("observation.images.depth", never taken for an RGB camera);
             None disables it. Frames flagged `extra_is_pad`, and batches without the key (LeRobot's

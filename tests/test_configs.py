@@ -50,6 +50,10 @@ def test_cpu_config_trains_offline_and_its_variants_are_overrides():
 
     pose = parse("pad_metaworld_cpu.json", "--policy.pose_target=state").policy
     assert pose.executor == "pose_controller" and pose.action_delta_indices is None
+    # Its controller may replan as often as the episode needs (docs/results.md: the cap of 20 predictions
+    # left the pose run short of the button and the drawer); the paper's config keeps the authors' 20.
+    assert pose.controller_max_replans is None
+    assert parse("pad_metaworld_cpu.json", "--policy.controller_max_replans=20").policy.controller_max_replans == 20
     small = parse("pad_metaworld_cpu.json", "--policy.model_size=small").policy
     assert (small.depth, small.hidden_size) == (8, 256)
     assert parse("pad_metaworld_cpu.json", "--policy.num_inference_steps=5").policy.num_inference_steps == 5
@@ -70,6 +74,7 @@ def test_paper_recipe_builds_the_papers_xl2():
         parameters = sum(p.numel() for p in JointDiT(spec).parameters())
     assert spec.num_tokens == 257 and parameters == pytest.approx(661e6, rel=0.03)
     assert policy.frame_delta_indices == [0, 4, 8, 12] and policy.executor == "pose_controller"
+    assert policy.controller_max_replans == 20  # the authors' cap
     assert policy.observation_delta_indices is None  # the latent cache ("auto"): LeRobot decodes only "now"
     assert policy.num_inference_steps == 75 and policy.image_encoder == "sd-vae"
     assert policy.text_encoder == "openai/clip-vit-base-patch32"
