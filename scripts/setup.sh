@@ -23,7 +23,8 @@ fi
 # A fresh install takes about 9 GB (PyTorch's x86_64 wheel is a CUDA build); pip out of space fails
 # half-way with "[Errno 28] No space left on device", so say it first.
 NEED_GB=${LEROBOT_PAD_SETUP_NEED_GB:-10}
-if ! [ -x .venv/bin/python ] || ! .venv/bin/python -c 'import torch' 2>/dev/null; then
+if ! [ -x .venv/bin/python ] || ! .venv/bin/python -c \
+    'import importlib.util, sys; sys.exit(importlib.util.find_spec("torch") is None)' 2>/dev/null; then
     free_kb=$(df -Pk . | awk 'NR==2 {print $4}')
     if [ -n "$free_kb" ] && [ "$free_kb" -lt $((NEED_GB * 1024 * 1024)) ]; then
         echo "lerobot-pad's environment needs about ${NEED_GB} GB free in $(pwd); df reports" \

@@ -7,8 +7,6 @@ import shutil
 import subprocess
 from pathlib import Path
 
-import pytest
-
 SETUP = Path(__file__).resolve().parents[1] / "scripts" / "setup.sh"
 
 
@@ -32,7 +30,6 @@ def test_fresh_install_without_room_is_refused_with_the_space_named(tmp_path: Pa
     assert not (root / ".venv").exists(), "the check must come before the venv is made"
 
 
-@pytest.mark.skipif(shutil.which("df") is None, reason="df is not installed")
 def test_the_check_passes_when_the_room_is_there(tmp_path: Path) -> None:
     root = _copy_setup(tmp_path)
     # No pyproject.toml here, so pip fails after the check: the check itself let the install start.
