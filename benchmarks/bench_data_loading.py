@@ -35,7 +35,7 @@ from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
 
 def pad_config(meta, latent_cache: str):
     from lerobot.configs.types import FeatureType
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
 
     from lerobot_pad import PadConfig
 

@@ -41,7 +41,7 @@ from lerobot_pad.diffusion import SOLVERS  # noqa: E402
 
 def env_costs(task: str, steps: int) -> tuple[float, float]:
     """Seconds per env.step (with its observation render) and per extra render (the video's)."""
-    from lerobot.envs.configs import MetaworldEnv
+    from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
     from lerobot.envs.factory import make_env
 
     envs = make_env(MetaworldEnv(task=task), n_envs=1)
@@ -81,10 +81,11 @@ def episode_split(checkpoint: str, task: str, seed: int, overrides: dict) -> dic
     """Seconds of one lerobot-eval episode of `checkpoint` on `task`, split by where they went."""
     import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.envs.configs import MetaworldEnv
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.policies.factory import make_policy, make_pre_post_processors
-    from lerobot.scripts.lerobot_eval import rollout
+
+    from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
+    from lerobot_pad.compat import rollout
 
     env_cfg = MetaworldEnv(task=task)
     env = next(iter(next(iter(make_env(env_cfg, n_envs=1).values())).values()))
@@ -101,10 +102,11 @@ def episode_split(checkpoint: str, task: str, seed: int, overrides: dict) -> dic
     spent = {step: 0.0, video: 0.0, act: 0.0}
     env.step = timed_into(spent, step, env.step)
     policy.select_action = timed_into(spent, act, policy.select_action)
-    render = timed_into(spent, video, lambda e: e.envs[0].render())
+    render = timed_into(spent, video, lambda e: e.call("render"))
     start = time.perf_counter()
     with torch.no_grad():
-        out = rollout(env, policy, env_pre, env_post, pre, post, seeds=[seed], render_callback=render)
+        out = rollout(env=env, policy=policy, env_preprocessor=env_pre, env_postprocessor=env_post,
+                      preprocessor=pre, postprocessor=post, seeds=[seed], render_callback=render)
     total = time.perf_counter() - start
     env.close()
     done = out["done"][0]

@@ -61,7 +61,7 @@ def small_vae(channels: tuple[int, ...]):
 
 def make_policy(meta, vae_dir: Path, cache: str | None, args):
     from lerobot.configs.types import FeatureType
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
 
     from lerobot_pad import PadConfig, PadPolicy
 

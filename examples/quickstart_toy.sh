@@ -20,7 +20,7 @@ $BIN/lerobot-train --policy.type=pad --policy.model_size=tiny --policy.device=cp
     --policy.loss_weight_ramp_steps=200 --policy.num_inference_steps=20 --policy.n_action_steps=4 \
     --dataset.repo_id=local/pad_toy --dataset.root="$OUT/data" --dataset.episodes="[0,1,2,3,4,5,6,7,8,9,10,11,12,13]" \
     --steps="$STEPS" --batch_size=32 --num_workers=0 --save_freq="$STEPS" --log_freq=100 \
-    --wandb.enable=false --output_dir="$OUT/train"
+    --output_dir="$OUT/train"
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
 echo "== 3/4 predicted actions and frames vs the demonstrations on held-out episodes 14, 15"

@@ -24,7 +24,7 @@ from safetensors.torch import load_file
 from torch import nn
 
 from lerobot.configs.types import FeatureType
-from lerobot.datasets.utils import dataset_to_policy_features
+from lerobot_pad.compat import dataset_to_policy_features
 
 PAPER = "Prediction with Action: Visual Policy Learning via Joint Denoising Process (Guo et al., NeurIPS 2024)"
 PAPER_URL = "https://arxiv.org/abs/2411.18179"

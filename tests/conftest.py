@@ -64,7 +64,7 @@ def tiny_config(extra: bool = False, **overrides) -> PadConfig:
 
 def config_for_dataset(dataset_features: dict, **overrides) -> PadConfig:
     """A PadConfig whose features are a LeRobotDataset's, split as LeRobot's make_policy splits them."""
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
 
     features = dataset_to_policy_features(dataset_features)
     return PadConfig(

@@ -7,10 +7,11 @@ from __future__ import annotations
 import os
 import sys
 
-from lerobot.envs import metaworld
 from lerobot.scripts import lerobot_eval
 
-_init = metaworld.MetaworldEnv.__init__
+from lerobot_pad.compat import MetaworldEnv
+
+_init = MetaworldEnv.__init__
 
 
 def _short_init(self, *args, **kwargs):
@@ -18,7 +19,7 @@ def _short_init(self, *args, **kwargs):
     self._max_episode_steps = int(os.environ["MAX_STEPS"])
 
 
-metaworld.MetaworldEnv.__init__ = _short_init
+MetaworldEnv.__init__ = _short_init
 
 if __name__ == "__main__":
     if any(arg.startswith("--max_episodes_rendered") for arg in sys.argv[1:]):

@@ -25,11 +25,12 @@ import numpy as np
 import pytest
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
+from lerobot_pad.compat import MetaworldEnvConfig
 
 from conftest import config_for_dataset  # noqa: E402
 from lerobot_pad.cli.collect_metaworld import main
 from lerobot_pad.datasets.metaworld import (
+    ENV_IMAGE_SIZE,
     DEPTH_FAR,
     DEPTH_NEAR,
     CollectConfig,
@@ -112,7 +113,7 @@ def test_unknown_task_lists_the_valid_names():
 
 
 def test_instructions_of_every_task():
-    from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+    from lerobot_pad.compat import METAWORLD_TASK_DESCRIPTIONS as TASK_DESCRIPTIONS
 
     assert set(PAPER_INSTRUCTIONS) == set(ALL_TASKS)
     assert task_instruction("button-press-topdown-wall-v3", "paper") == "press the button"
@@ -164,20 +165,22 @@ def test_features_match_lerobot_metaworld_mt50(collected):
 def test_first_frame_is_what_lerobot_eval_shows(collected):
     """Same pixels (orientation, camera) and state as the env lerobot-eval builds, for the same seed."""
     from lerobot.envs.factory import make_env
-    from lerobot.envs.utils import preprocess_observation
+
+    from lerobot_pad.compat import policy_observation
 
     envs = make_env(MetaworldEnvConfig(task=TASK), n_envs=1)
     vector_env = envs[TASK][0]
     seed = episode_seed(0, TASK, slot=0, attempt=0)
     np.random.seed(seed)
     observation, _ = vector_env.reset(seed=seed)
+    policy_input = policy_observation(vector_env, observation)
     vector_env.close()
-    policy_input = preprocess_observation(observation)
-    assert policy_input["observation.image"].shape == (1, 3, 480, 480)
+    assert policy_input["observation.image"].shape == (1, 3, ENV_IMAGE_SIZE, ENV_IMAGE_SIZE)
+    pixels = (policy_input["observation.image"][0].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
 
     frame = LeRobotDataset(TASK, root=collected)[0]
     recorded = (frame["observation.image"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
-    np.testing.assert_array_equal(recorded, resize_image(observation["pixels"][0], IMAGE_SIZE))
+    np.testing.assert_array_equal(recorded, resize_image(pixels, IMAGE_SIZE))
     np.testing.assert_allclose(
         frame["observation.state"].numpy(), policy_input["observation.state"][0].numpy()
     )
@@ -216,15 +219,17 @@ def test_depth_frames_load_in_the_unit_range(collected_depth, collected):
 def test_depth_is_mujocos_depth_of_the_camera_lerobot_renders(collected_depth):
     """MuJoCo's own depth renderer at the first frame's state, flipped as LeRobot flips the pixels."""
     import mujoco
-    from lerobot.envs.metaworld import MetaworldEnv
+
+    from lerobot_pad.compat import MetaworldEnv, metaworld_base_env
 
     env = MetaworldEnv(task=TASK, **MetaworldEnvConfig(task=TASK).gym_kwargs)
     seed = episode_seed(0, TASK, slot=0, attempt=0)
     np.random.seed(seed)
     env.reset(seed=seed)
-    renderer = mujoco.Renderer(env._env.model, 480, 480)
+    base = metaworld_base_env(env)
+    renderer = mujoco.Renderer(base.model, ENV_IMAGE_SIZE, ENV_IMAGE_SIZE)
     renderer.enable_depth_rendering()
-    renderer.update_scene(env._env.data, camera="corner2")
+    renderer.update_scene(base.data, camera="corner2")
     metres = np.flip(renderer.render(), (0, 1))
     renderer.close()
     env.close()

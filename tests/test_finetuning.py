@@ -108,7 +108,7 @@ def _write_dataset(root: Path, repo_id: str, state_dim: int, action_dim: int, sc
 def _train(args: list[str], cwd: Path) -> str:
     env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
     env.pop("PYTEST_CURRENT_TEST", None)
-    cmd = [str(BIN / "lerobot-train"), "--num_workers=0", "--batch_size=4", "--log_freq=1", "--wandb.enable=false", *args]
+    cmd = [str(BIN / "lerobot-train"), "--num_workers=0", "--batch_size=4", "--log_freq=1", *args]
     result = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600, check=False)
     assert result.returncode == 0, f"{' '.join(cmd)}\n{result.stdout[-2000:]}\n{result.stderr[-5000:]}"
     return result.stdout + result.stderr

@@ -179,7 +179,7 @@ def test_only_the_current_frame_and_no_cache_fails_with_the_fix(depth_root, tmp_
 
 
 def test_image_transforms_stop_the_run_with_the_fix(tmp_path):
-    from lerobot.datasets.transforms import ImageTransforms, ImageTransformsConfig
+    from lerobot_pad.compat import ImageTransforms, ImageTransformsConfig
 
     root = tmp_path / "toy"
     make_toy_dataset(root, episodes=2, length=10, image_size=32)
@@ -272,7 +272,7 @@ def test_lerobot_train_with_pixels_decodes_only_the_current_frame(tmp_path):
            "--policy.image_size=16", "--policy.depth=2", "--policy.hidden_size=64", "--policy.num_heads=2",
            "--policy.n_future_frames=2", "--policy.pose_target=state", "--policy.device=cpu",
            "--policy.push_to_hub=false", f"--dataset.repo_id={TOY_REPO_ID}", f"--dataset.root={root}",
-           "--num_workers=0", "--batch_size=4", "--log_freq=1", "--wandb.enable=false", "--steps=3",
+           "--num_workers=0", "--batch_size=4", "--log_freq=1", "--steps=3",
            "--save_freq=3", f"--output_dir={tmp_path / 'run'}"]
     env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false",
                LEROBOT_PAD_LATENT_CACHE=str(cache), PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")

@@ -351,7 +351,7 @@ def test_lerobot_train_builds_and_uses_the_cache(dataset_root, vae_dir, tmp_path
            "--policy.image_size=32", "--policy.model_size=tiny", "--policy.depth=2", "--policy.hidden_size=64",
            "--policy.num_heads=2", "--policy.patch_size=2", "--policy.n_future_frames=2", "--policy.device=cpu",
            "--policy.push_to_hub=false", f"--dataset.repo_id={TOY_REPO_ID}", f"--dataset.root={dataset_root}",
-           "--num_workers=0", "--batch_size=4", "--log_freq=1", "--wandb.enable=false", "--steps=3",
+           "--num_workers=0", "--batch_size=4", "--log_freq=1", "--steps=3",
            "--save_freq=3", f"--output_dir={tmp_path / 'run'}"]
     log = _run(cmd, {"LEROBOT_PAD_LATENT_CACHE": str(cache)}, tmp_path)
     assert "PAD latent cache: encoding 30 frames of observation.image" in log

@@ -31,7 +31,6 @@ TINY = [
     "--num_workers=0",
     "--batch_size=4",
     "--log_freq=1",
-    "--wandb.enable=false",
 ]
 
 
@@ -179,7 +178,7 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     compares PAD with): same frames, same mean-action baseline, its first action checked by hand."""
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.policies.factory import make_pre_post_processors

@@ -375,7 +375,7 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target, l
     states or the action chunk from it."""
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
 
     from conftest import tiny_config
     from lerobot_pad import PadPolicy

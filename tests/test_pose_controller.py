@@ -235,10 +235,10 @@ def test_state_survives_inference_mode_boundaries():
 # --- the real Meta-World env ----------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def metaworld_env():
-    from lerobot.envs.metaworld import MetaworldEnv
+    from lerobot_pad.compat import MetaworldEnv, metaworld_base_env
 
     env = MetaworldEnv(task=TASK, obs_type="pixels_agent_pos")
-    yield env._env  # the metaworld 3.0.0 env LeRobot wraps; stepping it directly skips the 480x480 renders
+    yield metaworld_base_env(env)  # the metaworld 3.0.0 env LeRobot wraps; stepping it directly skips the 480x480 renders
     env.close()
 
 
@@ -338,10 +338,10 @@ def test_pad_policy_select_action_with_its_own_denoiser(pad_policy):
 def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
     """PadPolicy (executor="pose_controller") driven by lerobot-eval's loop: LeRobot's vector env, its
     observation preprocessing, PAD's pre/post processors; the denoiser is replaced by fixed targets."""
-    from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
     from lerobot.envs.factory import make_env
-    from lerobot.envs.utils import add_envs_task, preprocess_observation
+
     from lerobot_pad import make_pad_pre_post_processors
+    from lerobot_pad.compat import MetaworldEnvConfig, policy_observation
 
     policy, stats = pad_policy
     cfg = policy.config
@@ -351,7 +351,7 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
     venv = next(iter(next(iter(envs.values())).values()))
     try:
         observation, _ = venv.reset(seed=[0, 1])
-        start = observation["agent_pos"].astype(np.float32)
+        start = policy_observation(venv, observation)["observation.state"].numpy()
         offsets = np.array([[0.04, 0.0, 0.0], [0.0, 0.03, 0.02]], dtype=np.float32)
         targets = start.copy()
         targets[:, :3] += offsets
@@ -366,7 +366,7 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
         policy.reset()
         actions = []
         for _ in range(40):
-            batch = pre(add_envs_task(venv, preprocess_observation(observation)))
+            batch = pre(policy_observation(venv, observation))
             actions.append(post(policy.select_action(batch)).clone())
             if len(calls) == 2:  # the first env to reach its target asked for a new prediction
                 break
@@ -378,11 +378,12 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
         np.testing.assert_allclose(actions[0].numpy(), expected, atol=1e-5)
         # The replan was asked for from an observation within 5 mm of that env's target.
         replanned = policy.executor.plans == 2
-        errors = np.linalg.norm(observation["agent_pos"][:, :3] - targets[:, :3], axis=1)
+        state = policy_observation(venv, observation)["observation.state"].numpy()
+        errors = np.linalg.norm(state[:, :3] - targets[:, :3], axis=1)
         print(f"{len(actions) - 1} steps to the first target; errors (mm) {np.round(errors * 1000, 1)}")
         assert replanned.any() and (errors[replanned] < 0.005).all(), errors
         # The normalised state the policy saw is the env's state in the policy's space.
         seen = policy.unnormalize_state(calls[-1]).numpy()
-        np.testing.assert_allclose(seen, observation["agent_pos"], atol=1e-5)
+        np.testing.assert_allclose(seen, state, atol=1e-5)
     finally:
         venv.close()

@@ -52,7 +52,7 @@ def parse(argv: list[str]) -> CacheLatentsConfig:
 
 def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot.datasets.utils import dataset_to_policy_features
+    from lerobot_pad.compat import dataset_to_policy_features
 
     from lerobot_pad.training_latents import cache_root, open_latent_cache
     from lerobot_pad.model.image_encoders import PixelEncoder, load_image_encoder

@@ -157,7 +157,7 @@ def _arg(value: Any) -> str:
 
 def _set_features(config: PadConfig, imported: Imported, defaults: FeatureDefaults, dataset_meta) -> None:
     if dataset_meta is not None:
-        from lerobot.datasets.utils import dataset_to_policy_features
+        from lerobot_pad.compat import dataset_to_policy_features
 
         features = dataset_to_policy_features(dataset_meta.features)
         config.input_features = {k: f for k, f in features.items() if f.type is not FeatureType.ACTION}

@@ -105,7 +105,7 @@ def encode_dataset_frames(
 def read_column(meta, key: str) -> Tensor:
     """The stored values of a vector feature (e.g. observation.state) of every frame, (total_frames, D),
     in global index order, as LeRobot stores them (unnormalised), read once from the parquet files."""
-    from lerobot.datasets.utils import load_nested_dataset
+    from lerobot_pad.compat import load_nested_dataset
 
     if key not in meta.features:
         raise KeyError(f"{key!r} is not a feature of the dataset {sorted(meta.features)}.")

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.datasets.utils import DEFAULT_FEATURES
+from lerobot_pad.compat import DEFAULT_FEATURES
 
 
 def feature_signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:

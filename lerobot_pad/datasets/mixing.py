@@ -66,7 +66,9 @@ import pyarrow.parquet as pq
 import torch
 from lerobot.datasets.compute_stats import aggregate_stats
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.datasets.utils import DEFAULT_FEATURES, load_info, serialize_dict
+from lerobot.datasets.utils import serialize_dict
+
+from lerobot_pad.compat import DEFAULT_FEATURES, load_info
 from lerobot.datasets.video_utils import decode_video_frames
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 from lerobot.utils.utils import SuppressProgressBars

@@ -43,10 +43,10 @@ def run_episode(
         max_steps_per_target: Env steps the controller may spend on one target (the authors': 50).
         max_replans: Predictions per episode (the authors': 20; None: unlimited).
     """
-    from lerobot.envs.metaworld import MetaworldEnv  # imports mujoco: MUJOCO_GL must be set before
+    from lerobot_pad.compat import MetaworldEnv, metaworld_base_env  # imports mujoco: set MUJOCO_GL before
 
     wrapper = MetaworldEnv(task=task, obs_type="pixels_agent_pos")
-    env, expert, limit = wrapper._env, wrapper.expert_policy, wrapper._max_episode_steps
+    env, expert, limit = metaworld_base_env(wrapper), wrapper.expert_policy, wrapper._max_episode_steps
     try:
         obs = _reset(env, seed)
         start, poses, expert_success = obs.copy(), [obs[:4].copy()], False

@@ -113,7 +113,7 @@ def registered_runs(preset: str, image_size: int, configs_dir: Path) -> dict[str
             f"--policy.resize_shape=[{image_size},{image_size}]", "--policy.crop_ratio=1.0",
             "--policy.num_inference_steps=20", "--policy.device=cpu", "--policy.push_to_hub=false",
             "--policy.scheduler_warmup_steps=100", "--dataset.use_imagenet_stats=false", "--batch_size=32",
-            f"--policy.input_features={json.dumps(dp_inputs)}", "--log_freq=200", "--wandb.enable=false")),
+            f"--policy.input_features={json.dumps(dp_inputs)}", "--log_freq=200")),
     ]
     return {run.name: run for run in runs}
 

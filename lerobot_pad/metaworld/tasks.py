@@ -1,7 +1,7 @@
 """Meta-World task names, difficulty groups and instructions, as LeRobot's Meta-World env knows them.
 
 The task list, the difficulty groups (easy, medium, hard, very_hard) and the env's own task descriptions
-are the ones LeRobot's Meta-World env (`lerobot.envs.metaworld`) loads from its `metaworld_config.json`,
+are the ones LeRobot's Meta-World env loads from its `metaworld_config.json`,
 so a name valid here is valid for `lerobot-eval --env.type=metaworld --env.task=...`. This module reads
 that file itself rather than importing the env module, which imports mujoco: mujoco fixes its OpenGL
 backend (MUJOCO_GL) on import, and fails on import when that backend is missing.
@@ -13,11 +13,11 @@ Meta-World v2 tasks, and `PAPER_INSTRUCTIONS` maps them onto the v3 tasks LeRobo
 
 from __future__ import annotations
 
-import json
-from importlib.resources import files
 from typing import Literal
 
-_LEROBOT_METAWORLD_CONFIG = json.loads(files("lerobot.envs").joinpath("metaworld_config.json").read_text())
+from lerobot_pad.compat import metaworld_config
+
+_LEROBOT_METAWORLD_CONFIG = metaworld_config()
 TASK_NAME_TO_ID: dict[str, int] = _LEROBOT_METAWORLD_CONFIG["TASK_NAME_TO_ID"]
 TASK_DESCRIPTIONS: dict[str, str] = _LEROBOT_METAWORLD_CONFIG["TASK_DESCRIPTIONS"]
 DIFFICULTY_TO_TASKS: dict[str, list[str]] = _LEROBOT_METAWORLD_CONFIG["DIFFICULTY_TO_TASKS"]

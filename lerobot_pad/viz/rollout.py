@@ -210,13 +210,13 @@ def imagine_rollout(
         Per episode: success (as lerobot-eval counts it), steps, sum of rewards, replans, written files.
     """
     from lerobot.configs.policies import PreTrainedConfig
-    from lerobot.envs.configs import MetaworldEnv
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.envs.utils import close_envs
     from lerobot.policies.factory import make_policy
-    from lerobot.scripts.lerobot_eval import rollout
     from lerobot.utils.random_utils import set_seed
 
+    from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
+    from lerobot_pad.compat import rollout
     from lerobot_pad.metaworld.rendering import check_rendering
     from lerobot_pad.metaworld.tasks import resolve_tasks
     from lerobot_pad.modeling_pad import PadPolicy
@@ -257,10 +257,7 @@ def imagine_rollout(
         results: list[RolloutEpisode] = []
         with torch.no_grad():
             for vec_env in (vec for group in envs.values() for vec in group.values()):
-                task_name = vec_env.envs[0].task
-                if max_steps is not None:
-                    # rollout() runs for the env's `_max_episode_steps` (what lerobot-eval reads too)
-                    vec_env.envs[0]._max_episode_steps = min(vec_env.envs[0]._max_episode_steps, max_steps)
+                task_name = vec_env.call("task")[0]
                 for episode in range(n_episodes):
                     recorder = ImaginationRecorder(policy, output_dir / task_name, episode, tile)
                     data = rollout(
@@ -272,6 +269,7 @@ def imagine_rollout(
                         postprocessor=postprocessor,
                         seeds=[seed + episode],
                         render_callback=recorder,
+                        max_episode_steps=max_steps,
                     )
                     # as eval_policy: the episode ends at its first done; success if any step succeeded
                     steps = int(torch.argmax(data["done"][0].to(int))) + 1

@@ -1,13 +1,13 @@
 """Recording expert episodes in LeRobot's own Meta-World env: what a policy sees, frame by frame.
 
-Each episode steps `lerobot.envs.metaworld.MetaworldEnv`, built as `lerobot-eval --env.type=metaworld`
-builds it, with the task's scripted expert (`env.expert_policy`): the env's `pixels` (the corner2 camera,
+Each episode steps LeRobot's `MetaworldEnv` (`lerobot_pad.compat`), built as `lerobot-eval
+--env.type=metaworld` builds it, with the task's scripted expert (`env.expert_policy`): the env's `pixels` (the corner2 camera,
 moved and rotated 180 degrees by LeRobot's env, 480x480), its `agent_pos` (hand xyz, gripper opening), the
 raw 39-d observation the expert reads, and the 4-d action in [-1, 1] the env executes. Optionally also the
 depth seen by the same camera (see `ExpertRecorder`). Episodes are recorded in this process or in a pool
 of worker processes (`record_slots`); rendering is the bottleneck.
 
-lerobot.envs.metaworld (and with it metaworld and mujoco) is imported only where an env is built, after
+LeRobot's env module (and with it metaworld and mujoco) is imported only where an env is built, after
 `lerobot_pad.metaworld.rendering.check_rendering`: mujoco fixes its OpenGL backend on import, and fails
 there when it is missing.
 """
@@ -25,18 +25,19 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from lerobot.envs.configs import MetaworldEnv as MetaworldEnvConfig
 from PIL import Image
 
+from lerobot_pad.compat import MetaworldEnvConfig, metaworld_base_env
 from lerobot_pad.metaworld.tasks import TASK_NAME_TO_ID
 
 if TYPE_CHECKING:
     import mujoco
-    from lerobot.envs.metaworld import MetaworldEnv
+    from lerobot_pad.compat import MetaworldEnv
 
-# What lerobot-eval declares for this env: the frame rate and the (H, W, 3) size of `pixels`.
+# The env's frame rate, as lerobot-eval's config declares it, and the side of its square `pixels` (LeRobot's
+# MetaworldEnv renders 480x480 on every supported line; a test checks it against a render).
 ENV_FPS: int = MetaworldEnvConfig().fps
-ENV_IMAGE_SIZE: int = MetaworldEnvConfig().features["pixels/top"].shape[0]
+ENV_IMAGE_SIZE: int = 480
 
 # Recorded depth: the distance along the camera's axis, mapped linearly from [DEPTH_NEAR, DEPTH_FAR] metres
 # onto [0, 1] and clipped (see `depth_frame`). Measured from the corner2 camera over several tasks: the
@@ -160,7 +161,7 @@ def depth_frame(depth: np.ndarray, size: int) -> np.ndarray:
 def _expert_view_env_class() -> type[MetaworldEnv]:
     """LeRobot's MetaworldEnv, keeping also the raw 39-d observation its scripted expert reads (and the
     depth buffer of its renders)."""
-    from lerobot.envs.metaworld import MetaworldEnv
+    from lerobot_pad.compat import MetaworldEnv
 
     class ExpertViewMetaworldEnv(MetaworldEnv):
         """With `depth=True` its observations also hold "depth": metres, (480, 480) float32, flipped as
@@ -171,8 +172,9 @@ def _expert_view_env_class() -> type[MetaworldEnv]:
 
         def __init__(self, *args: Any, depth: bool = False, **kwargs: Any):
             super().__init__(*args, **kwargs)
+            base = metaworld_base_env(self)
             if depth:  # before any render, so gymnasium opens the one viewer that reads both buffers
-                self._env.render = self._render_keeping_zbuffer
+                base.render = self._render_keeping_zbuffer
 
         def _render_keeping_zbuffer(self) -> np.ndarray:
             rgb, self._zbuffer = self._env.mujoco_renderer.render("rgbd_tuple")

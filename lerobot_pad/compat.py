@@ -1,0 +1,152 @@
+"""The one place that knows which LeRobot this runs on: 0.4.4 (Python 3.10-3.11) or 0.5-0.7 (Python 3.12+).
+
+LeRobot moved some names between the two lines. Each is resolved here, from its new module first and its
+old one second, on first use (several import a simulator or a large package), so the rest of the package
+imports them from this module and from LeRobot's public paths, and never asks which LeRobot it runs on.
+
+    from lerobot_pad.compat import dataset_to_policy_features, load_info
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import json
+from importlib.resources import files
+from importlib.metadata import version
+from typing import Any
+
+from packaging.version import Version
+
+LEROBOT_VERSION: Version = Version(version("lerobot"))
+"""The installed LeRobot's version."""
+
+# name -> (module, attribute) places, the newest line's first.
+_PLACES: dict[str, tuple[tuple[str, str], ...]] = {
+    "dataset_to_policy_features": (
+        ("lerobot.utils.feature_utils", "dataset_to_policy_features"),
+        ("lerobot.datasets.utils", "dataset_to_policy_features"),
+    ),
+    "load_info": (("lerobot.datasets.io_utils", "load_info"), ("lerobot.datasets.utils", "load_info")),
+    "load_nested_dataset": (
+        ("lerobot.datasets.io_utils", "load_nested_dataset"),
+        ("lerobot.datasets.utils", "load_nested_dataset"),
+    ),
+    "DEFAULT_FEATURES": (("lerobot.utils.constants", "DEFAULT_FEATURES"), ("lerobot.datasets.utils", "DEFAULT_FEATURES")),
+    "ImageTransforms": (("lerobot.transforms", "ImageTransforms"), ("lerobot.datasets.transforms", "ImageTransforms")),
+    "ImageTransformsConfig": (
+        ("lerobot.transforms", "ImageTransformsConfig"),
+        ("lerobot.datasets.transforms", "ImageTransformsConfig"),
+    ),
+    # lerobot-eval's Meta-World config (`--env.type=metaworld`).
+    "MetaworldEnvConfig": (("lerobot.envs.configs", "MetaworldEnvConfig"), ("lerobot.envs.configs", "MetaworldEnv")),
+    # The gymnasium env it builds; importing it imports metaworld and mujoco (set MUJOCO_GL first).
+    "MetaworldEnv": (
+        ("lerobot.sim.integrations.metaworld", "MetaworldEnv"),
+        ("lerobot.envs.metaworld", "MetaworldEnv"),
+    ),
+    "METAWORLD_TASK_DESCRIPTIONS": (
+        ("lerobot.sim.integrations.metaworld", "TASK_DESCRIPTIONS"),
+        ("lerobot.envs.metaworld", "TASK_DESCRIPTIONS"),
+    ),
+}
+_SIMULATOR_NAMES = {"MetaworldEnv", "METAWORLD_TASK_DESCRIPTIONS"}
+_resolved: dict[str, Any] = {}
+
+# The packages holding LeRobot's Meta-World task table (`metaworld_config.json`), the newest line's first.
+_METAWORLD_CONFIG_PACKAGES = ("lerobot.sim.integrations", "lerobot.envs")
+
+__all__ = ["LEROBOT_VERSION", "metaworld_base_env", "metaworld_config", "policy_observation", "rollout", *_PLACES]
+
+
+def _module_exists(name: str) -> bool:
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ModuleNotFoundError:  # a parent package is missing
+        return False
+
+
+def _resolve(name: str) -> Any:
+    for module_name, attribute in _PLACES[name]:
+        if not _module_exists(module_name):
+            continue
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as error:
+            if name in _SIMULATOR_NAMES and error.name in ("metaworld", "mujoco"):
+                raise ModuleNotFoundError(
+                    f"Meta-World is not installed ({error.name} is missing): "
+                    "pip install 'lerobot_policy_pad[metaworld]'."
+                ) from error
+            raise
+        if hasattr(module, attribute):
+            return getattr(module, attribute)
+    places = ", ".join(f"{module}.{attribute}" for module, attribute in _PLACES[name])
+    raise ImportError(
+        f"LeRobot {LEROBOT_VERSION} has no {name} (looked in {places}); lerobot_policy_pad supports "
+        "LeRobot >=0.4.4,<0.8: pip install 'lerobot>=0.4.4,<0.8'."
+    )
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _PLACES:
+        raise AttributeError(f"module 'lerobot_pad.compat' has no attribute {name!r}")
+    if name not in _resolved:
+        _resolved[name] = _resolve(name)
+    return _resolved[name]
+
+
+def metaworld_base_env(env: Any) -> Any:
+    """The metaworld 3.0.0 env inside LeRobot's `MetaworldEnv` `env`, built now if LeRobot defers it
+    (0.5+ builds it on the first reset, inside the worker process)."""
+    ensure = getattr(env, "_ensure_env", None)
+    if ensure is not None:
+        ensure()
+    return env._env
+
+
+def metaworld_config() -> dict[str, Any]:
+    """LeRobot's Meta-World task table (`metaworld_config.json`: task names and ids, difficulty groups,
+    descriptions, expert policies), read as a file: importing the env module would import mujoco."""
+    for package in _METAWORLD_CONFIG_PACKAGES:
+        if _module_exists(package):
+            table = files(package).joinpath("metaworld_config.json")
+            if table.is_file():
+                return json.loads(table.read_text())
+    raise ImportError(
+        f"LeRobot {LEROBOT_VERSION} ships no metaworld_config.json (looked in {', '.join(_METAWORLD_CONFIG_PACKAGES)})."
+    )
+
+
+def rollout(*, max_episode_steps: int | None = None, **kwargs: Any) -> dict:
+    """lerobot-eval's own `rollout(**kwargs)` of one batch of episodes, cut after `max_episode_steps`
+    steps when given (0.5+ takes it as an argument; on 0.4.4 the sub-envs' limit is lowered meanwhile)."""
+    from lerobot.scripts.lerobot_eval import rollout as lerobot_rollout
+
+    if max_episode_steps is None or "max_episode_steps" in inspect.signature(lerobot_rollout).parameters:
+        if max_episode_steps is not None:
+            kwargs["max_episode_steps"] = max_episode_steps
+        return lerobot_rollout(**kwargs)
+    envs = kwargs["env"].envs
+    limits = [env._max_episode_steps for env in envs]
+    for env, limit in zip(envs, limits, strict=True):
+        env._max_episode_steps = min(limit, max_episode_steps)
+    try:
+        return lerobot_rollout(**kwargs)
+    finally:
+        for env, limit in zip(envs, limits, strict=True):
+            env._max_episode_steps = limit
+
+
+def policy_observation(env: Any, observation: dict[str, Any]) -> dict[str, Any]:
+    """What lerobot-eval hands the processors for `observation` of vector env `env`: LeRobot's keys
+    (`observation.image`, `observation.state`), float (B, C, H, W) images in [0, 1], the "task" strings."""
+    from lerobot.envs import utils
+
+    if env.metadata.get("canonical_observations", False):  # 0.5+: the env already uses LeRobot's keys
+        batch = utils.prepare_canonical_observation(observation)
+    else:
+        batch = utils.preprocess_observation(observation)
+    batch["task"] = list(env.call("task_description"))
+    return batch
