@@ -35,9 +35,9 @@ from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
 
 def pad_config(meta, latent_cache: str):
     from lerobot.configs.types import FeatureType
-    from lerobot_pad.compat import dataset_to_policy_features
 
     from lerobot_pad import PadConfig
+    from lerobot_pad.compat import dataset_to_policy_features
 
     features = dataset_to_policy_features(meta.features)
     return PadConfig(  # the CPU preset's defaults: pixels at 32 px, k=3 frames 4 apart, a 12-action chunk
@@ -93,7 +93,7 @@ def measure(size: int, args, tmp: Path) -> list[dict]:
         new_s = seconds_per_batch(new, args.batch_size, workers, args.batches)
         gathered = []
 
-        def gather(batch):
+        def gather(batch, gathered=gathered):
             t = time.perf_counter()
             cache.sample(batch)
             gathered.append(time.perf_counter() - t)

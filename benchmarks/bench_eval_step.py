@@ -41,8 +41,9 @@ from lerobot_pad.diffusion import SOLVERS  # noqa: E402
 
 def env_costs(task: str, steps: int) -> tuple[float, float]:
     """Seconds per env.step (with its observation render) and per extra render (the video's)."""
-    from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
     from lerobot.envs.factory import make_env
+
+    from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
 
     envs = make_env(MetaworldEnv(task=task), n_envs=1)
     env = next(iter(next(iter(envs.values())).values()))
@@ -79,11 +80,11 @@ def plan_seconds(preset: str, solver: str, pad_steps: int, actions_per_plan: int
 
 def episode_split(checkpoint: str, task: str, seed: int, overrides: dict) -> dict[str, float]:
     """Seconds of one lerobot-eval episode of `checkpoint` on `task`, split by where they went."""
-    import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
     from lerobot.configs.policies import PreTrainedConfig
     from lerobot.envs.factory import make_env, make_env_pre_post_processors
     from lerobot.policies.factory import make_policy, make_pre_post_processors
 
+    import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
     from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
     from lerobot_pad.compat import rollout
 

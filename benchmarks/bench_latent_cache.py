@@ -61,9 +61,9 @@ def small_vae(channels: tuple[int, ...]):
 
 def make_policy(meta, vae_dir: Path, cache: str | None, args):
     from lerobot.configs.types import FeatureType
-    from lerobot_pad.compat import dataset_to_policy_features
 
     from lerobot_pad import PadConfig, PadPolicy
+    from lerobot_pad.compat import dataset_to_policy_features
 
     features = dataset_to_policy_features(meta.features)
     config = PadConfig(
@@ -120,7 +120,7 @@ def measured(args) -> dict:
 
     t0 = time.perf_counter()
     with contextlib.redirect_stderr(open(os.devnull, "w")):  # noqa: SIM115
-        on._sample_latents(data[0]).image  # builds the cache (what the first training step does)
+        _ = on._sample_latents(data[0]).image  # builds the cache (what the first training step does)
     build_s = time.perf_counter() - t0
     store = on._latent_cache.store
 

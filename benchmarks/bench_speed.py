@@ -39,13 +39,12 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 import torch  # noqa: E402
-from torch import nn  # noqa: E402
-from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count  # noqa: E402
-
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig  # noqa: E402
 from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy, SpatialSoftmax  # noqa: E402
 from lerobot.policies.utils import get_output_shape  # noqa: E402
+from torch import nn  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode, sdpa_backward_flop_count, sdpa_flop_count  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from lerobot_pad.configuration_pad import PadConfig  # noqa: E402
@@ -524,7 +523,7 @@ def print_tables(pairs, matmul: float, args, command: str) -> None:
         f"{len(DISTURBED)} measurements stayed disturbed (rows marked *). Clock: "
         + ("thread CPU time (--cpu_time)" if MODE["clock"] == "cpu" else "wall") + ".\n"
     )
-    print("### Training (forward + backward + grad clip + AdamW step, batch %d)\n" % b)
+    print(f"### Training (forward + backward + grad clip + AdamW step, batch {b})\n")
     print("| policy | trainable params | samples/s | ms/step | GFLOP/step | GFLOP/s | % of matmul |")
     print("|---|---:|---:|---:|---:|---:|---:|")
     for pad, dp in pairs:

@@ -19,11 +19,11 @@ import logging
 from pathlib import Path
 
 import torch
+from lerobot.configs.types import FeatureType
 from safetensors import safe_open
 from safetensors.torch import load_file
 from torch import nn
 
-from lerobot.configs.types import FeatureType
 from lerobot_pad.compat import dataset_to_policy_features
 
 PAPER = "Prediction with Action: Visual Policy Learning via Joint Denoising Process (Guo et al., NeurIPS 2024)"

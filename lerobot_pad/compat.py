@@ -13,8 +13,8 @@ import importlib
 import importlib.util
 import inspect
 import json
-from importlib.resources import files
 from importlib.metadata import version
+from importlib.resources import files
 from typing import Any
 
 from packaging.version import Version
@@ -57,7 +57,8 @@ _resolved: dict[str, Any] = {}
 # The packages holding LeRobot's Meta-World task table (`metaworld_config.json`), the newest line's first.
 _METAWORLD_CONFIG_PACKAGES = ("lerobot.sim.integrations", "lerobot.envs")
 
-__all__ = ["LEROBOT_VERSION", "metaworld_base_env", "metaworld_config", "policy_observation", "rollout", *_PLACES]
+__all__ = ["LEROBOT_VERSION", "metaworld_base_env", "metaworld_config", "policy_observation", "rollout",
+           "resume_dataset", "finish_dataset", *_PLACES]
 
 
 def _module_exists(name: str) -> bool:
@@ -150,3 +151,22 @@ def policy_observation(env: Any, observation: dict[str, Any]) -> dict[str, Any]:
         batch = utils.preprocess_observation(observation)
     batch["task"] = list(env.call("task_description"))
     return batch
+
+
+def resume_dataset(repo_id: str, root: Any, image_writer_threads: int) -> Any:
+    """The local LeRobotDataset at `root` opened to append episodes, its images written by
+    `image_writer_threads` threads (0.5+: `LeRobotDataset.resume`; 0.4.4: the dataset plus its image writer)."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    if hasattr(LeRobotDataset, "resume"):
+        return LeRobotDataset.resume(repo_id, root=root, image_writer_threads=image_writer_threads)
+    dataset = LeRobotDataset(repo_id, root=root)
+    dataset.start_image_writer(num_processes=0, num_threads=image_writer_threads)
+    return dataset
+
+
+def finish_dataset(dataset: Any) -> None:
+    """Waits for `dataset`'s pending image writes, stops its writer threads and closes its files."""
+    if getattr(dataset, "image_writer", None) is not None:  # 0.4.4; 0.5+ stops them in finalize()
+        dataset.stop_image_writer()
+    dataset.finalize()

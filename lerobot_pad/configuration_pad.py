@@ -11,10 +11,13 @@ from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
 from lerobot.optim.optimizers import AdamWConfig
 from lerobot.optim.schedulers import DiffuserSchedulerConfig
 from lerobot.utils.constants import ACTION, OBS_STATE
+
 from lerobot_pad.diffusion import DEFAULT_NOISE_MIX, NOISE_CASES, SOLVERS
 from lerobot_pad.features import DEPTH
 from lerobot_pad.model.dit import POSITION_LAYOUTS
 from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
+
+HUB_TAGS: tuple[str, ...] = ("pad", "diffusion-transformer", "arxiv:2411.18179")
 
 # (depth, hidden size, heads, patch size). The paper's sizes (appendix table) and DiT's S sizes, plus
 # presets small enough to train on a laptop CPU. Any field can be overridden one by one. A patch token
@@ -303,6 +306,8 @@ class PadConfig(PreTrainedConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        # The Hub tags of every PAD checkpoint (LeRobot's model card lists them; arxiv: links the paper).
+        self.tags = list(dict.fromkeys([*(self.tags or []), *HUB_TAGS]))
         if self.model_size not in MODEL_SIZES:
             raise ValueError(
                 f"Unknown PAD model_size {self.model_size!r}. Choose one of {sorted(MODEL_SIZES)} "

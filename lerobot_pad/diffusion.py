@@ -161,7 +161,7 @@ class PadDiffusion(nn.Module):
         t_image = torch.randint(0, n_t, (b,), device=device)
         none = torch.zeros(b, dtype=torch.bool, device=device)
         if self.schedule.noise_levels == "shared":
-            return NoiseLevels(t_image, t_image, {n: none for n in present}, {n: none for n in present})
+            return NoiseLevels(t_image, t_image, dict.fromkeys(present, none), dict.fromkeys(present, none))
         mix = self.schedule.noise_mix
         weights = torch.tensor([float(mix.get(case, 0.0)) for case in NOISE_CASES], device=device)
         case = torch.multinomial(weights, b, replacement=True)

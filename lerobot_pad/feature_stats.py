@@ -8,9 +8,8 @@ predicted poses to robot units (the pose controller) and robot-unit actions back
 from __future__ import annotations
 
 import torch
-from torch import Tensor, nn
-
 from lerobot.configs.types import NormalizationMode
+from torch import Tensor, nn
 
 STAT_NAMES = ("min", "max", "mean", "std", "q01", "q99", "q10", "q90")  # what LeRobot's modes may use
 

@@ -18,13 +18,13 @@ from dataclasses import dataclass, replace
 
 import torch
 from huggingface_hub import ModelCard
-from torch import Tensor
-
 from lerobot.configs.types import NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import NormalizerProcessorStep, TransitionKey, UnnormalizerProcessorStep
 from lerobot.processor.converters import create_transition
 from lerobot.utils.constants import ACTION, OBS_STATE
+from torch import Tensor
+
 from lerobot_pad.checkpoints import (
     check_checkpoint_shapes,
     dataset_fingerprint,
@@ -497,7 +497,9 @@ class PadPolicy(PreTrainedPolicy):
             self.ema.restart()  # the average starts again from the weights fine-tuning starts from
 
     def generate_model_card(self, dataset_repo_id, model_type, license, tags) -> ModelCard:  # noqa: A002
-        card = super().generate_model_card(dataset_repo_id, model_type, license, list(tags or []) + ["pad", "diffusion-transformer"])
+        """LeRobot's card (0.4.4 asks the policy for it; 0.5+ renders it from the config and its tags)
+        after a PAD section naming the paper and the model."""
+        card = super().generate_model_card(dataset_repo_id, model_type, license, tags)
         card.text = model_card_text(self.config) + card.text
         return card
 

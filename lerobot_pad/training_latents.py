@@ -27,14 +27,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
-from lerobot.utils.constants import ACTION, OBS_STATE
 from lerobot_pad.configuration_pad import PadConfig, cache_root
 from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.latent_cache import FORMAT, THUMBNAIL, LatentStore, module_fingerprint, open_or_build
-
 
 
 def encoder_identity(encoder: PixelEncoder | VaeEncoder, name: str) -> dict:

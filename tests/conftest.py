@@ -16,8 +16,8 @@ os.environ.setdefault("WANDB_MODE", "disabled")
 
 import pytest  # noqa: E402
 import torch  # noqa: E402
-
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
+
 from lerobot_pad import PadConfig, PadPolicy  # noqa: E402
 
 STATE_DIM, ACTION_DIM = 4, 3

@@ -7,8 +7,8 @@ import itertools
 
 import pytest
 import torch
-
 from conftest import train_batch
+
 from lerobot_pad import PadConfig
 from lerobot_pad.model.augment import draw_shifts, shift_frames
 from lerobot_pad.model.dit import EXTRA, IMAGE

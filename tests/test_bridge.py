@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import config_for_dataset  # noqa: E402
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from PIL import Image
 
-from conftest import config_for_dataset  # noqa: E402
 from lerobot_pad.cli.convert_bridge import main
 from lerobot_pad.datasets import bridge
 from lerobot_pad.datasets.bridge import (
@@ -287,9 +287,11 @@ def _assert_same(a: dict, b: dict) -> None:
 def test_interrupted_then_resumed_equals_uninterrupted(raw_tree, converted, tmp_path, monkeypatch, how):
     """SIGINT during the second episode: it is finished first; an exception inside it: it is dropped."""
     add_frame = LeRobotDataset.add_frame
+    frames_added: dict[int, int] = {}  # episodes saved so far -> frames added since
 
     def interrupting_add_frame(self, frame):
-        if self.num_episodes == 1 and self.episode_buffer is not None and self.episode_buffer["size"] == 2:
+        frames_added[self.num_episodes] = frames_added.get(self.num_episodes, 0) + 1
+        if self.num_episodes == 1 and frames_added[1] == 3:  # two frames of the second episode are buffered
             if how == "signal":
                 os.kill(os.getpid(), signal.SIGINT)
             else:

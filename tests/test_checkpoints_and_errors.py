@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import observation, randomize, tiny_config, tiny_features, tiny_stats
 from lerobot.configs.policies import PreTrainedConfig
 from lerobot.configs.types import FeatureType, PolicyFeature
+
 from lerobot_pad import PadConfig, PadPolicy
 
 
@@ -141,9 +141,9 @@ def test_executor_without_stats_says_so(make_policy):
 def test_hub_upload_contents(make_policy, tmp_path, monkeypatch):
     """What `--policy.repo_id=... --policy.push_to_hub=true` would upload, without network."""
     from huggingface_hub import HfApi
-
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
+
     from lerobot_pad.processor_pad import make_pad_pre_post_processors
 
     uploaded: dict[str, dict[str, bytes]] = {}
@@ -182,7 +182,11 @@ def test_hub_upload_contents(make_policy, tmp_path, monkeypatch):
     assert {"policy_preprocessor.json", "policy_postprocessor.json"} <= set(files)
     assert any(name.endswith(".safetensors") and "normalizer" in name for name in files)
     card = files["README.md"].decode()
-    assert "Prediction with Action" in card and "2411.18179" in card and "pad" in card
+    assert "- arxiv:2411.18179" in card and "- pad" in card  # the Hub tags link the paper
+    from lerobot.policies.pretrained import PreTrainedPolicy
+
+    if hasattr(PreTrainedPolicy, "generate_model_card"):  # LeRobot lets the policy write its card (0.4.4)
+        assert "Prediction with Action" in card
     assert json.loads(files["config.json"])["type"] == "pad"
 
 

@@ -23,16 +23,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import config_for_dataset  # noqa: E402
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_pad.compat import MetaworldEnvConfig
 
-from conftest import config_for_dataset  # noqa: E402
 from lerobot_pad.cli.collect_metaworld import main
+from lerobot_pad.compat import MetaworldEnvConfig
 from lerobot_pad.datasets.metaworld import (
-    ENV_IMAGE_SIZE,
     DEPTH_FAR,
     DEPTH_NEAR,
+    ENV_IMAGE_SIZE,
     CollectConfig,
     DatasetMismatchError,
     RecordingSettings,
@@ -209,7 +209,7 @@ def test_depth_frames_load_in_the_unit_range(collected_depth, collected):
     assert dataset.num_frames == 5
     depth = dataset[0][DEPTH]
     assert depth.shape == (3, IMAGE_SIZE, IMAGE_SIZE) and depth.dtype.is_floating_point
-    assert 0.0 <= depth.min() and depth.max() <= 1.0 and depth.std() > 0.1  # not a constant picture
+    assert depth.min() >= 0.0 and depth.max() <= 1.0 and depth.std() > 0.1  # not a constant picture
     assert (depth == depth[0]).all()  # one depth value, repeated in the three channels
     # Recording the depth changes nothing in the RGB frames: the same seed gives the same first image.
     rgb = LeRobotDataset(TASK, root=collected)[0]["observation.image"]
@@ -417,7 +417,7 @@ def test_refuses_a_dataset_that_does_not_load(collected, tmp_path):
 
 def test_the_collector_imports_neither_the_policy_nor_the_command_line():
     """datasets/metaworld depends on LeRobot, lerobot_pad.metaworld and lerobot_pad.features only."""
-    allowed = ("lerobot_pad.datasets", "lerobot_pad.metaworld", "lerobot_pad.features")
+    allowed = ("lerobot_pad.datasets", "lerobot_pad.metaworld", "lerobot_pad.features", "lerobot_pad.compat")
     package = Path(__file__).parents[1] / "lerobot_pad" / "datasets" / "metaworld"
     for module in package.glob("*.py"):
         for node in ast.walk(ast.parse(module.read_text())):

@@ -8,8 +8,8 @@ from pathlib import Path
 import draccus
 import pytest
 import torch
-
 from lerobot.configs.train import TrainPipelineConfig
+
 from lerobot_pad import PadConfig, PadPolicy
 from lerobot_pad.model.dit import JointDiT
 
@@ -29,7 +29,7 @@ def test_config_parses_to_a_pad_policy_without_stale_paths(name):
 
 
 def test_cpu_config_trains_offline_and_its_variants_are_overrides():
-    from conftest import train_batch, tiny_features, tiny_stats
+    from conftest import tiny_features, tiny_stats, train_batch
 
     inputs, outputs = tiny_features(image_shape=(3, 64, 64), state_dim=4, action_dim=4)
     policy_cfg = parse("pad_metaworld_cpu.json").policy

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import dataset_meta_like, observation, randomize, tiny_config
 from torch import nn
 
-from conftest import dataset_meta_like, observation, randomize, tiny_config
 from lerobot_pad import PadConfig, PadPolicy
 from lerobot_pad.model.ema import DenoiserEma, ema_decay_at
 

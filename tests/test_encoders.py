@@ -7,8 +7,8 @@ import json
 
 import pytest
 import torch
-
 from conftest import observation, tiny_config, tiny_stats, train_batch
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.model.text_encoders import load_text_encoder, resolve_text_encoder
 

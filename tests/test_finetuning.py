@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import dataset_meta_like, observation, randomize, tiny_config, tiny_features
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.datasets.toy import TOY_REPO_ID
 

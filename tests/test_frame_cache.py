@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import config_for_dataset, randomize
+
 from lerobot_pad import PadPolicy, make_pad_pre_post_processors
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset, render, toy_episode, toy_features
 from lerobot_pad.features import DEPTH
@@ -249,14 +249,16 @@ RECORDING_TRAIN = textwrap.dedent(
     from lerobot.scripts.lerobot_train import main
 
     getitem, seen = LeRobotDataset.__getitem__, {"shapes": set(), "deltas": set()}
+    getitems = getattr(LeRobotDataset, "__getitems__", None)  # LeRobot 0.5+: the DataLoader's batch fetch
 
-    def recording(self, idx):
-        item = getitem(self, idx)
+    def record(self, item):
         seen["shapes"].add(tuple(item["observation.image"].shape))
         seen["deltas"].add(tuple(sorted(self.delta_timestamps or {})))
         return item
 
-    LeRobotDataset.__getitem__ = recording
+    LeRobotDataset.__getitem__ = lambda self, idx: record(self, getitem(self, idx))
+    if getitems is not None:
+        LeRobotDataset.__getitems__ = lambda self, indices: [record(self, i) for i in getitems(self, indices)]
     atexit.register(lambda: print("DECODED", sorted(seen["shapes"]), sorted(seen["deltas"]), flush=True))
     sys.argv = ["lerobot-train", *sys.argv[1:]]
     main()

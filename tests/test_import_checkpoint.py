@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812
-
 from conftest import observation, train_batch
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.convert.common import ConversionError, load_checkpoint
 from lerobot_pad.convert.dit import dit_state_dict, load_dit

@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
 from conftest import config_for_dataset, observation
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
-from lerobot_pad.training_latents import cache_key, cache_root, open_latent_cache
 from lerobot_pad.model.latent_cache import COMPLETE, LatentCacheError, open_store, store_folder
+from lerobot_pad.training_latents import cache_key, cache_root, open_latent_cache
 
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
@@ -129,22 +129,22 @@ def test_it_never_serves_a_mismatched_frame(dataset_root, vae_dir, tmp_path):
     meta = _meta(dataset_root)
     policy = _policy(meta, vae_dir, tmp_path / "cache")
     batch = _all_samples(dataset_root, policy.config)
-    policy._sample_latents(batch).image
+    _ = policy._sample_latents(batch).image
     key = policy.config.camera_key
 
     shifted = dict(batch, index=batch["index"] + 1)  # an off-by-one index
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        policy._sample_latents(shifted).image
+        _ = policy._sample_latents(shifted).image
     other_episode = dict(batch, episode_index=(batch["episode_index"] + 1) % 3)  # other episode bounds
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        policy._sample_latents(other_episode).image
+        _ = policy._sample_latents(other_episode).image
     swapped = batch[key].clone()
     swapped[0, 1] = swapped[1, 2]  # one future frame of one sample replaced by another frame
     with pytest.raises(LatentCacheError, match="1 of 90 frames"):
-        policy._sample_latents(dict(batch, **{key: swapped})).image
+        _ = policy._sample_latents(dict(batch, **{key: swapped})).image
     augmented = (batch[key] * 0.9).clamp(0, 1)  # image transforms: the frames are not the stored ones
     with pytest.raises(LatentCacheError, match="image_transforms"):
-        policy._sample_latents(dict(batch, **{key: augmented})).image
+        _ = policy._sample_latents(dict(batch, **{key: augmented})).image
 
     # a tampered store is caught too
     store = policy._latent_cache.store
@@ -153,7 +153,7 @@ def test_it_never_serves_a_mismatched_frame(dataset_root, vae_dir, tmp_path):
     thumbs.flush()
     fresh = _policy(meta, vae_dir, tmp_path / "cache")
     with pytest.raises(LatentCacheError, match="frame 5"):
-        fresh._sample_latents(batch).image
+        _ = fresh._sample_latents(batch).image
 
     # execution never touches the cache; a batch that is no dataset sample is encoded
     executing = _policy(meta, vae_dir, tmp_path / "cache").eval()
@@ -233,7 +233,7 @@ def test_rebuilt_when_the_dataset_changes(vae_dir, tmp_path):
     meta = _meta(root)
     policy = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float32")
     batch = _all_samples(root, policy.config)
-    policy._sample_latents(batch).image
+    _ = policy._sample_latents(batch).image
 
     make_toy_dataset(root, episodes=2, length=10, image_size=32, seed=1, overwrite=True)  # same size, new frames
     meta = _meta(root)

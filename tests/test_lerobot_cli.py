@@ -161,7 +161,7 @@ def test_offline_prediction_quality_on_the_checkpoint(trained_run, toy_dataset_r
     ]
     assert result["copy_current_mse"] == pytest.approx([e.item() for e in expected], rel=1e-4)
     assert len(result["image_mse"]) == c.n_future_frames and all(v > 0 for v in result["image_mse"])
-    assert 0 < result["action_first_mae"] and result["action_first_ratio"] > 0
+    assert result["action_first_mae"] > 0 and result["action_first_ratio"] > 0
     # The other modes answer on the same frames against the same truths and baselines.
     assert len(result["forward_dynamics_image_ratio"]) == c.n_future_frames
     assert all(v > 0 for v in result["forward_dynamics_image_mse"]) and result["forward_dynamics_image_mse"] != result["image_mse"]
@@ -178,11 +178,11 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
     compares PAD with): same frames, same mean-action baseline, its first action checked by hand."""
     from lerobot.configs.types import FeatureType
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot_pad.compat import dataset_to_policy_features
     from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
     from lerobot.policies.diffusion.modeling_diffusion import DiffusionPolicy
     from lerobot.policies.factory import make_pre_post_processors
 
+    from lerobot_pad.compat import dataset_to_policy_features
     from lerobot_pad.evaluation import offline as module
 
     meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=toy_dataset_root)

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import tiny_config
 from lerobot.configs.types import FeatureType, PolicyFeature
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.processor_pad import make_pad_pre_post_processors
 

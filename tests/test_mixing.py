@@ -13,9 +13,9 @@ import torch
 from lerobot.configs.types import FeatureType
 from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_pad.compat import dataset_to_policy_features
 
 from lerobot_pad.cli.mix_datasets import main
+from lerobot_pad.compat import dataset_to_policy_features
 from lerobot_pad.datasets.mixing import (
     MIX_INFO,
     MixConfig,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from conftest import observation, randomize, train_batch
+
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, Modality
 
@@ -61,7 +61,7 @@ def test_shapes_of_every_modality(make_policy):
     assert prediction.extra_latents.shape == (2, c.n_future_frames, 1, 16, 16)
     frames = policy.decode_frames(prediction)
     assert frames.shape == (2, c.n_future_frames, 3, 16, 16)
-    assert 0 <= frames.min() and frames.max() <= 1
+    assert frames.min() >= 0 and frames.max() <= 1
 
 
 class _Recorder(torch.nn.Module):
@@ -373,12 +373,12 @@ def test_dataset_frames_train_both_pose_targets(toy_dataset_root, pose_target, l
     latent cache ("auto", on for pixels) LeRobot loads only the current frame, state and action; the policy
     (built with the dataset's metadata, as make_policy builds it) takes the k+1 latents and the future
     states or the action chunk from it."""
+    from conftest import tiny_config
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-    from lerobot_pad.compat import dataset_to_policy_features
 
-    from conftest import tiny_config
     from lerobot_pad import PadPolicy
+    from lerobot_pad.compat import dataset_to_policy_features
     from lerobot_pad.datasets.toy import TOY_REPO_ID
 
     meta = LeRobotDatasetMetadata(TOY_REPO_ID, root=toy_dataset_root)
@@ -422,6 +422,7 @@ def test_collected_depth_is_one_channel_to_the_model():
     and ignores the other two."""
     from conftest import tiny_config, tiny_features, tiny_stats
     from lerobot.configs.types import FeatureType, PolicyFeature
+
     from lerobot_pad import PadPolicy
     from lerobot_pad.features import DEPTH
 

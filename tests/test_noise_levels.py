@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 import torch
-from diffusers import DDIMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
-
 from conftest import observation, randomize, train_batch
+from diffusers import DDIMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from lerobot.configs.policies import PreTrainedConfig
+
 from lerobot_pad import PadPolicy
 from lerobot_pad.diffusion import PREDICT_MODES
 from lerobot_pad.model.dit import IMAGE, POSE

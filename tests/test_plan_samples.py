@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from conftest import observation, randomize
+
 from lerobot_pad import PadConfig
 
 

@@ -11,8 +11,8 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
-
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
+
 from lerobot_pad import PadConfig  # noqa: E402
 from lerobot_pad.control.executors import EXECUTOR_FACTORIES, RobotUnits, make_executor  # noqa: E402
 from lerobot_pad.control.pose_controller import (  # noqa: E402

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from conftest import observation, randomize, train_batch
+
 from lerobot_pad import PadConfig, PadPolicy
 from lerobot_pad.model.dit import CurrentFrameKeypoints
 

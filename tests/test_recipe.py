@@ -333,7 +333,7 @@ def test_extra_run_is_parsed_and_run(tmp_path: Path, bin_dir: Path) -> None:
     cmd = launcher.of("lerobot-train")[1].cmd
     dataset = [t for t in cmd if t.startswith("--dataset.")]
     assert dataset == ["--dataset.repo_id=local/mixed", "--dataset.root=/data/mixed"]
-    assert recipe.record["runs"]["cotrain"]["success"] == {t: 1.0 for t in TASKS.split(",")}
+    assert recipe.record["runs"]["cotrain"]["success"] == dict.fromkeys(TASKS.split(","), 1.0)
 
     with pytest.raises(ValueError, match="--save_freq is the recipe's"):
         Run.parse("x=--save_freq=7")
@@ -351,9 +351,9 @@ def test_recipe_json(tmp_path: Path, bin_dir: Path) -> None:
     assert record["stages"]["train"]["seconds"] == 120.0
     pad = record["runs"]["pad_action"]
     assert (pad["checkpoint_step"], pad["last_logged_step"]) == (100, "120")
-    assert pad["success"] == {t: 1.0 for t in TASKS.split(",")} and pad["average_success"] == 1.0
+    assert pad["success"] == dict.fromkeys(TASKS.split(","), 1.0) and pad["average_success"] == 1.0
     assert record["runs"]["diffusion"]["average_success"] == 0.0
-    assert pad["episodes"] == {t: 5 for t in TASKS.split(",")}
+    assert pad["episodes"] == dict.fromkeys(TASKS.split(","), 5)
     assert pad["diagnose_json"] == str(tmp_path / "out/diagnose_pad_action.json")
     assert record["table"][0] == str(tmp_path / "out/success.md")
     assert not list((tmp_path / "out").glob(".*.tmp"))

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import draccus
-
-import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
 from lerobot.configs import parser
 from lerobot.configs.default import DatasetConfig
 from lerobot.configs.policies import PreTrainedConfig
+
+import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
 
 
 @dataclass
@@ -52,10 +52,10 @@ def parse(argv: list[str]) -> CacheLatentsConfig:
 
 def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
-    from lerobot_pad.compat import dataset_to_policy_features
 
-    from lerobot_pad.training_latents import cache_root, open_latent_cache
+    from lerobot_pad.compat import dataset_to_policy_features
     from lerobot_pad.model.image_encoders import PixelEncoder, load_image_encoder
+    from lerobot_pad.training_latents import cache_root, open_latent_cache
 
     config = cfg.policy
     meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision)

@@ -28,9 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import draccus
-
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
+
 from lerobot_pad.configuration_pad import CPU_PRESETS, DEFAULT_CLIP, MODEL_SIZES, PadConfig
 from lerobot_pad.convert import dit as dit_format
 from lerobot_pad.convert import pad_authors

@@ -85,12 +85,12 @@ from typing import Any
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_pad.compat import load_info
 from lerobot.utils.constants import ACTION, HF_LEROBOT_HOME, OBS_IMAGE, OBS_STATE
 from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
+from lerobot_pad.compat import finish_dataset, load_info, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
 from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.features import POSE_IS_PAD
@@ -119,7 +119,7 @@ class DatasetMismatchError(BridgeError):
     """The output folder holds something this run must not append to."""
 
 
-class TrajectorySkipped(Exception):
+class TrajectorySkipped(Exception):  # noqa: N818  (a skip, not an error)
     """A trajectory that cannot be converted; `kind` groups the reasons in reports."""
 
     def __init__(self, kind: str, reason: str):
@@ -597,6 +597,7 @@ class _BridgeWriter:
         self.image_shape: tuple[int, int, int] | None = None
         self.written: set[str] = set()
         self.created = False
+        self.appending = False  # the dataset is open to append episodes (created or resumed)
         self.root_existed = self.root.exists()
         self._open_existing()
 
@@ -678,8 +679,9 @@ class _BridgeWriter:
             (self.root / SETTINGS_FILE).write_text(json.dumps(self.config.settings, indent=2) + "\n")
             self.image_shape = image_shape
             self.created = True
-        elif self.dataset.image_writer is None:
-            self.dataset.start_image_writer(num_processes=0, num_threads=IMAGE_WRITER_THREADS)
+        elif not self.created and not self.appending:  # opened to read what it holds: reopen to append
+            self.dataset = resume_dataset(self.config.repo_id, self.root, IMAGE_WRITER_THREADS)
+            self.appending = True
         return self.dataset
 
     def check(self, trajectory: Trajectory) -> None:
@@ -736,8 +738,7 @@ class _BridgeWriter:
         Returns the skip list's path (None when no dataset is left).
         """
         if self.dataset is not None:
-            self.dataset.stop_image_writer()
-            self.dataset.finalize()
+            finish_dataset(self.dataset)
             # Saved episodes' frames live in the parquet files (images) or videos; what is left is temporary.
             shutil.rmtree(self.root / "images", ignore_errors=True)
         if self.created and self.dataset is not None and self.dataset.num_episodes == 0:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
 from lerobot_pad.compat import DEFAULT_FEATURES
 
 

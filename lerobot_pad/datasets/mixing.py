@@ -67,14 +67,13 @@ import torch
 from lerobot.datasets.compute_stats import aggregate_stats
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 from lerobot.datasets.utils import serialize_dict
-
-from lerobot_pad.compat import DEFAULT_FEATURES, load_info
 from lerobot.datasets.video_utils import decode_video_frames
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
+from lerobot_pad.compat import DEFAULT_FEATURES, finish_dataset, load_info, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
 from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
@@ -656,8 +655,7 @@ class MixJob:
             self._finish(summary)
             return summary
         if self.episodes_done:
-            dataset = LeRobotDataset(config.repo_id, root=root)
-            dataset.start_image_writer(num_processes=0, num_threads=config.image_writer_threads)
+            dataset = resume_dataset(config.repo_id, root, config.image_writer_threads)
         else:
             shutil.rmtree(root, ignore_errors=True)
             dataset = LeRobotDataset.create(
@@ -745,8 +743,7 @@ def _resize(image: Image.Image, size: int) -> Image.Image:
 
 def _close_dataset(dataset: LeRobotDataset) -> None:
     """Finishes the image writes, closes the parquet files and drops unsaved frames' temporary images."""
-    dataset.stop_image_writer()
-    dataset.finalize()
+    finish_dataset(dataset)
     shutil.rmtree(dataset.root / "images", ignore_errors=True)
 
 

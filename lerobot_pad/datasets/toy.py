@@ -37,7 +37,8 @@ def render(position: np.ndarray, size: int) -> np.ndarray:
     """(size, size, 3) uint8 picture of the table with the robot at `position` in [-1, 1]^2."""
     image = np.full((size, size, 3), 120, dtype=np.uint8)
     ys, xs = np.mgrid[0:size, 0:size]
-    to_pixel = lambda p: ((np.asarray(p) + 1) / 2 * (size - 1))
+    def to_pixel(p):
+        return ((np.asarray(p) + 1) / 2 * (size - 1))
     for name, corner in CORNERS.items():
         cx, cy = to_pixel(corner)
         image[(np.abs(xs - cx) < size / 12) & (np.abs(ys - cy) < size / 12)] = COLOURS[name]

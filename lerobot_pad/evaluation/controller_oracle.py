@@ -30,7 +30,10 @@ class OracleEpisode(NamedTuple):
 
 
 def _reset(env, seed: int) -> np.ndarray:
-    np.random.seed(seed)  # metaworld draws the initial configuration from NumPy's global generator
+    """Resets metaworld env `env` as LeRobot's env does: its initial configuration comes from NumPy's global
+    generator (LeRobot 0.4.4) or from the env's own, seeded here (0.5+)."""
+    np.random.seed(seed)
+    env.seed(seed)
     return env.reset(seed=seed)[0]
 
 

@@ -9,6 +9,7 @@ workers too; Ctrl-C of the recipe interrupts every child and waits for it (or ki
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import os
@@ -183,10 +184,8 @@ class ProcessGroup:
         return self.popen.wait(timeout)
 
     def send_signal(self, sig: int) -> None:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(self.popen.pid, sig)
-        except ProcessLookupError:
-            pass
 
 
 def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None) -> Child:

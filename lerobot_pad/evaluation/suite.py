@@ -42,7 +42,10 @@ def per_task_success(eval_dir: Path) -> SuccessTable:
 def write_table(results: dict[str, SuccessTable], output_dir: Path) -> list[Path]:
     """One row per task, one column per policy, plus the average; writes success.md, success.csv and
     success.png in output_dir and returns their paths."""
-    import matplotlib
+    try:
+        import matplotlib
+    except ModuleNotFoundError as error:
+        raise ModuleNotFoundError("The success chart needs matplotlib: pip install 'lerobot_policy_pad[viz]'.") from error
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

@@ -22,7 +22,6 @@ import torch
 import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
-
 IMAGE, POSE, EXTRA = "image", "pose", "extra"  # the modality names of a bundle
 
 

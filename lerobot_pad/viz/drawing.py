@@ -60,7 +60,10 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
 
 def save_mp4(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> Path:
     """Writes (H, W, 3) uint8 frames as an H.264 MP4 (cropped to even sizes, atomically); returns the path."""
-    import imageio.v2 as imageio
+    try:
+        import imageio.v2 as imageio
+    except ModuleNotFoundError as error:
+        raise ModuleNotFoundError("Videos need imageio: pip install 'lerobot_policy_pad[viz]'.") from error
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

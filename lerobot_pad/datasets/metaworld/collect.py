@@ -18,6 +18,7 @@ from pathlib import Path
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import HF_LEROBOT_HOME
 
+from lerobot_pad.compat import resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
 from lerobot_pad.datasets.metaworld.recording import (
     ENV_IMAGE_SIZE,
@@ -130,8 +131,7 @@ def collect(config: CollectConfig) -> CollectionSummary:
 
     root_existed = root.exists()
     if existing is not None:
-        dataset = existing
-        dataset.start_image_writer(num_processes=0, num_threads=config.image_writer_threads)
+        dataset = resume_dataset(config.repo_id, root, config.image_writer_threads)
     else:
         if root_existed:  # empty, or a dataset without episodes (left by a killed run)
             shutil.rmtree(root)

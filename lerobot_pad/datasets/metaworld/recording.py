@@ -32,6 +32,7 @@ from lerobot_pad.metaworld.tasks import TASK_NAME_TO_ID
 
 if TYPE_CHECKING:
     import mujoco
+
     from lerobot_pad.compat import MetaworldEnv
 
 # The env's frame rate, as lerobot-eval's config declares it, and the side of its square `pixels` (LeRobot's

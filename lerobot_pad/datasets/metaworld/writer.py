@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot_pad.compat import load_info
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE, REWARD
 from lerobot.utils.utils import SuppressProgressBars
 
+from lerobot_pad.compat import finish_dataset, load_info
 from lerobot_pad.datasets.local import feature_signature, open_local
 from lerobot_pad.datasets.metaworld.recording import ENV_FPS, RecordedEpisode
 from lerobot_pad.features import DEPTH
@@ -184,7 +184,6 @@ def write_episode(dataset: LeRobotDataset, episode: RecordedEpisode, instruction
 
 def close_dataset(dataset: LeRobotDataset) -> None:
     """Finishes the image writes, closes the parquet files and drops unsaved frames' temporary images."""
-    dataset.stop_image_writer()
-    dataset.finalize()
+    finish_dataset(dataset)
     # Saved episodes' frames live in the parquet files (images) or videos; what is left is temporary.
     shutil.rmtree(dataset.root / "images", ignore_errors=True)
