@@ -202,7 +202,8 @@ def make_pad(model_size: str, image_size: int | None, **overrides) -> PadPolicy:
 def make_dp(image_size: int, backbone_layers: int, down_dims: tuple[int, ...], **overrides) -> DiffusionPolicy:
     inputs, outputs = features(image_size)
     config = DiffusionConfig(
-        input_features=inputs, output_features=outputs, device="cpu", down_dims=tuple(down_dims), **overrides
+        input_features=inputs, output_features=outputs, device="cpu", down_dims=tuple(down_dims),
+        pretrained_backbone_weights=None, use_group_norm=True, **overrides
     )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

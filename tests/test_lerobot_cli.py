@@ -114,7 +114,7 @@ def test_lerobot_train_under_accelerate_with_two_cpu_processes(toy_dataset_root,
            "--save_freq=4", f"--output_dir={out}"]
     result = _run(cmd, cwd=tmp_path)
     log = result.stdout + result.stderr
-    assert "Effective batch size: 4 x 2 = 8" in log  # two processes, one DDP model
+    assert "Effective batch size: 4 x 2 " in log  # two processes, one DDP model ("= 8", or "dp workers")
     policy = PadPolicy.from_pretrained(out / "checkpoints" / "last" / "pretrained_model")
     assert int(policy.optimizer_steps) == 4
 
@@ -191,6 +191,7 @@ def test_offline_action_quality_of_a_diffusion_policy(toy_dataset_root, tmp_path
         input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
         output_features={"action": features["action"]}, down_dims=(8, 16), n_groups=4,
         diffusion_step_embed_dim=8, spatial_softmax_num_keypoints=4, num_inference_steps=2, device="cpu",
+        pretrained_backbone_weights=None, use_group_norm=True,  # LeRobot 0.4.4's defaults, explicit (0.5+ changed them)
         push_to_hub=False,
     )
     torch.manual_seed(0)

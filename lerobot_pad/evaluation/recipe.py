@@ -113,6 +113,7 @@ def registered_runs(preset: str, image_size: int, configs_dir: Path) -> dict[str
             "--policy.type=diffusion", "--policy.vision_backbone=resnet18", "--policy.down_dims=[32,64,128]",
             f"--policy.resize_shape=[{image_size},{image_size}]", "--policy.crop_ratio=1.0",
             "--policy.num_inference_steps=20", "--policy.device=cpu", "--policy.push_to_hub=false",
+            "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",  # the same DP on every LeRobot
             "--policy.scheduler_warmup_steps=100", "--dataset.use_imagenet_stats=false", "--batch_size=32",
             f"--policy.input_features={json.dumps(dp_inputs)}", "--log_freq=200")),
     ]
