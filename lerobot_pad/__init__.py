@@ -9,6 +9,7 @@ picture commands do not pay for importing the policy.
 from __future__ import annotations
 
 import importlib
+from importlib.metadata import PackageNotFoundError, version
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -22,7 +23,10 @@ _HOMES = {
     "make_pad_pre_post_processors": "lerobot_pad.processor_pad",
 }
 __all__ = ["PadConfig", "PadPolicy", "make_pad_pre_post_processors"]
-__version__ = "0.1.0"
+try:
+    __version__ = version("lerobot_policy_pad")  # the one version string: pyproject.toml's
+except PackageNotFoundError:  # imported from a source tree that was never installed
+    __version__ = "0+unknown"
 
 
 def __getattr__(name: str):

@@ -394,3 +394,14 @@ def test_a_dead_reader_process_stops_the_run_cleanly(raw_tree, converted, tmp_pa
     assert LeRobotDataset("local/bridge_test", root=root).num_episodes <= 2  # what came back before
     _convert(raw_tree, root, workers=1)
     _assert_same(_content(root), _content(converted[0]))
+
+
+def test_a_symlinked_release_is_followed_and_a_link_cycle_ends(raw_tree, tmp_path):
+    """Data drives are often linked in; a link back up (a cycle) must not make the walk loop forever."""
+    linked = tmp_path / "release"
+    linked.mkdir()
+    (linked / "drive").symlink_to(raw_tree["raw"], target_is_directory=True)
+    (linked / "loop").symlink_to(linked, target_is_directory=True)  # a cycle
+    direct = [s.name for s in find_trajectories(raw_tree["raw"])[0]]
+    found = [s.name.removeprefix("drive/") for s in find_trajectories(linked)[0]]
+    assert found == direct

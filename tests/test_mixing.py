@@ -427,3 +427,17 @@ def test_pose_is_pad_reaches_the_policy_through_the_preprocessor(mixed):
     assert state[0].abs().max() <= 1 + 1e-5  # robot state min-max normalised with robot-only stats
     assert processed["task"][1] in VIDEO_TASKS and processed["task"][0] in ROBOT_TASKS
     assert policy.config.input_features.keys() == {"observation.image", "observation.state"}
+
+
+def test_a_dataset_without_episodes_it_did_not_write_is_kept(sources, tmp_path):
+    """A LeRobot dataset at --root that holds no episodes yet, written by someone else: refused, not deleted."""
+    from lerobot_pad.compat import finish_dataset
+
+    robot, video = sources
+    foreign = tmp_path / "foreign"
+    features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": None}}
+    finish_dataset(LeRobotDataset.create("someone/else", fps=10, features=features, root=foreign, use_videos=False))
+    assert json.loads((foreign / "meta" / "info.json").read_text())["total_episodes"] == 0
+    with pytest.raises(PlanMismatchError, match="did not write"):
+        MixJob(config(robot, [video], foreign))
+    assert (foreign / "meta" / "info.json").is_file()

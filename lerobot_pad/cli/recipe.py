@@ -30,9 +30,9 @@ from pathlib import Path
 
 from lerobot_pad.configuration_pad import CPU_PRESETS
 from lerobot_pad.evaluation.recipe import (
+    CONFIGS_DIR,
     DEFAULT_RUNS,
     DEFAULT_TASKS,
-    REPO_ROOT,
     STAGES,
     Recipe,
     RecipeError,
@@ -80,7 +80,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--dataset_root", type=Path, default=None, help="the demos (default: <output_dir>/data)")
     p.add_argument("--repo_id", default="local/metaworld_cpu",
                    help="the demos' repo id (the held-out demos: <repo_id>_heldout in <output_dir>/heldout)")
-    p.add_argument("--configs_dir", type=Path, default=REPO_ROOT / "configs")
+    p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
     p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
                    help="where lerobot-train and this project's console scripts are")
     return p

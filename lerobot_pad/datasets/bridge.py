@@ -155,10 +155,15 @@ def natural_key(name: str) -> list[Any]:
 
 
 def _collection_folders(raw_dir: Path) -> Iterator[Path]:
-    """Folders holding `raw/`, at any depth under `raw_dir`; never descends into a collection."""
-    pending = [raw_dir]
+    """Folders holding `raw/`, at any depth under `raw_dir`; never descends into a collection. Symlinked
+    folders are followed, each real folder visited once (a link cycle ends the walk there)."""
+    pending, visited = [raw_dir], set()
     while pending:
         folder = pending.pop()
+        identity = (info := folder.stat()).st_dev, info.st_ino
+        if identity in visited:
+            continue
+        visited.add(identity)
         if (folder / "raw").is_dir():
             yield folder
             continue

@@ -575,13 +575,13 @@ class MixJob:
                 f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new --root."
             )
         info = load_info(root)
-        if info["total_episodes"] == 0:
-            return 0  # left by a run killed before its first episode: written anew
-        if not (root / MIX_INFO).is_file():
+        if not (root / MIX_INFO).is_file():  # even without episodes: not ours to delete
             raise PlanMismatchError(
                 f"{root} holds a LeRobot dataset that lerobot-pad-mix-datasets did not write (no {MIX_INFO}); "
                 "nothing was written. Pick another --root."
             )
+        if info["total_episodes"] == 0:
+            return 0  # left by a run of ours killed before its first episode: written anew
         recorded = json.loads((root / MIX_INFO).read_text())
         differences = _differences(recorded.get("request"), self.record["request"])
         differences += _differences(feature_signature(info["features"]), feature_signature(self.features), "features")

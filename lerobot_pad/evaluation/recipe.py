@@ -33,7 +33,8 @@ DEFAULT_RUNS = ("pad_action", "pad_pose", "diffusion")
 TRAIN_STEPS = 1_000_000  # never reached: the wall clock ends training
 HELDOUT_EPISODES, HELDOUT_SEED = 2, 100_000  # per task, for the offline figures
 RECIPE_FLAGS = ("--save_freq", "--output_dir")  # the same for every run: set by the recipe only
-REPO_ROOT = Path(__file__).resolve().parents[2]
+# The shipped train configs (package data; `configs/` in a checkout links here).
+CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 
 class RecipeError(RuntimeError):
@@ -138,7 +139,7 @@ class Settings:
     save_freq: int = 100
     dataset_root: Path | None = None  # None: <output_dir>/data
     repo_id: str = "local/metaworld_cpu"
-    configs_dir: Path = field(default_factory=lambda: REPO_ROOT / "configs")
+    configs_dir: Path = CONFIGS_DIR
     bin_dir: Path = field(default_factory=lambda: Path(sys.executable).parent)
 
     @property
