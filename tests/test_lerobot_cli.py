@@ -261,3 +261,12 @@ def test_evaluate_dataset_refuses_other_policy_types(toy_dataset_root, tmp_path)
     ACTConfig(device="cpu", push_to_hub=False).save_pretrained(tmp_path / "act")
     with pytest.raises(SystemExit, match="'act' checkpoint: these figures measure 'pad' and 'diffusion'"):
         main(["--checkpoint", str(tmp_path / "act"), "--dataset_root", str(toy_dataset_root)])
+
+
+@pytest.mark.parametrize(("length", "count"), [(114, 64), (16, 100), (96, 96), (97, 96), (5, 1)])
+def test_offline_figures_take_at_most_max_frames_spread_over_the_dataset(length, count):
+    from lerobot_pad.evaluation.offline import evenly_spaced
+
+    indices = evenly_spaced(length, count)
+    assert len(indices) == min(length, count) == len(set(indices))  # was up to 2x max_frames (114 of 64)
+    assert indices[0] == 0 and max(indices) < length and indices == sorted(indices)

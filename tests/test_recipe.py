@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from lerobot_pad.cli.recipe import parse_args
-from lerobot_pad.evaluation.recipe import Recipe, Run, Settings, last_logged_step, merge_args
+from lerobot_pad.evaluation.recipe import CONFIGS_DIR, Recipe, Run, Settings, last_logged_step, merge_args
 
 TASKS = "button-press-topdown-v3,drawer-close-v3"
 
@@ -231,7 +231,7 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
         assert [_flag(cmd, k) for k in ("--save_freq", "--steps", "--num_workers")] == ["100", "1000000", "1"]
         assert _flag(cmd, "--output_dir") == str(out / "train" / name)
         assert len({t.split("=")[0] for t in cmd[1:]}) == len(cmd) - 1  # no flag twice
-    pad = [f"--config_path={Path(__file__).resolve().parents[1] / 'configs/pad_metaworld_cpu.json'}",
+    pad = [f"--config_path={CONFIGS_DIR / 'pad_metaworld_cpu.json'}",
            "--policy.model_size=compact"]
     assert train["pad_action"][5:] == [*pad, "--save_freq=100", f"--output_dir={out / 'train/pad_action'}"]
     assert train["pad_pose"][5:9] == [*pad, "--policy.pose_target=state", "--policy.executor=pose_controller"]
@@ -251,7 +251,7 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
     for c in launcher.of("lerobot-pad-evaluate-dataset"):
         assert c.cmd[1:3] == ["--checkpoint", recipe.record["runs"][Path(c.cmd[2]).parts[-4]]["checkpoint"]]
         assert c.cmd[3:] == ["--dataset_root", str(out / "heldout"), "--repo_id",
-                             "local/metaworld_cpu_heldout", "--num_inference_steps", "20",
+                             "local/metaworld_cpu_heldout",  # the checkpoint's own solver and steps
                              "--max_frames", "96", "--json",
                              str(out / f"diagnose_{Path(c.cmd[2]).parts[-4]}.json")]
     (table,) = launcher.of("lerobot-pad-eval-suite", "table")
@@ -485,3 +485,21 @@ def test_children_take_interrupts_even_when_the_recipe_ignores_them(tmp_path: Pa
     finally:
         signal.signal(signal.SIGINT, previous)
     assert "default_int_handler" in log.read_text()
+
+
+def test_the_last_checkpoint_is_found_while_lerobot_moves_its_link(tmp_path):
+    """LeRobot unlinks checkpoints/last, then links it to the new save: a look in between is no 'none yet'."""
+    import threading
+
+    from lerobot_pad.evaluation.recipe import last_checkpoint
+
+    checkpoints = tmp_path / "run" / "checkpoints"
+    (checkpoints / "000100" / "pretrained_model").mkdir(parents=True)
+    assert last_checkpoint(tmp_path / "empty_run") is None  # nothing saved: no wait, no checkpoint
+    relink = threading.Timer(0.3, lambda: (checkpoints / "last").symlink_to("000100"))
+    relink.start()
+    try:
+        assert last_checkpoint(tmp_path / "run") == (checkpoints / "000100" / "pretrained_model").resolve()
+    finally:
+        relink.join()
+    assert last_checkpoint(tmp_path / "run", wait_s=0.0) is not None

@@ -40,6 +40,12 @@ class UnsupportedCheckpointError(ValueError):
     """A checkpoint of a policy type these figures are not defined for (only 'pad' and 'diffusion')."""
 
 
+def evenly_spaced(length: int, count: int) -> list[int]:
+    """min(length, count) distinct indices into range(length), spread evenly from 0."""
+    n = min(length, count)
+    return [i * length // n for i in range(n)]
+
+
 def _frames(
     config: PreTrainedConfig, root: Path, repo_id: str | None, episodes: list[int] | None, max_frames: int, batch_size: int
 ) -> tuple[dict, DataLoader]:
@@ -47,7 +53,7 @@ def _frames(
     policy's delta timestamps: the same frames for every policy (they depend only on the dataset and
     max_frames)."""
     dataset = open_dataset(config, root, repo_id, episodes)
-    subset = torch.utils.data.Subset(dataset, range(0, len(dataset), max(1, len(dataset) // max_frames)))
+    subset = torch.utils.data.Subset(dataset, evenly_spaced(len(dataset), max_frames))
     return dataset.meta.stats, DataLoader(subset, batch_size=batch_size, shuffle=False, num_workers=0)
 
 

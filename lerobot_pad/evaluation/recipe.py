@@ -226,11 +226,22 @@ def stop(children: Sequence[Child], grace: float) -> None:
         raise
 
 
-def last_checkpoint(train_dir: Path) -> Path | None:
-    """The pretrained_model folder `checkpoints/last` points at (LeRobot moves it after a complete save)."""
-    last = train_dir / "checkpoints" / "last"
-    model = last.resolve() / "pretrained_model"
-    return model if last.exists() and model.is_dir() else None
+def last_checkpoint(train_dir: Path, wait_s: float = 2.0) -> Path | None:
+    """The pretrained_model folder `checkpoints/last` points at (LeRobot moves it after a complete save).
+
+    LeRobot moves the link by unlinking it and linking again: when saved checkpoints exist but the link
+    does not, this waits up to `wait_s` for it to come back rather than reading "no checkpoint"."""
+    checkpoints = train_dir / "checkpoints"
+    last = checkpoints / "last"
+    deadline = time.monotonic() + wait_s
+    while True:
+        model = last.resolve() / "pretrained_model"
+        if last.exists() and model.is_dir():
+            return model
+        saved = checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())
+        if not saved or time.monotonic() > deadline:
+            return None
+        time.sleep(0.05)
 
 
 def checkpoint_step(checkpoint: Path | None) -> int | None:
@@ -471,7 +482,8 @@ class Recipe:
             print(f"{name}: average success {100 * record['average_success']:.1f}% ({record['success']})")
 
     def diagnose(self) -> None:
-        """Offline, on the held-out demos against model-free baselines (one run at a time)."""
+        """Offline, on the held-out demos against model-free baselines (one run at a time), each checkpoint
+        with the solver and steps it acts with."""
         tool = self.script("lerobot-pad-evaluate-dataset")
         for run in self.runs:
             ckpt = self.checkpoint_of(run.name)
@@ -480,7 +492,7 @@ class Recipe:
             figures, report = self.out / f"diagnose_{run.name}.json", self.out / f"diagnose_{run.name}.txt"
             figures.unlink(missing_ok=True)
             cmd = [tool, "--checkpoint", str(ckpt), "--dataset_root", str(self.s.heldout_root), "--repo_id",
-                   f"{self.s.repo_id}_heldout", "--num_inference_steps", "20", "--max_frames", "96", "--json",
+                   f"{self.s.repo_id}_heldout", "--max_frames", "96", "--json",
                    str(figures)]
             code = self.run_all([(run.name, cmd, report)], 1, one_thread=False)[run.name]
             print(report.read_text(errors="replace") if report.exists() else "", end="")
