@@ -28,7 +28,7 @@ _PLACES: dict[str, tuple[tuple[str, str], ...]] = {
         ("lerobot.utils.feature_utils", "dataset_to_policy_features"),
         ("lerobot.datasets.utils", "dataset_to_policy_features"),
     ),
-    "load_info": (("lerobot.datasets.io_utils", "load_info"), ("lerobot.datasets.utils", "load_info")),
+    "_load_info": (("lerobot.datasets.io_utils", "load_info"), ("lerobot.datasets.utils", "load_info")),
     "load_nested_dataset": (
         ("lerobot.datasets.io_utils", "load_nested_dataset"),
         ("lerobot.datasets.utils", "load_nested_dataset"),
@@ -57,8 +57,8 @@ _resolved: dict[str, Any] = {}
 # The packages holding LeRobot's Meta-World task table (`metaworld_config.json`), the newest line's first.
 _METAWORLD_CONFIG_PACKAGES = ("lerobot.sim.integrations", "lerobot.envs")
 
-__all__ = ["LEROBOT_VERSION", "metaworld_base_env", "metaworld_config", "policy_observation", "rollout",
-           "resume_dataset", "finish_dataset", *_PLACES]
+__all__ = ["LEROBOT_VERSION", "load_info", "metaworld_base_env", "metaworld_config", "policy_observation", "rollout",
+           "resume_dataset", "finish_dataset", *(name for name in _PLACES if not name.startswith("_"))]
 
 
 def _module_exists(name: str) -> bool:
@@ -96,6 +96,13 @@ def __getattr__(name: str) -> Any:
     if name not in _resolved:
         _resolved[name] = _resolve(name)
     return _resolved[name]
+
+
+def load_info(root: Any) -> dict[str, Any]:
+    """The `meta/info.json` of the local dataset at `root`, as a dict (0.5+ reads it as a DatasetInfo,
+    whose dict-style access is deprecated)."""
+    info = __getattr__("_load_info")(root)
+    return info.to_dict() if hasattr(info, "to_dict") else info
 
 
 def metaworld_base_env(env: Any) -> Any:
