@@ -90,6 +90,7 @@ from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
+from lerobot_pad.atomic import write_text
 from lerobot_pad.compat import finish_dataset, load_info, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
 from lerobot_pad.datasets.local import feature_signature, open_local
@@ -587,9 +588,7 @@ def _read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 
 def _write_jsonl(path: Path, rows: list[dict[str, Any]]) -> None:
-    temporary = path.with_suffix(".tmp")
-    temporary.write_text("".join(json.dumps(row) + "\n" for row in rows))
-    temporary.replace(path)
+    write_text(path, "".join(json.dumps(row) + "\n" for row in rows))
 
 
 class _BridgeWriter:

@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 import time
 import warnings
@@ -73,6 +72,7 @@ from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
+from lerobot_pad.atomic import write_text
 from lerobot_pad.compat import DEFAULT_FEATURES, finish_dataset, load_info, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
 from lerobot_pad.datasets.local import feature_signature, open_local
@@ -426,13 +426,6 @@ def _episode_stats(root: Path) -> list[dict[str, dict[str, np.ndarray]]]:
     return stats
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Writes a temporary file, then moves it over `path`: readers see the old or the new file."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def _record_json(record: dict[str, Any]) -> str:
     """`meta/pad_mix.json`: indented, one planned episode per line."""
     episodes = record["plan"]["episodes"]
@@ -453,7 +446,7 @@ def write_robot_only_stats(root: Path, keys: Sequence[str] = (OBS_STATE, ACTION,
     if robot:
         robot_stats = aggregate_stats(robot)
         stats.update({key: robot_stats[key] for key in keys if key in robot_stats})
-    _write_atomic(root / STATS, json.dumps(serialize_dict(stats), indent=4, ensure_ascii=False))
+    write_text(root / STATS, json.dumps(serialize_dict(stats), indent=4, ensure_ascii=False))
     return stats
 
 
@@ -667,7 +660,7 @@ class MixJob:
                 use_videos=False,
                 image_writer_threads=config.image_writer_threads,
             )
-            _write_atomic(root / MIX_INFO, _record_json(self.record))
+            write_text(root / MIX_INFO, _record_json(self.record))
         start = time.perf_counter()
         todo = self.plan.episodes[self.episodes_done :]
         with (

@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
+from lerobot_pad.atomic import write_text
 from lerobot_pad.evaluation.suite import per_task_success
 
 STAGES = ("collect", "train", "eval", "diagnose", "table")
@@ -257,10 +258,7 @@ def last_logged_step(log: Path) -> str | None:
 
 
 def write_json_atomically(path: Path, data: Mapping[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
+    write_text(path, json.dumps(data, indent=2, default=str) + "\n")
 
 
 class Recipe:

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 from torch import Tensor
 
+from lerobot_pad.atomic import replacing
+
 SEPARATOR = 4  # pixels between tiles
 GREY = 200  # a true future frame that does not exist (past the end of an episode)
 
@@ -50,12 +52,9 @@ def save_png(image: np.ndarray, path: str | Path) -> Path:
     """Writes (H, W, 3) uint8 as a PNG (never a half-written picture); returns the path."""
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    Image.fromarray(image).save(tmp, format="PNG")
-    tmp.replace(path)
-    return path
+    with replacing(path) as tmp:
+        Image.fromarray(image).save(tmp, format="PNG")
+    return Path(path)
 
 
 def save_mp4(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> Path:
@@ -65,13 +64,11 @@ def save_mp4(frames: Sequence[np.ndarray], path: str | Path, fps: int = 4) -> Pa
     except ModuleNotFoundError as error:
         raise ModuleNotFoundError("Videos need imageio: pip install 'lerobot_policy_pad[viz]'.") from error
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp.mp4")
     # even sizes for yuv420p
     h, w = (frames[0].shape[0] // 2) * 2, (frames[0].shape[1] // 2) * 2
-    with imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=1, quality=8) as writer:
+    with replacing(path, suffix=".mp4") as tmp, imageio.get_writer(
+        tmp, fps=fps, codec="libx264", macro_block_size=1, quality=8
+    ) as writer:
         for frame in frames:
             writer.append_data(frame[:h, :w])
-    tmp.replace(path)
-    return path
+    return Path(path)
