@@ -86,14 +86,13 @@ from typing import Any
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, HF_LEROBOT_HOME, OBS_IMAGE, OBS_STATE
-from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.compat import finish_dataset, load_info, resume_dataset
+from lerobot_pad.compat import finish_dataset, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
-from lerobot_pad.datasets.local import feature_signature, open_local
+from lerobot_pad.datasets.writing import existing_info, feature_signature, open_local, save_episode
 from lerobot_pad.features import POSE_IS_PAD
 
 FPS = 5
@@ -613,13 +612,9 @@ class _BridgeWriter:
                 or one that does not load.
         """
         root = self.root
-        if not root.exists() or (root.is_dir() and not any(root.iterdir())):
+        info = existing_info(root, DatasetMismatchError)
+        if info is None:
             return
-        if not (root / "meta" / "info.json").is_file():
-            raise DatasetMismatchError(
-                f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new or empty --root."
-            )
-        info = load_info(root)
         if info["total_episodes"] == 0:  # left by a killed run before its first episode
             shutil.rmtree(root)
             return
@@ -716,8 +711,7 @@ class _BridgeWriter:
                         "task": trajectory.instruction,
                     }
                 )
-            with SuppressProgressBars():  # the per-episode "Map" bars of `datasets` would garble ours
-                dataset.save_episode()
+            save_episode(dataset)
         except BaseException:
             if dataset.num_episodes == episode_index:  # not saved: drop the buffered frames and images
                 dataset.clear_episode_buffer()

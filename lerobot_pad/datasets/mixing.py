@@ -68,14 +68,13 @@ from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetad
 from lerobot.datasets.utils import serialize_dict
 from lerobot.datasets.video_utils import decode_video_frames
 from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
-from lerobot.utils.utils import SuppressProgressBars
 from PIL import Image
 from tqdm import tqdm
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.compat import DEFAULT_FEATURES, finish_dataset, load_info, resume_dataset
+from lerobot_pad.compat import DEFAULT_FEATURES, finish_dataset, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
-from lerobot_pad.datasets.local import feature_signature, open_local
+from lerobot_pad.datasets.writing import existing_info, feature_signature, open_local, save_episode
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
 
 MIX_INFO = Path("meta") / "pad_mix.json"
@@ -561,13 +560,9 @@ class MixJob:
             PlanMismatchError: The output holds something else, or a mixture of another request.
         """
         root = self.config.root
-        if not root.exists() or (root.is_dir() and not any(root.iterdir())):
+        info = existing_info(root, MixingError)
+        if info is None:
             return 0
-        if not (root / "meta" / "info.json").is_file():
-            raise MixingError(
-                f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new --root."
-            )
-        info = load_info(root)
         if not (root / MIX_INFO).is_file():  # even without episodes: not ours to delete
             raise PlanMismatchError(
                 f"{root} holds a LeRobot dataset that lerobot-pad-mix-datasets did not write (no {MIX_INFO}); "
@@ -721,8 +716,7 @@ class MixJob:
                 frame[EXTRA_IS_PAD] = source_frame.get(EXTRA_IS_PAD, pad) if robot else pad
             frame["task"] = source_frame["task"]
             dataset.add_frame(frame)
-        with SuppressProgressBars():  # the per-episode "Map" bars of `datasets` would garble ours
-            dataset.save_episode()
+        save_episode(dataset)
 
 
 def _resize(image: Image.Image, size: int) -> Image.Image:

@@ -16,11 +16,10 @@ from typing import Any
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.constants import ACTION, OBS_ENV_STATE, OBS_IMAGE, OBS_STATE, REWARD
-from lerobot.utils.utils import SuppressProgressBars
 
-from lerobot_pad.compat import finish_dataset, load_info
-from lerobot_pad.datasets.local import feature_signature, open_local
+from lerobot_pad.compat import finish_dataset
 from lerobot_pad.datasets.metaworld.recording import ENV_FPS, RecordedEpisode
+from lerobot_pad.datasets.writing import existing_info, feature_signature, open_local, save_episode
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.tasks import ALL_TASKS, TASK_NAME_TO_ID
 
@@ -108,13 +107,9 @@ def _existing_dataset_info(root: Path, features: dict[str, dict[str, Any]]) -> d
     Raises:
         DatasetMismatchError: `root` holds something else, or a dataset with other features or fps.
     """
-    if not root.exists() or (root.is_dir() and not any(root.iterdir())):
+    info = existing_info(root, DatasetMismatchError)
+    if info is None:
         return None
-    if not (root / "meta" / "info.json").is_file():
-        raise DatasetMismatchError(
-            f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new or empty --root."
-        )
-    info = load_info(root)
     expected, found = feature_signature(features), feature_signature(info["features"])
     if expected != found or info["fps"] != ENV_FPS:
         differences = [
@@ -178,8 +173,7 @@ def write_episode(dataset: LeRobotDataset, episode: RecordedEpisode, instruction
         if episode.depths is not None:
             frame[DEPTH] = np.repeat(episode.depths[t][..., None], 3, axis=-1)
         dataset.add_frame(frame)
-    with SuppressProgressBars():  # the per-episode "Map" bars of `datasets` would garble progress bars
-        dataset.save_episode()
+    save_episode(dataset)
 
 
 def close_dataset(dataset: LeRobotDataset) -> None:
