@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Meta-World quickstart, offline on a CPU:
-#   set up .venv -> collect expert demos of one easy task through LeRobot's Meta-World env
+#   set up .venv (or $LEROBOT_PAD_VENV) -> collect expert demos of one easy task through LeRobot's Meta-World env
 #   -> lerobot-train --policy.type=pad (compact preset) -> lerobot-eval -> pictures of the imagined futures.
 # Outputs go to $OUT (default outputs/quickstart_metaworld). Knobs: TASK, EPISODES, STEPS, EVAL_EPISODES.
 set -euo pipefail
@@ -12,7 +12,7 @@ TASK=${TASK:-button-press-topdown-v3}
 EPISODES=${EPISODES:-20}
 STEPS=${STEPS:-2000}
 EVAL_EPISODES=${EVAL_EPISODES:-3}
-BIN=.venv/bin
+BIN=${LEROBOT_PAD_VENV:-.venv}/bin
 start=$(date +%s)
 
 echo "== 1/4 collect $EPISODES expert demos of $TASK (resumes if $OUT/data exists)"

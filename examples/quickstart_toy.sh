@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Offline smoke run of the whole PAD path on a generated dataset (no downloads, CPU):
-#   set up .venv -> write a tiny LeRobotDataset -> lerobot-train --policy.type=pad (tiny preset)
+#   set up .venv (or $LEROBOT_PAD_VENV) -> write a tiny LeRobotDataset -> lerobot-train --policy.type=pad (tiny preset)
 #   -> prediction quality on held-out episodes -> pictures of the imagined futures.
 # Outputs go to $OUT (default outputs/quickstart_toy). STEPS (default 600) sets the training length.
 set -euo pipefail
@@ -9,7 +9,7 @@ bash scripts/setup.sh
 export HF_HUB_OFFLINE=1 WANDB_MODE=disabled TOKENIZERS_PARALLELISM=false MUJOCO_GL=${MUJOCO_GL:-egl}
 OUT=${OUT:-outputs/quickstart_toy}
 STEPS=${STEPS:-600}
-BIN=.venv/bin
+BIN=${LEROBOT_PAD_VENV:-.venv}/bin
 
 echo "== 1/4 dataset: 16 episodes of a point robot reaching the corner its instruction names"
 $BIN/lerobot-pad-make-toy-dataset --root "$OUT/data" --episodes 16 --overwrite
