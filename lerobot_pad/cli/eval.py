@@ -9,40 +9,39 @@ videos the `video_paths` lists are empty.
         [--max_episodes_rendered=0]
 
 --max_episodes_rendered=N (default 0: no videos) renders the first N episodes of each task, as lerobot-eval
-renders 10. Every other flag is lerobot-eval's.
+renders 10. --episode_log=PATH appends one JSON line per Meta-World episode to PATH: task, episode, its
+initial state (hand, objects, goal), success, steps and return (lerobot_pad.evaluation.episode_log).
+Every other flag is lerobot-eval's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import sys
+from pathlib import Path
+
+from lerobot_pad.cli.flags import take_flag
 
 FLAG = "--max_episodes_rendered"
+EPISODE_LOG = "--episode_log"
 
 
 def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
     """(episodes to render, the other arguments) from `argv`: `--max_episodes_rendered=N` or
     `--max_episodes_rendered N`, default 0."""
-    rendered, rest, i = 0, [], 0
-    while i < len(argv):
-        arg = argv[i]
-        if arg == FLAG or arg.startswith(FLAG + "="):
-            value = arg.split("=", 1)[1] if "=" in arg else (argv[i + 1] if i + 1 < len(argv) else "")
-            i += 1 if "=" in arg else 2
-            if not value.isdigit():
-                raise SystemExit(f"{FLAG} takes a number of episodes (0: no videos), got {value!r}.")
-            rendered = int(value)
-            continue
-        rest.append(arg)
-        i += 1
-    return rendered, rest
+    value, rest = take_flag(argv, FLAG)
+    if value is not None and not value.isdigit():
+        raise SystemExit(f"{FLAG} takes a number of episodes (0: no videos), got {value!r}.")
+    return int(value or 0), rest
 
 
 def main(argv: list[str] | None = None) -> None:
     from lerobot.scripts import lerobot_eval
 
     rendered, rest = take_render_flag(sys.argv[1:] if argv is None else argv)
+    episode_log_path, rest = take_flag(rest, EPISODE_LOG)
     evaluate = lerobot_eval.eval_policy_all
     if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
         raise SystemExit(
@@ -58,6 +57,11 @@ def main(argv: list[str] | None = None) -> None:
     lerobot_eval.eval_policy_all = evaluate_rendering  # eval_main looks it up when it runs
     sys.argv = [sys.argv[0], *rest]  # lerobot-eval's draccus parser reads sys.argv
     try:
-        lerobot_eval.main()
+        with contextlib.ExitStack() as stack:
+            if episode_log_path:
+                from lerobot_pad.evaluation.episode_log import episode_log
+
+                stack.enter_context(episode_log(Path(episode_log_path)))
+            lerobot_eval.main()
     finally:
         lerobot_eval.eval_policy_all = evaluate

@@ -3,29 +3,25 @@ same time for the same wall clock, evaluate the last checkpoint each reached by 
 measure it offline on held-out demos, tabulate, and record it all in <output_dir>/recipe.json.
 
 Children are the installed console scripts next to the Python running this (lerobot-train,
-lerobot-pad-eval-suite, ...), each in its own process group, so that an interrupt reaches a run's data
-workers too; Ctrl-C of the recipe interrupts every child and waits for it (or kills it after a grace).
+lerobot-pad-eval-suite, ...), started and stopped as lerobot_pad.evaluation.processes does.
 """
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import json
 import os
 import re
 import shlex
 import shutil
-import signal
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from lerobot_pad.atomic import write_text
+from lerobot_pad.evaluation.processes import Child, Launch, launch_process, stop
 from lerobot_pad.evaluation.suite import per_task_success
 
 STAGES = ("collect", "train", "eval", "diagnose", "table")
@@ -150,81 +146,6 @@ class Settings:
     @property
     def heldout_root(self) -> Path:
         return self.output_dir / "heldout"
-
-
-class Child(Protocol):
-    """A started process (a subprocess.Popen or a test's fake)."""
-
-    def poll(self) -> int | None: ...
-    def wait(self, timeout: float | None = None) -> int: ...  # raises subprocess.TimeoutExpired
-    def send_signal(self, sig: int) -> None: ...
-
-
-Launch = Callable[[list[str], Mapping[str, str], "Path | None"], Child]
-
-_PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
-
-
-def _prepare_child() -> None:
-    """In the child, before exec: SIGTERM when the recipe dies (even killed), and SIGINT back to its default
-    (a recipe started in the background of a shell ignores SIGINT, and its children would inherit that and
-    never save or stop on the interrupt that ends their training)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-    if _PRCTL is not None:
-        _PRCTL(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-
-
-class ProcessGroup:
-    """A child started in its own session; signals go to its whole group (its data workers too)."""
-
-    def __init__(self, popen: subprocess.Popen) -> None:
-        self.popen = popen
-
-    def poll(self) -> int | None:
-        return self.popen.poll()
-
-    def wait(self, timeout: float | None = None) -> int:
-        return self.popen.wait(timeout)
-
-    def send_signal(self, sig: int) -> None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(self.popen.pid, sig)
-
-
-def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None) -> Child:
-    """Starts `cmd` in its own session with stdout and stderr to `log` (None: the terminal)."""
-    out = None
-    if log is not None:
-        log.parent.mkdir(parents=True, exist_ok=True)
-        out = log.open("wb")
-    try:  # preexec_fn is safe here: the recipe starts its children from its one thread
-        popen = subprocess.Popen(cmd, env=dict(env), stdin=subprocess.DEVNULL, stdout=out,
-                                 stderr=subprocess.STDOUT if out else None, start_new_session=True,
-                                 preexec_fn=_prepare_child)  # noqa: PLW1509
-    finally:
-        if out is not None:
-            out.close()
-    return ProcessGroup(popen)
-
-
-def stop(children: Sequence[Child], grace: float) -> None:
-    """SIGINT to every live child; SIGKILL to those still alive after `grace` s (or at a second Ctrl-C)."""
-    live = [c for c in children if c.poll() is None]
-    for child in live:
-        child.send_signal(signal.SIGINT)
-    end = time.monotonic() + grace
-    try:
-        for child in live:
-            try:
-                child.wait(max(0.0, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                child.send_signal(signal.SIGKILL)
-                child.wait()
-    except KeyboardInterrupt:
-        for child in live:
-            child.send_signal(signal.SIGKILL)
-            child.wait()
-        raise
 
 
 def last_checkpoint(train_dir: Path, wait_s: float = 2.0) -> Path | None:

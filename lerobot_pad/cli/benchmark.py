@@ -1,0 +1,140 @@
+"""lerobot-pad-benchmark: the fair comparison of PAD, LeRobot's diffusion policy and ACT on Meta-World
+(lerobot_pad.evaluation.protocol). Stages, each resumable (rerun the same command after a cut):
+
+    collect  expert demos of the tuning and the held-out tasks (one split per core)
+    tune     every configuration of every method on the tuning tasks: train to each tuning CPU mark,
+             evaluate each mark's checkpoint on the tuning tasks with the tuning seed
+    heldout  each method's winner (from the tuning rows, or --winners) on the held-out tasks, every
+             training seed, evaluated at every CPU mark with the held-out seed
+    table    gather the raw rows into --results_dir (episodes.csv, training.csv) and build winners.json,
+             results.md and curve.png from them
+
+    lerobot-pad-benchmark                         # all stages: many CPU hours (docs/results.md)
+    lerobot-pad-benchmark --stages tune,table     # the sweep only
+    lerobot-pad-benchmark --stages table          # tables from what has finished so far
+
+Jobs run one per core, pinned to it (OMP_NUM_THREADS=1), so each run's CPU seconds are its own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, collect_job, eval_jobs, run_jobs, train_job
+from lerobot_pad.evaluation.fair_results import gather, write_results
+from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, heldout_runs, sweeps, tuning_runs
+from lerobot_pad.evaluation.recipe import CONFIGS_DIR
+
+STAGES = ("collect", "tune", "heldout", "table")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lerobot-pad-benchmark", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated, among {','.join(STAGES)}")
+    p.add_argument("--output_dir", type=Path, default=Path("outputs/fair"),
+                   help="demos, training runs, evaluations and logs")
+    p.add_argument("--results_dir", type=Path, default=Path("docs/results/fair"),
+                   help="the raw rows, tables and curve (small: meant to be committed)")
+    p.add_argument("--winners", default=None, metavar="METHOD=CONFIG,...",
+                   help="held-out configurations instead of the tuning sweep's winners (then say so when "
+                   "you report them)")
+    p.add_argument("--cores", default=None,
+                   help="comma-separated CPU cores, one job on each (default: every core this process may use)")
+    p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
+    p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
+                   help="where lerobot-pad-train, lerobot-pad-eval and lerobot-pad-collect-metaworld are")
+    return p
+
+
+def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
+    if text is None:
+        return None
+    table, out = sweeps(budget), {}
+    for item in filter(None, text.split(",")):
+        method, _, config = item.partition("=")
+        if method not in table or config not in table[method]:
+            raise ValueError(f"--winners {item!r}: expected METHOD=CONFIG with a configuration of that method's "
+                             f"sweep: {json.dumps({m: list(c) for m, c in table.items()})}")
+        out[method] = config
+    if set(out) != set(METHODS):
+        raise ValueError(f"--winners needs one configuration for each of {', '.join(METHODS)}")
+    return out
+
+
+def _sigterm(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C: every job interrupted and waited for
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    stages = [s for s in args.stages.split(",") if s]
+    if unknown := [s for s in stages if s not in STAGES]:
+        parser.error(f"--stages: unknown {unknown}; choose among {','.join(STAGES)}")
+    budget = Budget()
+    try:
+        forced = parse_winners(args.winners, budget)
+    except ValueError as err:
+        parser.error(str(err))
+    cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
+    layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget)
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    failed: list[str] = []
+
+    def results(winning: dict[str, str] | None) -> None:
+        runs = tuning_runs(budget) + (heldout_runs(winning) if winning else [])
+        episodes, training = gather(layout, runs)
+        for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
+                                  winning):
+            print(f"wrote {path}")
+
+    def chosen() -> dict[str, str] | None:
+        if forced:
+            return forced
+        path = args.results_dir / "winners.json"
+        return {m: w["config"] for m, w in json.loads(path.read_text()).items()} if path.exists() else None
+
+    try:
+        if "collect" in stages:
+            codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
+            failed += [n for n, c in codes.items() if c]
+        if "tune" in stages:
+            jobs = []
+            for run in tuning_runs(budget):
+                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+            codes = run_jobs(jobs, cores)
+            failed += [n for n, c in codes.items() if c]
+            results(None)
+        if "heldout" in stages:
+            winning = chosen()
+            if winning is None or set(winning) != set(METHODS):
+                raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
+                                     "tune stage to the end first, or name them with --winners")
+            jobs = []
+            for run in heldout_runs(winning):
+                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+            codes = run_jobs(jobs, cores)
+            failed += [n for n, c in codes.items() if c]
+        if "table" in stages or "heldout" in stages:
+            results(chosen())
+    except BenchmarkError as err:
+        print(f"lerobot-pad-benchmark: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("\nlerobot-pad-benchmark: interrupted; every job was stopped (rerun to resume)", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if failed:
+        print(f"failed: {', '.join(failed)} (see {args.output_dir / 'logs'}); rerun to retry them", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,172 @@
+"""lerobot-pad-train: LeRobot's lerobot-train, unchanged, with checkpoints cut on a CPU-time cadence
+instead of a step cadence, for comparing policies at equal compute.
+
+    lerobot-pad-train --checkpoint_cpu_minutes=10,20,40 --policy.type=act --dataset.repo_id=... \\
+        --output_dir=outputs/train/act
+
+The run saves LeRobot's usual checkpoint (checkpoints/<step>/, `last` moved to it) at the end of the
+step during which the CPU time of its process tree (lerobot-train and its data workers) passes each
+mark, and ends after the last one. <output_dir>/cpu_time.json lists them: mark, step, CPU and wall
+seconds, and the mean seconds per step spent waiting for data (`data_s`) and updating (`update_s`).
+lerobot-train's own --save_freq is ignored; every other flag is lerobot-train's. A run resumed with
+`--resume=true` continues its CPU count from its last checkpoint's.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from lerobot_pad.cli.flags import take_flag
+from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, tree_cpu_seconds, write_ledger
+
+FLAG = "--checkpoint_cpu_minutes"
+NEVER = 2**62  # a save_freq no step reaches
+CHECK_SECONDS = 1.0  # how often (wall clock) the CPU time is read
+
+
+class BudgetSpent(Exception):  # noqa: N818 (not an error: the end of the budget)
+    """The last mark's checkpoint is saved: training ends."""
+
+
+def take_marks(argv: Sequence[str]) -> tuple[list[float], list[str]]:
+    """(CPU-minute marks, the other arguments) from `argv`: `--checkpoint_cpu_minutes=10,20,40` or with a
+    space; the marks must be positive and increasing."""
+    value, rest = take_flag(argv, FLAG)
+    if value is None:
+        raise SystemExit(f"{FLAG}=M1,M2,... is required (CPU minutes at which to checkpoint); for a step "
+                         "cadence run lerobot-train itself.")
+    try:
+        marks = [float(v) for v in value.split(",") if v.strip()]
+    except ValueError:
+        marks = []
+    if not marks or any(m <= 0 for m in marks) or marks != sorted(set(marks)):
+        raise SystemExit(f"{FLAG} takes increasing positive CPU minutes such as 10,20,40; got {value!r}.")
+    return marks, rest
+
+
+class CpuCadence:
+    """Hooks on LeRobot's training loop: after each update it reads the process tree's CPU time and,
+    past the next mark, makes the loop's next save check true (save_freq 1) for one step."""
+
+    def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds) -> None:
+        self.marks, self.clock, self.cpu = list(marks), clock, cpu
+        self.all_marks = list(marks)
+        self.cfg = None
+        self.rows: list[CpuCheckpoint] = []
+        self.offset = 0.0  # CPU seconds of the run before this process (a resumed run)
+        self.start = clock()
+        self.next_check = self.start
+        self.due: float | None = None  # the mark whose checkpoint the next save is
+        self.done = False
+        self.steps = 0
+        self.data_s = self.update_s = 0.0
+        self.update_end: float | None = None
+
+    @property
+    def output_dir(self) -> Path:
+        return Path(self.cfg.output_dir)
+
+    def configured(self, cfg) -> None:
+        """After TrainPipelineConfig.validate: take over save_freq; a resumed run's CPU count continues."""
+        self.cfg = cfg
+        cfg.save_freq = NEVER
+        if getattr(cfg, "resume", False):
+            self.rows = read_ledger(self.output_dir)
+            if self.rows:
+                self.offset = self.rows[-1].cpu_s
+                self.marks = [m for m in self.marks if m > self.rows[-1].mark_minutes]
+        if not self.marks:
+            raise SystemExit(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}).")
+
+    def cpu_s(self) -> float:
+        return self.offset + self.cpu()
+
+    def before_update(self) -> None:
+        if self.done:
+            raise BudgetSpent
+        now = self.clock()
+        if self.update_end is not None:
+            self.data_s += now - self.update_end
+        self.update_begin = now
+
+    def after_update(self) -> None:
+        now = self.update_end = self.clock()
+        self.update_s += now - self.update_begin
+        self.steps += 1
+        if self.due is None and now >= self.next_check:
+            self.next_check = now + CHECK_SECONDS
+            passed = [m for m in self.marks if self.cpu_s() >= 60 * m]
+            if passed:  # two marks passed in one step (a slow start): one checkpoint for the last
+                self.due = passed[-1]
+                self.marks = [m for m in self.marks if m > self.due]
+                self.cfg.save_freq = 1
+
+    def saved(self, step: int, checkpoint_dir: Path) -> None:
+        last_step = self.due is None  # lerobot-train's save after its --steps, before any mark
+        if last_step:
+            self.due = round(self.cpu_s() / 60, 2)
+        n = max(self.steps, 1)
+        self.rows.append(CpuCheckpoint(
+            mark_minutes=self.due, step=int(step), cpu_s=round(self.cpu_s(), 2),
+            wall_s=round(self.clock() - self.start, 2), data_s=round(self.data_s / n, 4),
+            update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir)))
+        write_ledger(self.output_dir, self.all_marks, self.rows)
+        what = "the run's last step" if last_step else f"{self.due:g} CPU-min"
+        print(f"[{FLAG[2:]}] {what}: checkpoint {checkpoint_dir} (step {step}, "
+              f"{self.rows[-1].cpu_s / 60:.1f} CPU-min, {self.rows[-1].wall_s / 60:.1f} min wall)", flush=True)
+        self.steps, self.data_s, self.update_s = 0, 0.0, 0.0
+        self.due = None
+        self.cfg.save_freq = NEVER
+        self.done = not self.marks
+
+
+def install(module, train_config_class, cadence: CpuCadence) -> None:
+    """Wraps `module`'s (lerobot.scripts.lerobot_train) update_policy and save_checkpoint, which its
+    train() looks up when it calls them, and `train_config_class.validate`."""
+    update, save, validate = module.update_policy, module.save_checkpoint, train_config_class.validate
+
+    @functools.wraps(update)
+    def update_policy(*args, **kwargs):
+        cadence.before_update()
+        out = update(*args, **kwargs)
+        cadence.after_update()
+        return out
+
+    @functools.wraps(save)
+    def save_checkpoint(checkpoint_dir, step, *args, **kwargs):
+        out = save(checkpoint_dir, step, *args, **kwargs)
+        cadence.saved(step, checkpoint_dir)
+        return out
+
+    @functools.wraps(validate)
+    def validate_and_configure(self, *args, **kwargs):
+        out = validate(self, *args, **kwargs)
+        cadence.configured(self)
+        return out
+
+    module.update_policy, module.save_checkpoint = update_policy, save_checkpoint
+    train_config_class.validate = validate_and_configure
+
+
+def main(argv: list[str] | None = None) -> None:
+    from lerobot.configs.train import TrainPipelineConfig
+    from lerobot.scripts import lerobot_train
+
+    marks, rest = take_marks(sys.argv[1:] if argv is None else argv)
+    cadence = CpuCadence(marks)
+    install(lerobot_train, TrainPipelineConfig, cadence)
+    sys.argv = [sys.argv[0], *rest]  # lerobot-train's draccus parser reads sys.argv
+    try:
+        lerobot_train.main()
+    except BudgetSpent:
+        last = cadence.rows[-1]
+        print(f"[{FLAG[2:]}] done: {len(cadence.rows)} checkpoints, the last at step {last.step} "
+              f"({last.cpu_s / 60:.1f} CPU-min); see {cadence.output_dir / 'cpu_time.json'}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

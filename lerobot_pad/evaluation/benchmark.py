@@ -1,0 +1,197 @@
+"""The fair comparison (lerobot_pad.evaluation.protocol) as jobs on pinned cores: collect each split's
+demos, train every run with lerobot-pad-train (checkpoints at CPU-time marks), evaluate every mark's
+checkpoint with lerobot-pad-eval on each task of the run's split (one lerobot-eval call per task, so a
+task's episodes start from the split's seed whatever else runs), and gather the rows.
+
+Every job is resumable: a training run that was cut off resumes from its last checkpoint (its CPU count
+continues from that checkpoint's), an evaluation is redone only if its episode log is incomplete. Each
+job runs on one core of its own, one thread (OMP_NUM_THREADS=1), its data workers on the same core."""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lerobot_pad.evaluation.cpu_time import read_ledger
+from lerobot_pad.evaluation.episode_log import read_episodes
+from lerobot_pad.evaluation.processes import Child, Launch, launch_process, stop
+from lerobot_pad.evaluation.protocol import Budget, Split, TrainingRun, train_flags
+
+
+class BenchmarkError(RuntimeError):
+    """A problem the user can fix; the message says how."""
+
+
+@dataclass
+class Job:
+    """A command to run on one core, skipped when `done()` already holds; `prepare(job)` runs just before
+    it starts (and may set its command)."""
+
+    name: str
+    cmd: list[str]
+    log: Path
+    done: Callable[[], bool]
+    after: tuple[str, ...] = ()
+    prepare: Callable[[Job], None] | None = None
+
+
+@dataclass
+class Layout:
+    """Where the benchmark keeps its data, runs and evaluations."""
+
+    output_dir: Path
+    configs_dir: Path
+    bin_dir: Path
+    budget: Budget = field(default_factory=Budget)
+
+    @property
+    def data_root(self) -> Path:
+        return self.output_dir / "data"
+
+    def train_dir(self, run: TrainingRun) -> Path:
+        return self.output_dir / "train" / run.name
+
+    def eval_dir(self, run: TrainingRun, mark: float, task: str) -> Path:
+        return self.output_dir / "eval" / run.name / f"cpu{mark:g}min" / task
+
+    def script(self, name: str) -> str:
+        path = self.bin_dir / name
+        if not path.exists():
+            raise BenchmarkError(f"{path} not found: install this project (pip install -e .) in the Python running "
+                                 f"the benchmark, or point --bin_dir at the folder holding {name}")
+        return str(path)
+
+    def marks(self, run: TrainingRun) -> tuple[float, ...]:
+        return self.budget.cpu_minutes if run.split.name == "heldout" else self.budget.tuning_cpu_minutes
+
+    def episodes(self, split: Split) -> int:
+        return self.budget.eval_episodes if split.name == "heldout" else self.budget.tuning_eval_episodes
+
+
+def collect_job(layout: Layout, split: Split) -> Job:
+    root = layout.data_root / split.name
+    cmd = [layout.script("lerobot-pad-collect-metaworld"), "--tasks", ",".join(split.tasks), "--episodes_per_task",
+           str(layout.budget.demos_per_task), "--root", str(root), "--repo_id", split.repo_id, "--image_size",
+           str(layout.budget.image_size), "--seed", str(split.demo_seed), "--workers", "0", "--no_progress"]
+
+    def done() -> bool:
+        info = root / "meta" / "info.json"
+        wanted = layout.budget.demos_per_task * len(split.tasks)
+        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= wanted
+
+    return Job(f"collect/{split.name}", cmd, layout.output_dir / "logs" / f"collect_{split.name}.log", done)
+
+
+def train_job(layout: Layout, run: TrainingRun) -> Job:
+    out = layout.train_dir(run)
+    marks = layout.marks(run)
+    flags = train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out)
+    fresh = [layout.script("lerobot-pad-train"), *flags]
+
+    def done() -> bool:
+        rows = read_ledger(out)
+        return bool(rows) and rows[-1].mark_minutes >= marks[-1]
+
+    def prepare(job: Job) -> None:
+        """Resume from the last checkpoint; without one, start again in an empty folder."""
+        last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        if last.exists() and read_ledger(out):
+            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", flags[-1]]
+        else:
+            shutil.rmtree(out, ignore_errors=True)
+            job.cmd = fresh
+
+    return Job(f"train/{run.name}", fresh, layout.output_dir / "logs" / f"train_{run.name.replace('/', '_')}.log",
+               done, after=(f"collect/{run.split.name}",), prepare=prepare)
+
+
+def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
+    jobs = []
+    n = layout.episodes(run.split)
+    for mark in layout.marks(run):
+        for task in run.split.tasks:
+            out = layout.eval_dir(run, mark, task)
+            log_path = out / "episodes.jsonl"
+
+            def done(out: Path = out, log_path: Path = log_path) -> bool:
+                return (out / "eval_info.json").exists() and log_path.exists() and \
+                    sum(r["ended"] for r in read_episodes(log_path)) >= n
+
+            def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out) -> None:
+                shutil.rmtree(out, ignore_errors=True)  # an evaluation cut off is redone whole
+                row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
+                if row is None:
+                    raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
+                                         f"{layout.train_dir(run) / 'cpu_time.json'}")
+                job.cmd[1] = f"--policy.path={Path(row.checkpoint) / 'pretrained_model'}"
+
+            cmd = [layout.script("lerobot-pad-eval"), "--policy.path=<set when it starts>", "--policy.device=cpu",
+                   "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={n}", "--eval.batch_size=1",
+                   f"--seed={run.split.eval_seed}", f"--output_dir={out}", f"--episode_log={log_path}"]
+            jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}", cmd,
+                            layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
+                            done, after=(f"train/{run.name}",), prepare=prepare))
+    return jobs
+
+
+def child_env() -> dict[str, str]:
+    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false",
+               OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env.setdefault("MUJOCO_GL", "egl")
+    return env
+
+
+def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_process,
+             sleep: Callable[[float], None] = time.sleep, poll_seconds: float = 2.0,
+             grace_seconds: float = 60.0) -> dict[str, int]:
+    """Runs the jobs not yet done, one per core, each pinned to its core, in list order once the jobs it
+    comes `after` succeeded (a job after a failed one is skipped). Returns {name: exit code} of those run."""
+    state = {job.name: ("done" if job.done() else "todo") for job in jobs}
+    for name, status in state.items():
+        if status == "done":
+            print(f"done already: {name}", flush=True)
+    free, live, codes = list(cores), {}, {}
+    try:
+        while True:
+            started = False
+            for job in jobs:
+                if not free:
+                    break
+                if state[job.name] != "todo":
+                    continue
+                blockers = [state.get(a, "done") for a in job.after]
+                if "failed" in blockers or "skipped" in blockers:
+                    state[job.name] = "skipped"
+                    print(f"skipped: {job.name} (after a failed job)", flush=True)
+                    continue
+                if any(b != "done" for b in blockers):
+                    continue
+                if job.prepare is not None:
+                    job.prepare(job)
+                core = free.pop(0)
+                print(f"+ [core {core}] {shlex.join(job.cmd)}  > {job.log}", flush=True)
+                live[job.name] = (launch(job.cmd, child_env(), job.log, cpus={core}), core)
+                state[job.name] = "running"
+                started = True
+            for name, (child, core) in list(live.items()):
+                if (code := child.poll()) is not None:
+                    del live[name]
+                    free.append(core)
+                    codes[name] = code
+                    ok = code == 0 and next(j for j in jobs if j.name == name).done()
+                    state[name] = "done" if ok else "failed"
+                    print(f"{'finished' if ok else 'FAILED'}: {name} (exit {code})", flush=True)
+                    started = True  # a core is free: look again before deciding nothing is left
+            if not live and not started:
+                break  # nothing running, nothing startable: all done, failed or skipped
+            sleep(poll_seconds)
+    finally:
+        children: list[Child] = [child for child, _ in live.values()]
+        stop(children, grace_seconds)
+    return codes

@@ -1,0 +1,90 @@
+"""CPU time as the budget of a training run: the CPU seconds of a process and all its descendants (a
+lerobot-train and its data workers), the ledger of checkpoints a run saved at CPU-time marks, and the
+checkpoint of each run at an equal CPU budget.
+
+A run's CPU seconds count what it computed, whatever else shares the machine: two runs given the same
+CPU seconds got the same compute even when one waited for a core longer than the other."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from lerobot_pad.atomic import write_text
+
+LEDGER = "cpu_time.json"  # in a training run's output_dir
+_TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _stat(pid: int) -> tuple[int, float] | None:
+    """(parent pid, utime + stime + cutime + cstime in seconds) of a live process, None if it is gone.
+    cutime/cstime hold the time of descendants already waited for, which are no longer listed."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except (FileNotFoundError, ProcessLookupError, PermissionError):
+        return None
+    fields = text[text.rindex(")") + 2:].split()  # after "pid (comm) ": state ppid ... (man 5 proc)
+    return int(fields[1]), sum(int(f) for f in fields[11:15]) / _TICK
+
+
+def tree_cpu_seconds(pid: int | None = None) -> float:
+    """CPU seconds (user + system) of process `pid` (default: this one) and every descendant, living or
+    ended: the living are read from /proc, the ended are in their parents' cutime/cstime."""
+    root = os.getpid() if pid is None else pid
+    if not Path("/proc").is_dir():  # not Linux: this process and its waited-for children only
+        if pid not in (None, os.getpid()):
+            raise OSError("tree_cpu_seconds of another process needs Linux's /proc")
+        t = os.times()
+        return t.user + t.system + t.children_user + t.children_system
+    stats = {int(p.name): s for p in Path("/proc").iterdir() if p.name.isdigit() and (s := _stat(int(p.name)))}
+    if root not in stats:
+        raise ProcessLookupError(f"no process {root}")
+    children: dict[int, list[int]] = {}
+    for child, (parent, _) in stats.items():
+        children.setdefault(parent, []).append(child)
+    total, todo = 0.0, [root]
+    while todo:
+        current = todo.pop()
+        total += stats[current][1]
+        todo += children.get(current, [])
+    return total
+
+
+@dataclass(frozen=True)
+class CpuCheckpoint:
+    """A checkpoint a run saved when its CPU time passed `mark_minutes`.
+
+    `data_s`/`update_s`: mean wall seconds per step since the previous checkpoint waiting for the batch
+    (loading, preprocessing, logging: everything outside the update) and in LeRobot's update_policy."""
+
+    mark_minutes: float
+    step: int
+    cpu_s: float
+    wall_s: float
+    data_s: float
+    update_s: float
+    checkpoint: str
+
+
+def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:
+    """The checkpoints in `output_dir`/cpu_time.json, oldest first ([] when there is none)."""
+    path = Path(output_dir) / LEDGER
+    if not path.exists():
+        return []
+    return [CpuCheckpoint(**row) for row in json.loads(path.read_text())["checkpoints"]]
+
+
+def write_ledger(output_dir: Path, marks: Sequence[float], rows: Sequence[CpuCheckpoint]) -> None:
+    data = {"marks_minutes": list(marks), "checkpoints": [asdict(r) for r in rows]}
+    write_text(Path(output_dir) / LEDGER, json.dumps(data, indent=2) + "\n")
+
+
+def checkpoint_at(rows: Sequence[CpuCheckpoint], minutes: float) -> CpuCheckpoint | None:
+    """The newest checkpoint saved within `minutes` of CPU time (None: none that early). A mark's
+    checkpoint is saved a few CPU seconds after the mark (at the end of the step that passed it), so a
+    checkpoint counts for a mark it was cut for even though its cpu_s is a little above it."""
+    within = [r for r in rows if r.mark_minutes <= minutes + 1e-9]
+    return max(within, key=lambda r: r.cpu_s) if within else None

@@ -1,0 +1,249 @@
+"""The fair comparison's results: its raw rows (one per evaluated episode, one per CPU-time checkpoint)
+gathered from the benchmark's folders into CSV, the pairing check on the episodes' initial states, the
+tuning sweep's winners, and the tables and learning curve built from the rows alone."""
+
+from __future__ import annotations
+
+import csv
+import json
+import statistics
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from lerobot_pad.atomic import replacing, write_text
+from lerobot_pad.evaluation.cpu_time import read_ledger
+from lerobot_pad.evaluation.episode_log import read_episodes
+from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
+
+EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "task", "episode",
+                  "success", "steps", "return", "initial_state")
+TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "wall_s", "data_s",
+                   "update_s")
+
+
+def gather(layout: Any, runs: Iterable[TrainingRun]) -> tuple[list[dict], list[dict]]:
+    """(episode rows, training rows) of every run's completed evaluations and checkpoints."""
+    episodes, training = [], []
+    for run in runs:
+        key = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed}
+        for row in read_ledger(layout.train_dir(run)):
+            checkpoint = asdict(row)
+            checkpoint.pop("checkpoint")
+            training.append({**key, **checkpoint})
+            for task in run.split.tasks:
+                log = layout.eval_dir(run, row.mark_minutes, task) / "episodes.jsonl"
+                if not (log.parent / "eval_info.json").exists() or not log.exists():
+                    continue
+                for ep in read_episodes(log):
+                    if not ep["ended"]:
+                        continue
+                    episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
+                                     "task": ep["task"], "episode": ep["episode"], "success": int(ep["success"]),
+                                     "steps": ep["steps"], "return": ep["return"],
+                                     "initial_state": json.dumps(ep["initial_state"])})
+    return episodes, training
+
+
+def write_csv(path: Path, fields: Sequence[str], rows: Iterable[dict]) -> Path:
+    with replacing(path) as tmp, tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(fields))
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+def read_csv(path: Path) -> list[dict]:
+    with Path(path).open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    for row in rows:
+        for key in ("seed", "step", "episode", "success", "steps"):
+            if key in row:
+                row[key] = int(row[key])
+        for key in ("mark_minutes", "cpu_s", "return", "wall_s", "data_s", "update_s"):
+            if key in row:
+                row[key] = float(row[key])
+    return rows
+
+
+def pairing_mismatches(episodes: Iterable[dict]) -> list[str]:
+    """Episodes (split, task, episode) whose initial state differs between the runs that evaluated them;
+    [] means every method and checkpoint faced the same episodes."""
+    states: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
+    for row in episodes:
+        who = f"{row['config']}/seed{row['seed']}@{row['mark_minutes']:g}"
+        states[(row["split"], row["task"], row["episode"])][row["initial_state"]].append(who)
+    return [f"{split} {task} episode {ep}: {len(found)} different initial states ("
+            + "; ".join(f"{', '.join(w[:3])}{'...' if len(w) > 3 else ''}" for w in found.values()) + ")"
+            for (split, task, ep), found in sorted(states.items()) if len(found) > 1]
+
+
+def success_by_seed(episodes: Iterable[dict]) -> dict[tuple, dict[str, dict[int, float]]]:
+    """{(split, config, mark): {task: {seed: success rate}}}."""
+    hits: dict[tuple, dict[str, dict[int, list[int]]]] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for row in episodes:
+        hits[(row["split"], row["config"], row["mark_minutes"])][row["task"]][row["seed"]].append(row["success"])
+    return {key: {task: {seed: sum(v) / len(v) for seed, v in seeds.items()} for task, seeds in tasks.items()}
+            for key, tasks in hits.items()}
+
+
+def overall_by_seed(per_task: dict[str, dict[int, float]]) -> dict[int, float]:
+    """{seed: mean success over the tasks} for the seeds that have every task."""
+    seeds = set.intersection(*(set(s) for s in per_task.values())) if per_task else set()
+    return {seed: statistics.mean(per_task[t][seed] for t in per_task) for seed in sorted(seeds)}
+
+
+def winners(episodes: Sequence[dict], budget: Budget, tasks: Sequence[str]) -> dict[str, dict[str, Any]]:
+    """Each method's tuning configuration with the highest mean success over the tuning tasks at the
+    sweep's last CPU mark (ties: the higher at the earlier marks, then the sweep's order). A method
+    whose configurations are not all evaluated on every tuning task has no winner yet."""
+    table, marks = success_by_seed(episodes), budget.tuning_cpu_minutes
+    out = {}
+    for method, configs in sweeps(budget).items():
+        scores = {}
+        for config in configs:
+            per_mark = []
+            for mark in marks:
+                per_task = table.get(("tuning", config, mark), {})
+                if set(per_task) != set(tasks):
+                    break
+                per_mark.append(statistics.mean(overall_by_seed(per_task).values()))
+            if len(per_mark) == len(marks):
+                scores[config] = per_mark
+        if len(scores) == len(configs):
+            order = list(configs)
+            best = max(scores, key=lambda c: (scores[c][-1], *reversed(scores[c][:-1]), -order.index(c)))
+            out[method] = {"config": best, "scores": {c: dict(zip(map(str, marks), s, strict=True))
+                                                      for c, s in scores.items()}}
+    return out
+
+
+def _fmt(values: Sequence[float]) -> str:
+    """'mean (min-max)' of per-seed success rates in percent; one seed: its value."""
+    if len(values) == 1:
+        return f"{100 * values[0]:.0f}%"
+    return f"{100 * statistics.mean(values):.0f}% ({100 * min(values):.0f}-{100 * max(values):.0f})"
+
+
+def tuning_markdown(episodes: Sequence[dict], budget: Budget, tasks: Sequence[str]) -> str:
+    table = success_by_seed(episodes)
+    lines = ["| method | configuration | CPU-min | " + " | ".join(tasks) + " | all |",
+             "|---|---|---:|" + "---:|" * (len(tasks) + 1)]
+    for method, configs in sweeps(budget).items():
+        for config in configs:
+            for mark in budget.tuning_cpu_minutes:
+                per_task = table.get(("tuning", config, mark))
+                if not per_task:
+                    continue
+                cells = [_fmt(list(per_task[t].values())) if t in per_task else "-" for t in tasks]
+                overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
+                lines.append(f"| {method} | {config} | {mark:g} | " + " | ".join(cells)
+                             + f" | {_fmt(list(overall.values())) if overall else '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
+                     tasks: Sequence[str]) -> str:
+    """Per method (its winning configuration) and CPU mark: success per task and over all tasks, the
+    mean over training seeds with the range, and the seeds counted."""
+    table = success_by_seed(episodes)
+    lines = ["| method | configuration | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
+             "|---|---|---:|---:|" + "---:|" * (len(tasks) + 1)]
+    for method in METHODS:
+        config = winning.get(method)
+        for mark in marks:
+            per_task = table.get(("heldout", config, mark))
+            if not per_task:
+                continue
+            overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
+            cells = [_fmt(list(per_task[t].values())) if t in per_task else "-" for t in tasks]
+            lines.append(f"| {method} | {config} | {mark:g} | {len(overall)} | " + " | ".join(cells)
+                         + f" | {_fmt(list(overall.values())) if overall else '-'} |")
+    return "\n".join(lines) + "\n"
+
+
+def training_markdown(training: Sequence[dict]) -> str:
+    """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds)."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for row in training:
+        groups[(row["split"], row["method"], row["config"], row["mark_minutes"])].append(row)
+    lines = ["| split | method | configuration | CPU-min | runs | steps | wall min | data_s / step | update_s / step |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for (split, method, config, mark), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], METHODS.index(
+            kv[0][1]), kv[0][2], kv[0][3])):
+        mean = {k: statistics.mean(r[k] for r in rows) for k in ("step", "wall_s", "data_s", "update_s")}
+        lines.append(f"| {split} | {method} | {config} | {mark:g} | {len(rows)} | {mean['step']:.0f} | "
+                     f"{mean['wall_s'] / 60:.1f} | {mean['data_s']:.3f} | {mean['update_s']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
+                   tasks: Sequence[str], path: Path) -> Path | None:
+    """Held-out success over all tasks against CPU minutes, per method: the mean over seeds with the
+    range shaded. None when no method has a complete mark."""
+    try:
+        import matplotlib
+    except ModuleNotFoundError as error:
+        raise ModuleNotFoundError("The learning curve needs matplotlib: pip install 'lerobot_policy_pad[viz]'.") from error
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    table = success_by_seed(episodes)
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    drawn = False
+    for method in METHODS:
+        points = []
+        for mark in marks:
+            per_task = table.get(("heldout", winning.get(method), mark), {})
+            overall = list(overall_by_seed(per_task).values()) if set(per_task) == set(tasks) else []
+            if overall:
+                points.append((mark, statistics.mean(overall), min(overall), max(overall), len(overall)))
+        if points:
+            xs, mean, low, high, _ = zip(*points, strict=True)
+            ax.plot(xs, [100 * m for m in mean], marker="o", label=f"{method} ({winning[method]})")
+            ax.fill_between(xs, [100 * v for v in low], [100 * v for v in high], alpha=0.2)
+            drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set(xlabel="training CPU minutes", ylabel="success, held-out tasks (%)", ylim=(-2, 102), xticks=list(marks))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with replacing(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequence[dict], budget: Budget,
+                  tuning_tasks: Sequence[str], heldout_tasks: Sequence[str],
+                  winning: dict[str, str] | None = None) -> list[Path]:
+    """Writes episodes.csv, training.csv, winners.json (when the sweep is complete), results.md and
+    curve.png into `results_dir` from the rows; returns what it wrote."""
+    results_dir.mkdir(parents=True, exist_ok=True)
+    written = [write_csv(results_dir / "episodes.csv", EPISODE_FIELDS, episodes),
+               write_csv(results_dir / "training.csv", TRAINING_FIELDS, training)]
+    tuning = [r for r in episodes if r["split"] == "tuning"]
+    chosen = winners(tuning, budget, tuning_tasks)
+    if chosen:
+        written.append(write_text(results_dir / "winners.json", json.dumps(chosen, indent=2) + "\n"))
+    winning = winning or {m: w["config"] for m, w in chosen.items()}
+    mismatches = pairing_mismatches(episodes)
+    pairing = (f"Paired: every evaluated episode's initial state is the same across all runs and checkpoints "
+               f"that evaluated it ({len({(r['split'], r['task'], r['episode']) for r in episodes})} episodes)."
+               if not mismatches else "NOT paired:\n\n" + "\n".join(f"- {m}" for m in mismatches))
+    text = ["# Fair comparison: tables built from episodes.csv and training.csv", "",
+            "Built by `lerobot-pad-benchmark --stages table`; the protocol is in docs/results.md.", "", pairing, "",
+            "## Tuning sweep (tuning tasks, tuning seeds)", "", tuning_markdown(tuning, budget, tuning_tasks),
+            "Winners: " + (", ".join(f"{m}: {c}" for m, c in winning.items()) or "not yet (sweep incomplete)"), "",
+            "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
+            heldout_markdown(episodes, winning, budget.cpu_minutes, heldout_tasks),
+            "## Training: steps and seconds per step at each CPU mark", "", training_markdown(training)]
+    written.append(write_text(results_dir / "results.md", "\n".join(text)))
+    curve = learning_curve(episodes, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
+    if curve:
+        written.append(curve)
+    return written

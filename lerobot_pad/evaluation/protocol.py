@@ -1,0 +1,150 @@
+"""The fair comparison of PAD with LeRobot's diffusion policy and ACT on Meta-World, declared as data
+before it runs (docs/results.md, "The fair comparison" repeats it):
+
+- two splits that share no task, lerobot-eval seed or training seed: every configuration of every method
+  is tried on the tuning split; each method's winner is reported on the held-out split only;
+- one budget for all: the same demos (stored at `image_size`), batch size, data workers, CPU-time
+  checkpoints (lerobot-pad-train --checkpoint_cpu_minutes) and evaluation episodes;
+- the same number of configurations per method (`SWEEPS`), each a few lerobot-train flags that matter
+  for that method; what every method shares comes from `Budget` and no configuration may set it.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+METHODS = ("pad", "diffusion", "act")
+
+
+@dataclass(frozen=True)
+class Split:
+    """Tasks, the lerobot-eval seed of their episodes, and the training seeds of the runs on them."""
+
+    name: str
+    tasks: tuple[str, ...]
+    eval_seed: int
+    train_seeds: tuple[int, ...]
+    demo_seed: int = 0  # lerobot-pad-collect-metaworld --seed of the demos
+
+    @property
+    def repo_id(self) -> str:
+        return f"local/fair_{self.name}"
+
+
+# The tasks PAD's CPU config was tuned on, with the lerobot-eval seed and training seed of those rounds.
+TUNING = Split("tuning", ("button-press-topdown-v3", "drawer-close-v3", "door-close-v3"), eval_seed=1000,
+               train_seeds=(1000,))
+# Easy MT50 tasks no round of tuning trained or evaluated on.
+HELDOUT = Split("heldout", ("button-press-v3", "handle-press-v3", "plate-slide-v3", "window-open-v3"),
+                eval_seed=500_000, train_seeds=(1, 2, 3))
+SPLITS = {s.name: s for s in (TUNING, HELDOUT)}
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What every method gets, the same for all."""
+
+    image_size: int = 96  # stored camera side: the frames every method reads (each resizes as it is built)
+    demos_per_task: int = 20
+    batch_size: int = 32
+    num_workers: int = 1
+    cpu_minutes: tuple[float, ...] = (10.0, 20.0, 40.0)  # held-out runs: checkpoints, the learning curve
+    tuning_cpu_minutes: tuple[float, ...] = (10.0, 20.0)  # sweep runs; the winner is chosen at the last
+    eval_episodes: int = 10  # per task and checkpoint, held-out
+    tuning_eval_episodes: int = 5  # per task, sweep
+
+
+# The flags every run gets from the budget and the split; a configuration setting one is refused.
+SHARED_FLAGS = ("--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed", "--steps",
+                "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
+                "--policy.push_to_hub")
+
+
+def _camera_and_state(image_size: int) -> str:
+    """input_features of a LeRobot baseline: the camera and the robot state, as PAD gets (the demos also
+    hold the 39-d observation.environment_state, which LeRobot's Meta-World env gives no policy)."""
+    return json.dumps({"observation.image": {"type": "VISUAL", "shape": [3, image_size, image_size]},
+                       "observation.state": {"type": "STATE", "shape": [4]}})
+
+
+def sweeps(budget: Budget) -> dict[str, dict[str, tuple[str, ...]]]:
+    """{method: {configuration: lerobot-train flags}}: three configurations per method, the first each
+    method's usual CPU setting; the others change what matters most for it."""
+    inputs = f"--policy.input_features={_camera_and_state(budget.image_size)}"
+    dp = ("--policy.type=diffusion", inputs, "--policy.vision_backbone=resnet18",
+          "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",  # offline, any LeRobot
+          "--policy.down_dims=[64,128,256]", "--policy.n_obs_steps=2", "--policy.horizon=16",
+          "--policy.n_action_steps=8", "--policy.num_inference_steps=20", "--policy.scheduler_warmup_steps=100")
+    act = ("--policy.type=act", inputs, "--policy.pretrained_backbone_weights=null",
+           "--policy.optimizer_lr_backbone=1e-4")
+    pad = ("--config_path=pad_metaworld_cpu.json",)  # the CPU config (package data), PAD's usual setting
+    return {
+        "pad": {
+            "pad": pad,
+            "pad_lr3e-4": (*pad, "--policy.optimizer_lr=3e-4"),
+            "pad_actions8": (*pad, "--policy.n_action_steps=8"),
+        },
+        "diffusion": {
+            "dp_64": (*dp, "--policy.resize_shape=[64,64]", "--policy.crop_shape=[56,56]",
+                      "--policy.optimizer_lr=1e-4"),
+            "dp_64_lr1e-3": (*dp, "--policy.resize_shape=[64,64]", "--policy.crop_shape=[56,56]",
+                             "--policy.optimizer_lr=1e-3"),
+            "dp_96": (*dp, "--policy.resize_shape=[96,96]", "--policy.crop_shape=[84,84]",
+                      "--policy.optimizer_lr=1e-4"),
+        },
+        "act": {
+            "act_chunk20": (*act, "--policy.chunk_size=20", "--policy.n_action_steps=20",
+                            "--policy.optimizer_lr=1e-4"),
+            "act_chunk20_novae": (*act, "--policy.chunk_size=20", "--policy.n_action_steps=20",
+                                  "--policy.use_vae=false", "--policy.optimizer_lr=1e-4"),
+            "act_chunk50": (*act, "--policy.chunk_size=50", "--policy.n_action_steps=50",
+                            "--policy.optimizer_lr=1e-4"),
+        },
+    }
+
+
+@dataclass(frozen=True)
+class TrainingRun:
+    """One lerobot-pad-train run of the protocol."""
+
+    split: Split
+    method: str
+    config: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.split.name}/{self.config}/seed{self.seed}"
+
+
+def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: Path,
+                output_dir: Path) -> list[str]:
+    """lerobot-pad-train's flags for `run`: the configuration's, then the shared ones from the budget."""
+    flags = list(sweeps(budget)[run.method][run.config])
+    for flag in flags:
+        if flag.split("=", 1)[0] in SHARED_FLAGS:
+            raise ValueError(f"{run.config}: {flag.split('=', 1)[0]} is the budget's, the same for every method")
+    flags = [f"--config_path={configs_dir / f.split('=', 1)[1]}" if f.startswith("--config_path=") else f
+             for f in flags]
+    marks = budget.cpu_minutes if run.split is HELDOUT else budget.tuning_cpu_minutes
+    return [*flags, f"--dataset.repo_id={run.split.repo_id}", f"--dataset.root={data_root / run.split.name}",
+            f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
+            "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
+            "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
+            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in marks)}"]
+
+
+def tuning_runs(budget: Budget) -> list[TrainingRun]:
+    """Every configuration of every method, on the tuning split, interleaved by method."""
+    table = sweeps(budget)
+    configs = [[(m, c) for c in table[m]] for m in METHODS]
+    return [TrainingRun(TUNING, m, c, seed) for row in zip(*configs, strict=True) for m, c in row
+            for seed in TUNING.train_seeds]
+
+
+def heldout_runs(winners: dict[str, str]) -> list[TrainingRun]:
+    """Each method's winning configuration on the held-out split, every training seed, seed-major (the
+    first seed of every method finishes first)."""
+    return [TrainingRun(HELDOUT, m, winners[m], seed) for seed in HELDOUT.train_seeds for m in METHODS]

@@ -1,0 +1,320 @@
+"""The fair comparison's properties: splits that share nothing, one budget for every method, checkpoints
+at CPU-time marks (a fake LeRobot loop, then the real lerobot-train), CPU time that counts children,
+pinned jobs run in order and resumed, paired evaluation episodes, and tables built from the rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
+
+from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
+from lerobot_pad.evaluation import protocol
+from lerobot_pad.evaluation.benchmark import Job, Layout, eval_jobs, run_jobs, train_job
+from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, checkpoint_at, read_ledger, tree_cpu_seconds, write_ledger
+from lerobot_pad.evaluation.fair_results import (
+    heldout_markdown,
+    pairing_mismatches,
+    winners,
+    write_results,
+)
+from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, SHARED_FLAGS, TUNING, Budget, TrainingRun
+from lerobot_pad.evaluation.recipe import DEFAULT_TASKS
+
+BIN = Path(sys.executable).parent
+
+
+# -- the protocol ------------------------------------------------------------------------------------
+def test_the_held_out_split_shares_no_task_or_seed_with_the_tuning_split():
+    assert set(TUNING.tasks).isdisjoint(HELDOUT.tasks)
+    assert TUNING.eval_seed != HELDOUT.eval_seed
+    assert set(TUNING.train_seeds).isdisjoint(HELDOUT.train_seeds)
+    assert len(HELDOUT.tasks) >= 4 and len(HELDOUT.train_seeds) >= 3
+    assert set(TUNING.tasks) == set(DEFAULT_TASKS.split(","))  # what PAD's CPU config was tuned on
+    assert Budget().eval_episodes >= 10
+
+
+def _flag_values(flags: list[str]) -> dict[str, list[str]]:
+    out: dict[str, list[str]] = {}
+    for flag in flags:
+        key, _, value = flag.partition("=")
+        out.setdefault(key, []).append(value)
+    return out
+
+
+@pytest.mark.parametrize("budget", [Budget(), Budget(image_size=64, batch_size=8, num_workers=0)])
+def test_every_method_gets_the_shared_fields_from_the_budget(tmp_path, budget):
+    table = protocol.sweeps(budget)
+    assert {len(configs) for configs in table.values()} == {3}  # the same tuning budget for every method
+    for split in (TUNING, HELDOUT):
+        datasets = set()
+        for method in METHODS:
+            for config in table[method]:
+                run = TrainingRun(split, method, config, split.train_seeds[0])
+                flags = _flag_values(protocol.train_flags(run, budget, tmp_path / "data", tmp_path / "cfg",
+                                                          tmp_path / "out"))
+                for key in SHARED_FLAGS:
+                    if key != "--save_freq":
+                        assert len(flags[key]) == 1, (config, key)
+                assert flags["--batch_size"] == [str(budget.batch_size)]
+                assert flags["--num_workers"] == [str(budget.num_workers)]
+                assert flags["--seed"] == [str(split.train_seeds[0])]
+                marks = budget.cpu_minutes if split is HELDOUT else budget.tuning_cpu_minutes
+                assert flags["--checkpoint_cpu_minutes"] == [",".join(f"{m:g}" for m in marks)]
+                for features in flags.get("--policy.input_features", []):  # the baselines see the stored frames
+                    assert json.loads(features)["observation.image"]["shape"] == [3, budget.image_size,
+                                                                                   budget.image_size]
+                datasets.add((flags["--dataset.root"][0], flags["--dataset.repo_id"][0]))
+        assert datasets == {(str(tmp_path / "data" / split.name), split.repo_id)}
+
+
+def test_a_configuration_may_not_set_what_the_budget_sets(monkeypatch, tmp_path):
+    monkeypatch.setattr(protocol, "sweeps", lambda budget: {"act": {"greedy": ("--batch_size=256",)}})
+    with pytest.raises(ValueError, match="--batch_size is the budget's"):
+        protocol.train_flags(TrainingRun(TUNING, "act", "greedy", 1000), Budget(), tmp_path, tmp_path, tmp_path)
+
+
+# -- CPU time ----------------------------------------------------------------------------------------
+def test_tree_cpu_seconds_counts_children_living_and_ended():
+    burn = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.6: pass\ntime.sleep(30)"
+    before = tree_cpu_seconds()
+    child = subprocess.Popen([sys.executable, "-c", burn])
+    try:
+        deadline = time.monotonic() + 30
+        while tree_cpu_seconds(child.pid) < 0.6 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        living = tree_cpu_seconds() - before
+        assert living >= 0.55  # the burning child, still alive, counts for this process's tree
+    finally:
+        child.kill()
+        child.wait()
+    assert tree_cpu_seconds() - before >= 0.55  # ended and waited for: in this process's cutime
+
+
+class FakeLeRobotTrain:
+    """LeRobot's training loop as far as the cadence sees it: validate, then update_policy, step += 1,
+    save when step % cfg.save_freq == 0. Each update costs `cpu_per_step` CPU seconds."""
+
+    def __init__(self, output_dir: Path, cpu_per_step: float, resume: bool = False) -> None:
+        self.cpu_now, self.cpu_per_step = 0.0, cpu_per_step
+        self.cfg = SimpleNamespace(output_dir=output_dir, save_freq=10, resume=resume)
+        self.saved: list[int] = []
+
+        class Config:
+            def validate(self):
+                pass
+
+        self.config_class = Config
+
+    def update_policy(self, *args, **kwargs):
+        self.cpu_now += self.cpu_per_step
+        return None, {}
+
+    def save_checkpoint(self, checkpoint_dir, step, **kwargs):
+        self.saved.append(step)
+
+    def train(self, steps: int, first_step: int = 0) -> None:
+        config = self.config_class()
+        config.__dict__.update(vars(self.cfg))
+        self.cfg = config
+        config.validate()
+        step = first_step
+        for _ in range(steps):
+            self.update_policy()
+            step += 1
+            if step % config.save_freq == 0:
+                self.save_checkpoint(checkpoint_dir=Path(config.output_dir) / f"{step:06d}", step=step)
+
+
+def test_the_cadence_saves_at_each_cpu_mark_and_stops_after_the_last(tmp_path):
+    loop = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0)
+    clock = iter(range(0, 10**6, 2))
+    cadence = CpuCadence([0.5, 1.0], clock=lambda: next(clock), cpu=lambda: loop.cpu_now)
+    install(loop, loop.config_class, cadence)
+    with pytest.raises(BudgetSpent):
+        loop.train(steps=1000)
+    # 35 CPU-s after step 5 passes 30 s, 63 after step 9 passes 60 s: LeRobot's own save runs at those steps,
+    # not at its save_freq of 10
+    assert loop.saved == [5, 9]
+    rows = read_ledger(tmp_path)
+    assert [(r.mark_minutes, r.step, r.cpu_s) for r in rows] == [(0.5, 5, 35.0), (1.0, 9, 63.0)]
+    assert checkpoint_at(rows, 0.5).step == 5 and checkpoint_at(rows, 0.75).step == 5
+    assert checkpoint_at(rows, 1.0).step == 9 and checkpoint_at(rows, 0.4) is None
+
+    # resumed from step 9: the CPU count goes on from 63 s, marks already saved are not saved again
+    again = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    clock2 = iter(range(0, 10**6, 2))
+    cadence2 = CpuCadence([0.5, 1.0, 1.5], clock=lambda: next(clock2), cpu=lambda: again.cpu_now)
+    install(again, again.config_class, cadence2)
+    with pytest.raises(BudgetSpent):
+        again.train(steps=1000, first_step=9)
+    assert again.saved == [13]  # 63 + 4 x 7 = 91 >= 90
+    assert [r.mark_minutes for r in read_ledger(tmp_path)] == [0.5, 1.0, 1.5]
+
+
+def test_the_marks_flag_is_checked():
+    assert take_marks(["--checkpoint_cpu_minutes=10,20,40", "--policy.type=act"]) == ([10, 20, 40],
+                                                                                      ["--policy.type=act"])
+    for bad in (["--checkpoint_cpu_minutes=20,10"], ["--checkpoint_cpu_minutes=ten"], ["--policy.type=act"]):
+        with pytest.raises(SystemExit):
+            take_marks(bad)
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1")
+    env.pop("PYTEST_CURRENT_TEST", None)
+    return env
+
+
+def test_lerobot_pad_train_checkpoints_at_a_cpu_mark_through_lerobot_train(toy_dataset_root, tmp_path):
+    from test_lerobot_cli import TINY
+
+    from lerobot_pad import PadPolicy
+    from lerobot_pad.datasets.toy import TOY_REPO_ID
+
+    out = tmp_path / "run"
+    # LeRobot's start-up alone costs more than 0.05 CPU-min: both marks pass at the first check, which
+    # saves one checkpoint (the later mark's) and ends the run
+    cmd = [str(BIN / "lerobot-pad-train"), "--checkpoint_cpu_minutes=0.02,0.05", *TINY,
+           f"--dataset.repo_id={TOY_REPO_ID}", f"--dataset.root={toy_dataset_root}", "--steps=100000",
+           f"--output_dir={out}"]
+    result = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-4000:]
+    (row,) = read_ledger(out)
+    assert row.mark_minutes == 0.05 and row.cpu_s >= 3.0 and row.step >= 1 and row.update_s > 0
+    assert Path(row.checkpoint) == out / "checkpoints" / f"{row.step:06d}"
+    assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()
+    PadPolicy.from_pretrained(Path(row.checkpoint) / "pretrained_model")
+
+
+# -- jobs --------------------------------------------------------------------------------------------
+class FakeProcess:
+    def __init__(self, code: int, polls: int = 2) -> None:
+        self.code, self.polls = code, polls
+
+    def poll(self):
+        self.polls -= 1
+        return self.code if self.polls < 0 else None
+
+    def wait(self, timeout=None):
+        return self.code
+
+    def send_signal(self, sig):
+        pass
+
+
+def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path):
+    finished: set[str] = {"old"}
+    started = []
+
+    def launch(cmd, env, log, cpus):
+        started.append((cmd[0], set(cpus), env["OMP_NUM_THREADS"]))
+        finished.add(cmd[0]) if cmd[0] != "bad" else None
+        return FakeProcess(1 if cmd[0] == "bad" else 0)
+
+    def job(name, after=()):
+        return Job(name, [name], tmp_path / f"{name}.log", lambda: name in finished, after=after)
+
+    jobs = [job("old"), job("a"), job("b", after=("a",)), job("bad"), job("c", after=("bad",)), job("d")]
+    codes = run_jobs(jobs, cores=[0, 1], launch=launch, sleep=lambda s: None)
+    assert "old" not in codes  # already done: not run again
+    assert codes == {"a": 0, "bad": 1, "b": 0, "d": 0}  # c is skipped: it needs what failed
+    assert [s[0] for s in started[:2]] == ["a", "bad"]  # b waits for a although listed before bad
+    assert all(len(cpus) == 1 and cpus <= {0, 1} for _, cpus, _ in started)
+    assert {s[2] for s in started} == {"1"}
+    assert started[0][1] != started[1][1]  # two at once: one core each
+
+
+def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks_checkpoint(tmp_path):
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    run = TrainingRun(TUNING, "act", "act_chunk20", 1000)
+    job = train_job(layout, run)
+    job.prepare(job)
+    assert "--resume=true" not in job.cmd and "--policy.type=act" in job.cmd
+    out = layout.train_dir(run)
+    (out / "checkpoints" / "000040" / "pretrained_model").mkdir(parents=True)
+    (out / "checkpoints" / "000040" / "pretrained_model" / "train_config.json").write_text("{}")
+    (out / "checkpoints" / "last").symlink_to("000040")
+    row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"))
+    write_ledger(out, [10, 20], [row])
+    assert not job.done()  # the 20-minute mark is missing
+    job.prepare(job)
+    assert "--resume=true" in job.cmd and job.cmd[-1] == "--checkpoint_cpu_minutes=10,20"
+    assert job.cmd[1] == f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}"
+
+    first, *_ = eval_jobs(layout, run)
+    first.prepare(first)
+    assert first.cmd[1] == f"--policy.path={out / 'checkpoints' / '000040' / 'pretrained_model'}"
+    assert f"--seed={TUNING.eval_seed}" in first.cmd and f"--env.task={TUNING.tasks[0]}" in first.cmd
+    assert f"--eval.n_episodes={Budget().tuning_eval_episodes}" in first.cmd
+
+
+# -- evaluation pairing ------------------------------------------------------------------------------
+def _evaluate(checkpoint: Path, out: Path, seed: int) -> list[dict]:
+    from lerobot_pad.evaluation.episode_log import read_episodes
+
+    log = out / "episodes.jsonl"
+    cmd = [sys.executable, str(SHORT_EVAL), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
+           "--env.task=plate-slide-v3", "--eval.n_episodes=3", "--eval.batch_size=1", f"--seed={seed}",
+           f"--output_dir={out}", "--max_episodes_rendered=0", f"--episode_log={log}"]
+    env = dict(_env(), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), MAX_STEPS="4")
+    result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert result.returncode == 0, result.stderr[-5000:]
+    return read_episodes(log)
+
+
+def test_two_policies_evaluated_alike_face_identical_initial_states(tmp_path):
+    queue = _evaluate(metaworld_checkpoint(tmp_path / "a", n_action_steps=4), tmp_path / "eval_a", seed=500_000)
+    controller = _evaluate(metaworld_checkpoint(tmp_path / "b", pose_target="state", executor="pose_controller"),
+                           tmp_path / "eval_b", seed=500_000)
+    assert [r["episode"] for r in queue] == [0, 1, 2] and all(r["ended"] and r["steps"] == 4 for r in queue)
+    assert len(queue[0]["initial_state"]) == 21
+    # the object and goal are drawn anew for each episode: the log is not one repeated state
+    assert len({json.dumps(r["initial_state"]) for r in queue}) == 3
+    assert [r["initial_state"] for r in queue] == [r["initial_state"] for r in controller]
+
+    def rows(eps, config):
+        return [{"split": "heldout", "config": config, "seed": 1, "mark_minutes": 10.0, "task": r["task"],
+                 "episode": r["episode"], "initial_state": json.dumps(r["initial_state"])} for r in eps]
+
+    assert pairing_mismatches(rows(queue, "pad") + rows(controller, "act")) == []
+    shifted = [dict(r, episode=(r["episode"] + 1) % 3) for r in rows(controller, "act")]
+    assert len(pairing_mismatches(rows(queue, "pad") + shifted)) == 3
+
+
+# -- the tables --------------------------------------------------------------------------------------
+def _episode(split, config, seed, mark, task, episode, success):
+    return {"split": split, "method": next(m for m, c in protocol.sweeps(Budget()).items() if config in c),
+            "config": config, "seed": seed, "mark_minutes": mark, "step": 100, "cpu_s": 60.0 * mark, "task": task,
+            "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]"}
+
+
+def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_mean_and_range(tmp_path):
+    budget = Budget()
+    rows = []
+    rates = {"pad": 0.2, "pad_lr3e-4": 0.6, "pad_actions8": 0.6}  # a tie at 20 min: the 10-min score decides
+    for configs in protocol.sweeps(budget).values():
+        for config in configs:
+            for mark in budget.tuning_cpu_minutes:
+                for task in TUNING.tasks:
+                    rate = rates.get(config, 0.4) - (0.2 if mark == 10 and config == "pad_lr3e-4" else 0)
+                    rows += [_episode("tuning", config, 1000, mark, task, e, int(e < 5 * rate)) for e in range(5)]
+    chosen = winners(rows, budget, TUNING.tasks)
+    assert chosen["pad"]["config"] == "pad_actions8"
+    assert chosen["diffusion"]["config"] == "dp_64" and chosen["act"]["config"] == "act_chunk20"  # ties: the first
+    assert winners(rows[:-1][:10], budget, TUNING.tasks) == {}  # incomplete: no winner
+
+    held = [_episode("heldout", "pad", seed, 10.0, task, e, int(e < seed * 2)) for seed in (1, 2, 3)
+            for task in HELDOUT.tasks for e in range(10)]
+    table = heldout_markdown(held, {"pad": "pad"}, [10.0], HELDOUT.tasks)
+    assert "| pad | pad | 10 | 3 | 40% (20-60) |" in table
+    written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
+    assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
+    assert "Paired" in (tmp_path / "results.md").read_text()
