@@ -17,7 +17,7 @@ from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
 
 from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
 from lerobot_pad.evaluation import protocol
-from lerobot_pad.evaluation.benchmark import Job, Layout, eval_jobs, run_jobs, train_job
+from lerobot_pad.evaluation.benchmark import BenchmarkError, Job, Layout, eval_jobs, run_jobs, train_job
 from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, checkpoint_at, read_ledger, tree_cpu_seconds, write_ledger
 from lerobot_pad.evaluation.fair_results import (
     heldout_markdown,
@@ -249,9 +249,15 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     assert "--resume=true" in job.cmd and job.cmd[-1] == "--checkpoint_cpu_minutes=10,20"
     assert job.cmd[1] == f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}"
 
-    first, *_ = eval_jobs(layout, run)
+    jobs = eval_jobs(layout, run)
+    assert len(jobs) == len(TUNING.tasks)  # the sweep evaluates one mark
+    first = jobs[0]
+    with pytest.raises(BenchmarkError, match="no checkpoint at 20 CPU-min"):
+        first.prepare(first)
+    row20 = CpuCheckpoint(20.0, 80, 1201.0, 1400.0, 0.01, 0.5, str(out / "checkpoints" / "000080"))
+    write_ledger(out, [10, 20], [row, row20])
     first.prepare(first)
-    assert first.cmd[1] == f"--policy.path={out / 'checkpoints' / '000040' / 'pretrained_model'}"
+    assert first.cmd[1] == f"--policy.path={out / 'checkpoints' / '000080' / 'pretrained_model'}"
     assert f"--seed={TUNING.eval_seed}" in first.cmd and f"--env.task={TUNING.tasks[0]}" in first.cmd
     assert f"--eval.n_episodes={Budget().tuning_eval_episodes}" in first.cmd
 
@@ -299,16 +305,16 @@ def _episode(split, config, seed, mark, task, episode, success):
 def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_mean_and_range(tmp_path):
     budget = Budget()
     rows = []
-    rates = {"pad": 0.2, "pad_lr3e-4": 0.6, "pad_actions8": 0.6}  # a tie at 20 min: the 10-min score decides
+    rates = {"pad": 0.2, "pad_lr3e-4": 0.4, "pad_actions8": 0.6, "dp_96": 0.6}
     for configs in protocol.sweeps(budget).values():
         for config in configs:
-            for mark in budget.tuning_cpu_minutes:
+            for mark in budget.tuning_cpu_minutes:  # only the evaluated mark counts
                 for task in TUNING.tasks:
-                    rate = rates.get(config, 0.4) - (0.2 if mark == 10 and config == "pad_lr3e-4" else 0)
+                    rate = rates.get(config, 0.4) if mark == budget.tuning_eval_minutes else 1.0 - rates.get(config, 0.4)
                     rows += [_episode("tuning", config, 1000, mark, task, e, int(e < 5 * rate)) for e in range(5)]
     chosen = winners(rows, budget, TUNING.tasks)
-    assert chosen["pad"]["config"] == "pad_actions8"
-    assert chosen["diffusion"]["config"] == "dp_64" and chosen["act"]["config"] == "act_chunk20"  # ties: the first
+    assert chosen["pad"]["config"] == "pad_actions8" and chosen["diffusion"]["config"] == "dp_96"
+    assert chosen["act"]["config"] == "act_chunk20"  # a tie: the first in the sweep's order
     assert winners(rows[:-1][:10], budget, TUNING.tasks) == {}  # incomplete: no winner
 
     held = [_episode("heldout", "pad", seed, 10.0, task, e, int(e < seed * 2)) for seed in (1, 2, 3)

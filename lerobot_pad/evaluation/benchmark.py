@@ -68,7 +68,12 @@ class Layout:
         return str(path)
 
     def marks(self, run: TrainingRun) -> tuple[float, ...]:
+        """The CPU minutes at which `run` checkpoints."""
         return self.budget.cpu_minutes if run.split.name == "heldout" else self.budget.tuning_cpu_minutes
+
+    def eval_marks(self, run: TrainingRun) -> tuple[float, ...]:
+        """The CPU minutes whose checkpoints are evaluated."""
+        return self.budget.cpu_minutes if run.split.name == "heldout" else (self.budget.tuning_eval_minutes,)
 
     def episodes(self, split: Split) -> int:
         return self.budget.eval_episodes if split.name == "heldout" else self.budget.tuning_eval_episodes
@@ -114,7 +119,7 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
 def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
     jobs = []
     n = layout.episodes(run.split)
-    for mark in layout.marks(run):
+    for mark in layout.eval_marks(run):
         for task in run.split.tasks:
             out = layout.eval_dir(run, mark, task)
             log_path = out / "episodes.jsonl"

@@ -97,26 +97,19 @@ def overall_by_seed(per_task: dict[str, dict[int, float]]) -> dict[int, float]:
 
 def winners(episodes: Sequence[dict], budget: Budget, tasks: Sequence[str]) -> dict[str, dict[str, Any]]:
     """Each method's tuning configuration with the highest mean success over the tuning tasks at the
-    sweep's last CPU mark (ties: the higher at the earlier marks, then the sweep's order). A method
-    whose configurations are not all evaluated on every tuning task has no winner yet."""
-    table, marks = success_by_seed(episodes), budget.tuning_cpu_minutes
+    sweep's evaluated CPU mark (ties: the first in the sweep's order). A method whose configurations are
+    not all evaluated on every tuning task has no winner yet."""
+    table, mark = success_by_seed(episodes), budget.tuning_eval_minutes
     out = {}
     for method, configs in sweeps(budget).items():
         scores = {}
         for config in configs:
-            per_mark = []
-            for mark in marks:
-                per_task = table.get(("tuning", config, mark), {})
-                if set(per_task) != set(tasks):
-                    break
-                per_mark.append(statistics.mean(overall_by_seed(per_task).values()))
-            if len(per_mark) == len(marks):
-                scores[config] = per_mark
+            per_task = table.get(("tuning", config, mark), {})
+            if set(per_task) == set(tasks):
+                scores[config] = statistics.mean(overall_by_seed(per_task).values())
         if len(scores) == len(configs):
-            order = list(configs)
-            best = max(scores, key=lambda c: (scores[c][-1], *reversed(scores[c][:-1]), -order.index(c)))
-            out[method] = {"config": best, "scores": {c: dict(zip(map(str, marks), s, strict=True))
-                                                      for c, s in scores.items()}}
+            best = max(configs, key=lambda c: (scores[c], -list(configs).index(c)))
+            out[method] = {"config": best, "cpu_minutes": mark, "success": scores}
     return out
 
 
@@ -133,7 +126,7 @@ def tuning_markdown(episodes: Sequence[dict], budget: Budget, tasks: Sequence[st
              "|---|---|---:|" + "---:|" * (len(tasks) + 1)]
     for method, configs in sweeps(budget).items():
         for config in configs:
-            for mark in budget.tuning_cpu_minutes:
+            for mark in (budget.tuning_eval_minutes,):
                 per_task = table.get(("tuning", config, mark))
                 if not per_task:
                     continue

@@ -51,7 +51,8 @@ class Budget:
     batch_size: int = 32
     num_workers: int = 1
     cpu_minutes: tuple[float, ...] = (10.0, 20.0, 40.0)  # held-out runs: checkpoints, the learning curve
-    tuning_cpu_minutes: tuple[float, ...] = (10.0, 20.0)  # sweep runs; the winner is chosen at the last
+    tuning_cpu_minutes: tuple[float, ...] = (10.0, 20.0)  # sweep runs' checkpoints
+    tuning_eval_minutes: float = 20.0  # the sweep's checkpoint that is evaluated and chooses the winner
     eval_episodes: int = 10  # per task and checkpoint, held-out
     tuning_eval_episodes: int = 5  # per task, sweep
 
@@ -77,8 +78,10 @@ def sweeps(budget: Budget) -> dict[str, dict[str, tuple[str, ...]]]:
           "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",  # offline, any LeRobot
           "--policy.down_dims=[64,128,256]", "--policy.n_obs_steps=2", "--policy.horizon=16",
           "--policy.n_action_steps=8", "--policy.num_inference_steps=20", "--policy.scheduler_warmup_steps=100")
-    act = ("--policy.type=act", inputs, "--policy.pretrained_backbone_weights=null",
-           "--policy.optimizer_lr_backbone=1e-4")
+    # ACT at its default width (512, feed-forward 3200) takes 6-9 CPU-s a step here: about 150 steps in
+    # 20 CPU-minutes. Its CPU size: width 256, feed-forward 1024.
+    act = ("--policy.type=act", inputs, "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256",
+           "--policy.dim_feedforward=1024", "--policy.optimizer_lr_backbone=1e-4")
     pad = ("--config_path=pad_metaworld_cpu.json",)  # the CPU config (package data), PAD's usual setting
     return {
         "pad": {
