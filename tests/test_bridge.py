@@ -388,7 +388,7 @@ def _dying_read_or_skip(source, settings):
 def test_a_dead_reader_process_stops_the_run_cleanly(raw_tree, converted, tmp_path, monkeypatch):
     root = tmp_path / "dead"
     with monkeypatch.context() as patch:
-        patch.setattr(bridge, "read_or_skip", _dying_read_or_skip)  # forked workers inherit it
+        patch.setattr(bridge.raw, "read_or_skip", _dying_read_or_skip)  # forked workers inherit it
         with pytest.raises(BridgeError, match="reader process died"):
             _convert(raw_tree, root, workers=1)
     assert LeRobotDataset("local/bridge_test", root=root).num_episodes <= 2  # what came back before

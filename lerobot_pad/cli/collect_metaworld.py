@@ -18,21 +18,8 @@ import os
 import sys
 import warnings
 
-from lerobot.utils.utils import init_logging
-
-from lerobot_pad.datasets.metaworld import (
-    DEFAULT_REPO_ID,
-    DEPTH_FAR,
-    DEPTH_NEAR,
-    ENV_IMAGE_SIZE,
-    CollectConfig,
-    CollectionError,
-    RecordingSettings,
-    collect,
-)
 from lerobot_pad.features import DEPTH
-from lerobot_pad.metaworld.rendering import RenderingUnavailableError
-from lerobot_pad.metaworld.tasks import INSTRUCTION_SOURCES, UnknownTaskError
+from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID, DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE, INSTRUCTION_SOURCES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -123,6 +110,12 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of `lerobot-pad-collect-metaworld`; returns the exit status."""
     args = _parser().parse_args(argv)
     os.environ.setdefault("MUJOCO_GL", "egl")
+    from lerobot.utils.utils import init_logging  # after parsing: --help answers without LeRobot
+
+    from lerobot_pad.datasets.metaworld import CollectConfig, CollectionError, RecordingSettings, collect
+    from lerobot_pad.metaworld.rendering import RenderingUnavailableError
+    from lerobot_pad.metaworld.tasks import UnknownTaskError
+
     init_logging()
     # LeRobot's stats of the bool feature next.success (as in lerobot/metaworld_mt50) warn at each episode.
     warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)

@@ -12,9 +12,7 @@ import argparse
 import sys
 import warnings
 
-from lerobot.utils.utils import init_logging
-
-from lerobot_pad.datasets.bridge import DEFAULT_CAMERA, DEFAULT_REPO_ID, BridgeError, ConvertConfig, convert
+from lerobot_pad.datasets.bridge.raw import DEFAULT_CAMERA, DEFAULT_REPO_ID
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -78,6 +76,10 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `lerobot-pad-convert-bridge`; returns the exit status."""
     args = _parser().parse_args(argv)
+    from lerobot.utils.utils import init_logging  # after parsing: --help answers without LeRobot
+
+    from lerobot_pad.datasets.bridge.conversion import BridgeError, ConvertConfig, convert
+
     init_logging()
     # LeRobot's stats of the bool feature pose_is_pad warn at each episode.
     warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)

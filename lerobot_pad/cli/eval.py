@@ -22,7 +22,7 @@ import inspect
 import sys
 from pathlib import Path
 
-from lerobot_pad.cli.flags import take_flag
+from lerobot_pad.cli.flags import answer_help, take_flag
 
 FLAG = "--max_episodes_rendered"
 EPISODE_LOG = "--episode_log"
@@ -38,6 +38,7 @@ def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    answer_help(sys.argv[1:] if argv is None else argv, __doc__, "lerobot-eval")
     from lerobot.scripts import lerobot_eval
 
     rendered, rest = take_render_flag(sys.argv[1:] if argv is None else argv)

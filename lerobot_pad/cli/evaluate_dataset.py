@@ -27,11 +27,10 @@ import argparse
 import json
 from pathlib import Path
 
-from lerobot_pad.evaluation.offline import UnsupportedCheckpointError, checkpoint_quality, report
-
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="lerobot-pad-evaluate-dataset", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", type=Path, required=True)
     parser.add_argument("--dataset_root", type=Path, required=True)
     parser.add_argument("--repo_id", default=None, help="default: the checkpoint's training dataset")
@@ -44,6 +43,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = parser.parse_args(argv)
+    from lerobot_pad.evaluation.offline import UnsupportedCheckpointError, checkpoint_quality, report  # fast --help
+
     try:
         result = checkpoint_quality(
             args.checkpoint, args.dataset_root, args.repo_id, args.episodes, args.num_inference_steps,

@@ -23,3 +23,11 @@ def take_flag(argv: Sequence[str], flag: str) -> tuple[str | None, list[str]]:
         rest.append(arg)
         i += 1
     return value, rest
+
+
+def answer_help(argv: Sequence[str], doc: str, wrapped: str) -> None:
+    """With -h/--help in `argv`: prints `doc` (the wrapper's own flags) and where the rest are listed, then
+    exits, without importing LeRobot (whose parser would list only its own flags, after seconds)."""
+    if "-h" in argv or "--help" in argv:
+        print(doc.strip() + f"\n\nEvery other flag is {wrapped}'s: `{wrapped} --help` lists them.")
+        raise SystemExit(0)

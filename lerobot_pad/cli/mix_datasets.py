@@ -12,11 +12,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from lerobot_pad.datasets.mixing import MixConfig, MixingError, MixJob, SourceSpec
-
 
 def _per_video(values: list | None, count: int, flag: str, default: object) -> list:
     """One value for every --video, or one per --video in order."""
+    from lerobot_pad.datasets.mixing import MixingError
+
     if not values:
         return [default] * count
     if len(values) == 1:
@@ -94,6 +94,8 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `lerobot-pad-mix-datasets`; returns the exit status."""
     args = _parser().parse_args(argv)
+    from lerobot_pad.datasets.mixing import MixConfig, MixingError, MixJob, SourceSpec  # after parsing: fast --help
+
     try:
         cameras = _per_video(args.video_camera, len(args.video), "--video_camera", None)
         strides = _per_video(args.video_stride, len(args.video), "--video_stride", 1)

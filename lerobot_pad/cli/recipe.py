@@ -28,7 +28,6 @@ import signal
 import sys
 from pathlib import Path
 
-from lerobot_pad.configuration_pad import CPU_PRESETS
 from lerobot_pad.evaluation.recipe import (
     CONFIGS_DIR,
     DEFAULT_RUNS,
@@ -40,6 +39,7 @@ from lerobot_pad.evaluation.recipe import (
     Settings,
     registered_runs,
 )
+from lerobot_pad.model.sizes import CPU_PRESETS
 
 
 def _parser() -> argparse.ArgumentParser:

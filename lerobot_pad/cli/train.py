@@ -20,7 +20,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from lerobot_pad.cli.flags import take_flag
+from lerobot_pad.cli.flags import answer_help, take_flag
 from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, tree_cpu_seconds, write_ledger
 
 FLAG = "--checkpoint_cpu_minutes"
@@ -153,6 +153,7 @@ def install(module, train_config_class, cadence: CpuCadence) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    answer_help(sys.argv[1:] if argv is None else argv, __doc__, "lerobot-train")
     from lerobot.configs.train import TrainPipelineConfig
     from lerobot.scripts import lerobot_train
 

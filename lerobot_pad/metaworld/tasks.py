@@ -13,17 +13,13 @@ Meta-World v2 tasks, and `PAPER_INSTRUCTIONS` maps them onto the v3 tasks LeRobo
 
 from __future__ import annotations
 
-from typing import Literal
-
 from lerobot_pad.compat import metaworld_config
+from lerobot_pad.metaworld.constants import INSTRUCTION_SOURCES, InstructionSource  # noqa: F401 (re-exported)
 
 _LEROBOT_METAWORLD_CONFIG = metaworld_config()
 TASK_NAME_TO_ID: dict[str, int] = _LEROBOT_METAWORLD_CONFIG["TASK_NAME_TO_ID"]
 TASK_DESCRIPTIONS: dict[str, str] = _LEROBOT_METAWORLD_CONFIG["TASK_DESCRIPTIONS"]
 DIFFICULTY_TO_TASKS: dict[str, list[str]] = _LEROBOT_METAWORLD_CONFIG["DIFFICULTY_TO_TASKS"]
-
-InstructionSource = Literal["env", "paper"]
-INSTRUCTION_SOURCES: tuple[str, ...] = ("env", "paper")
 
 # Every task LeRobot's env can run, in LeRobot's task-id order (the `task_id` of its datasets).
 ALL_TASKS: tuple[str, ...] = tuple(sorted(TASK_NAME_TO_ID, key=TASK_NAME_TO_ID.__getitem__))

@@ -28,7 +28,6 @@ from lerobot_pad.datasets.metaworld.recording import (
 )
 from lerobot_pad.datasets.metaworld.summary import CollectionSummary, TaskTally
 from lerobot_pad.datasets.metaworld.writer import (
-    DEFAULT_REPO_ID,
     ROBOT_TYPE,
     SUCCESS,
     TASK_ID,
@@ -36,6 +35,7 @@ from lerobot_pad.datasets.metaworld.writer import (
     DatasetMismatchError,
     metaworld_features,
 )
+from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
 
 __all__ = [
     "DEFAULT_REPO_ID",

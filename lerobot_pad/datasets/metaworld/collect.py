@@ -28,7 +28,6 @@ from lerobot_pad.datasets.metaworld.recording import (
 )
 from lerobot_pad.datasets.metaworld.summary import CollectionSummary, ProgressBars, TaskTally
 from lerobot_pad.datasets.metaworld.writer import (
-    DEFAULT_REPO_ID,
     CollectionError,
     close_dataset,
     create_dataset,
@@ -37,6 +36,7 @@ from lerobot_pad.datasets.metaworld.writer import (
     saved_episodes_per_task,
     write_episode,
 )
+from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
 from lerobot_pad.metaworld.rendering import check_rendering
 from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,

@@ -28,6 +28,7 @@ import numpy as np
 from PIL import Image
 
 from lerobot_pad.compat import MetaworldEnvConfig, metaworld_base_env
+from lerobot_pad.metaworld.constants import DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE
 from lerobot_pad.metaworld.tasks import TASK_NAME_TO_ID
 
 if TYPE_CHECKING:
@@ -35,17 +36,10 @@ if TYPE_CHECKING:
 
     from lerobot_pad.compat import MetaworldEnv
 
-# The env's frame rate, as lerobot-eval's config declares it, and the side of its square `pixels` (LeRobot's
-# MetaworldEnv renders 480x480 on every supported line; a test checks it against a render).
+# The env's frame rate, as lerobot-eval's config declares it. ENV_IMAGE_SIZE, the side of its square
+# `pixels` (480 on every supported line; a test checks it against a render), and the depth range
+# (`depth_frame`: the robot and table lie 0.54-1.6 m from the corner2 camera) are plain values.
 ENV_FPS: int = MetaworldEnvConfig().fps
-ENV_IMAGE_SIZE: int = 480
-
-# Recorded depth: the distance along the camera's axis, mapped linearly from [DEPTH_NEAR, DEPTH_FAR] metres
-# onto [0, 1] and clipped (see `depth_frame`). Measured from the corner2 camera over several tasks: the
-# robot and the table lie 0.54-1.6 m away; the floor further off and the background (tens of metres) all
-# become 1.
-DEPTH_NEAR: float = 0.4
-DEPTH_FAR: float = 2.0
 
 
 def episode_seed(base_seed: int, task: str, slot: int, attempt: int) -> int:

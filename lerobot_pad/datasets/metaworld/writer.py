@@ -23,7 +23,6 @@ from lerobot_pad.datasets.writing import existing_info, feature_signature, open_
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.tasks import ALL_TASKS, TASK_NAME_TO_ID
 
-DEFAULT_REPO_ID = "local/metaworld_mt50_pad"
 ROBOT_TYPE = "metaworld"  # as in lerobot/metaworld_mt50
 SUCCESS = "next.success"
 TASK_ID = "task_id"
