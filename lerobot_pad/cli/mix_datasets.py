@@ -15,7 +15,7 @@ from pathlib import Path
 
 def _per_video(values: list | None, count: int, flag: str, default: object) -> list:
     """One value for every --video, or one per --video in order."""
-    from lerobot_pad.datasets.mixing import MixingError
+    from lerobot_pad.datasets.mixing.plan import MixingError
 
     if not values:
         return [default] * count

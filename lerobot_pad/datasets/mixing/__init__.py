@@ -1,0 +1,37 @@
+"""One co-training LeRobotDataset from a robot dataset and action-free video datasets, for PAD.
+
+PAD co-trains one denoiser on robot demonstrations and on video without actions (the authors sample
+robot:video 70:30 and multiply the pose loss of video samples by 0). `lerobot-train` takes one dataset,
+samples its frames uniformly and has no weighted sampler, and LeRobot's `merge_datasets` keeps only the
+features all inputs share, so this module writes the mixture as one dataset:
+
+    lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
+        --root data/mix --repo_id local/mix --robot_fraction 0.7 --image_size 64
+
+`plan` holds the request and the plan (pure Python), `job` writes the dataset. Every public name of
+both is importable from here; `job`'s load on first use, so that the CLI answers --help without LeRobot.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from lerobot_pad.datasets.mixing.plan import (  # noqa: F401 (the package's names)
+    FRACTION_TOLERANCE,
+    ROBOT,
+    MixConfig,
+    MixingError,
+    MixPlan,
+    PlanMismatchError,
+    PlannedEpisode,
+    SourceSpec,
+    plan_mix,
+)
+
+_JOB = ("MIX_INFO", "STATS", "READ_CHUNK", "PLAN_COLUMNS", "Source", "mix_features", "write_robot_only_stats", "MixSummary", "MixJob", "mix_datasets")
+
+
+def __getattr__(name: str):
+    if name in _JOB:
+        return getattr(importlib.import_module("lerobot_pad.datasets.mixing.job"), name)
+    raise AttributeError(f"module 'lerobot_pad.datasets.mixing' has no attribute {name!r}")
