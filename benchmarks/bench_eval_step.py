@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -32,9 +31,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_speed import make_pad, pad_obs, timed_into  # noqa: E402
+from common import make_pad, pad_obs, timed_into  # noqa: E402
 
 from lerobot_pad.diffusion import SOLVERS  # noqa: E402
 

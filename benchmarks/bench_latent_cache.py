@@ -34,9 +34,7 @@ os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 import torch  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
-sys.path.insert(0, HERE)
-from bench_speed import DISTURBED, MODE, flop_counter, foreign_summary, measure  # noqa: E402
+from common import DISTURBED, MODE, flop_counter, foreign_summary, measure  # noqa: E402
 
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset  # noqa: E402
 

@@ -23,9 +23,7 @@ import time
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import torch  # noqa: E402
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from bench_speed import dp_train_batch, make_dp, make_pad, n_trainable, pad_train_batch  # noqa: E402
+from common import dp_train_batch, make_dp, make_pad, n_trainable, pad_train_batch  # noqa: E402
 
 DEFAULT_SHAPES = "tiny;tiny@16;compact;compact,hidden_size=256;small"
 DP_ANCHOR = dict(backbone_layers=2, down_dims=(24, 48, 96))  # bench_speed's match for tiny
