@@ -4,6 +4,7 @@ pinned jobs run in order and resumed, paired evaluation episodes, and tables bui
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import subprocess
@@ -12,6 +13,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
 
@@ -269,7 +271,7 @@ def _evaluate(checkpoint: Path, out: Path, seed: int) -> list[dict]:
     log = out / "episodes.jsonl"
     cmd = [sys.executable, str(SHORT_EVAL), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
            "--env.task=plate-slide-v3", "--eval.n_episodes=3", "--eval.batch_size=1", f"--seed={seed}",
-           f"--output_dir={out}", "--max_episodes_rendered=0", f"--episode_log={log}"]
+           f"--output_dir={out}", "--max_episodes_rendered=0", f"--episode_log={log}", "--paired_episodes=true"]
     env = dict(_env(), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), MAX_STEPS="4")
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-5000:]
@@ -293,6 +295,61 @@ def test_two_policies_evaluated_alike_face_identical_initial_states(tmp_path):
     assert pairing_mismatches(rows(queue, "pad") + rows(controller, "act")) == []
     shifted = [dict(r, episode=(r["episode"] + 1) % 3) for r in rows(controller, "act")]
     assert len(pairing_mismatches(rows(queue, "pad") + shifted)) == 3
+
+
+class FakeMetaworldEnv:
+    """LeRobot 0.4.4's Meta-World env as far as pairing goes: reset draws the initial state from NumPy's
+    global stream (the seed is ignored), and a successful step resets the env itself."""
+
+    def __init__(self, task: str, succeed_at: int | None) -> None:
+        self.task, self.succeed_at, self._max_episode_steps = task, succeed_at, 6
+
+    def reset(self, seed=None, **kwargs):
+        self.state, self.t = [float(np.random.uniform())], 0
+        return self.state, {}
+
+    def step(self, action):
+        self.t += 1
+        success = self.t == self.succeed_at
+        if success:
+            self.reset()
+        return self.state, 1.0, success, False, {"is_success": success}
+
+    def close(self):
+        pass
+
+
+def _rollouts(env: FakeMetaworldEnv, seed: int, episodes: int) -> None:
+    """lerobot-eval's loop: reset with the episode's seed, step until done or the step limit."""
+    for episode in range(episodes):
+        env.reset(seed=seed + episode)
+        for _ in range(env._max_episode_steps):
+            if env.step(None)[2]:
+                break
+
+
+@pytest.mark.parametrize("paired", [False, True])
+def test_episodes_are_logged_once_and_paired_whatever_the_policy_achieved(tmp_path, monkeypatch, paired):
+    from lerobot_pad import compat
+    from lerobot_pad.evaluation import episode_log as log_module
+
+    monkeypatch.setattr(compat, "MetaworldEnv", FakeMetaworldEnv, raising=False)
+    monkeypatch.setattr(log_module, "initial_state", lambda env: list(env.state))
+    logs = {}
+    for name, succeed_at in (("succeeds", 3), ("fails", None)):
+        np.random.seed(0)  # lerobot-eval seeds the stream once per call
+        with contextlib.ExitStack() as stack:
+            if paired:
+                stack.enter_context(log_module.paired_episodes())
+            stack.enter_context(log_module.episode_log(tmp_path / f"{name}.jsonl"))
+            _rollouts(FakeMetaworldEnv("reach-v3", succeed_at), seed=100, episodes=3)
+        logs[name] = log_module.read_episodes(tmp_path / f"{name}.jsonl")
+    # one row per episode the loop ran, the env's own reset after a success not counted as one
+    assert [(r["episode"], r["steps"], r["success"], r["ended"]) for r in logs["succeeds"]] == [
+        (0, 3, True, True), (1, 3, True, True), (2, 3, True, True)]
+    assert [(r["steps"], r["success"]) for r in logs["fails"]] == [(6, False)] * 3
+    same = [a["initial_state"] for a in logs["succeeds"]] == [b["initial_state"] for b in logs["fails"]]
+    assert same is paired  # unpaired, the success's extra draw shifts every later episode
 
 
 # -- the tables --------------------------------------------------------------------------------------

@@ -11,7 +11,9 @@ videos the `video_paths` lists are empty.
 --max_episodes_rendered=N (default 0: no videos) renders the first N episodes of each task, as lerobot-eval
 renders 10. --episode_log=PATH appends one JSON line per Meta-World episode to PATH: task, episode, its
 initial state (hand, objects, goal), success, steps and return (lerobot_pad.evaluation.episode_log).
-Every other flag is lerobot-eval's.
+--paired_episodes=true makes each episode's initial state depend on its seed alone (lerobot-eval's
+--seed plus the episode's index), as on LeRobot 0.5+: on 0.4.4 it otherwise depends on which earlier
+episodes succeeded, so two policies would not face the same episodes. Every other flag is lerobot-eval's.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from lerobot_pad.cli.flags import answer_help, take_flag
 
 FLAG = "--max_episodes_rendered"
 EPISODE_LOG = "--episode_log"
+PAIRED = "--paired_episodes"
 
 
 def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
@@ -43,6 +46,9 @@ def main(argv: list[str] | None = None) -> None:
 
     rendered, rest = take_render_flag(sys.argv[1:] if argv is None else argv)
     episode_log_path, rest = take_flag(rest, EPISODE_LOG)
+    paired, rest = take_flag(rest, PAIRED)
+    if paired not in (None, "true", "false"):
+        raise SystemExit(f"{PAIRED} takes true or false, got {paired!r}.")
     evaluate = lerobot_eval.eval_policy_all
     if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
         raise SystemExit(
@@ -59,9 +65,11 @@ def main(argv: list[str] | None = None) -> None:
     sys.argv = [sys.argv[0], *rest]  # lerobot-eval's draccus parser reads sys.argv
     try:
         with contextlib.ExitStack() as stack:
-            if episode_log_path:
-                from lerobot_pad.evaluation.episode_log import episode_log
+            from lerobot_pad.evaluation.episode_log import episode_log, paired_episodes
 
+            if paired == "true":
+                stack.enter_context(paired_episodes())
+            if episode_log_path:
                 stack.enter_context(episode_log(Path(episode_log_path)))
             lerobot_eval.main()
     finally:

@@ -138,7 +138,8 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
 
             cmd = [layout.script("lerobot-pad-eval"), "--policy.path=<set when it starts>", "--policy.device=cpu",
                    "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={n}", "--eval.batch_size=1",
-                   f"--seed={run.split.eval_seed}", f"--output_dir={out}", f"--episode_log={log_path}"]
+                   f"--seed={run.split.eval_seed}", f"--output_dir={out}", f"--episode_log={log_path}",
+                   "--paired_episodes=true"]
             jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}", cmd,
                             layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
                             done, after=(f"train/{run.name}",), prepare=prepare))

@@ -3,8 +3,11 @@ objects and goal positions as the simulator set them at reset), success, steps a
 JSON-lines file as each episode ends.
 
 The initial states make pairing checkable: two policies evaluated with the same lerobot-eval seed face
-the same episodes only if their rows' initial states are equal (on LeRobot 0.4.4 Meta-World draws them
-from NumPy's global stream, seeded once per lerobot-eval call, so the task list and order matter too)."""
+the same episodes only if their rows' initial states are equal. On LeRobot 0.4.4 Meta-World draws them
+from NumPy's global stream, seeded once per lerobot-eval call, and LeRobot's env resets itself when an
+episode succeeds (a draw the next episode would otherwise have made): the episodes a policy faces depend
+on its earlier successes. `paired_episodes` makes each start depend on its own seed alone, as LeRobot
+0.5+ does."""
 
 from __future__ import annotations
 
@@ -13,6 +16,8 @@ import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from lerobot_pad import compat
 
@@ -35,6 +40,7 @@ def episode_log(path: Path) -> Iterator[Path]:
     path.parent.mkdir(parents=True, exist_ok=True)
     open_rows: dict[int, dict[str, Any]] = {}
     counts: dict[str, int] = {}
+    stepping: set[int] = set()  # envs inside step(): LeRobot's env resets itself there after a success
     out = path.open("a")
 
     def finish(env: Any, ended: bool) -> None:
@@ -44,6 +50,8 @@ def episode_log(path: Path) -> Iterator[Path]:
             out.flush()
 
     def logged_reset(self, *args, **kwargs):
+        if id(self) in stepping:  # not an episode the rollout runs: its next reset starts one
+            return reset(self, *args, **kwargs)
         finish(self, ended=False)
         result = reset(self, *args, **kwargs)
         task = self.task
@@ -54,7 +62,11 @@ def episode_log(path: Path) -> Iterator[Path]:
         return result
 
     def logged_step(self, action):
-        observation, reward, terminated, truncated, info = step(self, action)
+        stepping.add(id(self))
+        try:
+            observation, reward, terminated, truncated, info = step(self, action)
+        finally:
+            stepping.discard(id(self))
         row = open_rows.get(id(self))
         if row is not None:
             row["steps"] += 1
@@ -77,6 +89,26 @@ def episode_log(path: Path) -> Iterator[Path]:
         for row in list(open_rows.values()):
             out.write(json.dumps({**row, "ended": False}) + "\n")
         out.close()
+
+
+@contextlib.contextmanager
+def paired_episodes() -> Iterator[None]:
+    """While open, a LeRobot Meta-World env reset with a seed seeds NumPy's global stream with it first,
+    so that the initial state Meta-World draws from that stream depends on the episode's seed only (LeRobot
+    0.4.4; on 0.5+ the env's own seeding already does this, and seeding the stream changes nothing)."""
+    env_class = compat.MetaworldEnv
+    reset = env_class.reset
+
+    def seeded_reset(self, *args, seed: int | None = None, **kwargs):
+        if seed is not None:
+            np.random.seed(seed)
+        return reset(self, *args, seed=seed, **kwargs)
+
+    env_class.reset = seeded_reset
+    try:
+        yield
+    finally:
+        env_class.reset = reset
 
 
 def read_episodes(path: Path) -> list[dict[str, Any]]:
