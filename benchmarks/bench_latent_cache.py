@@ -118,9 +118,9 @@ def measured(args) -> dict:
 
     t0 = time.perf_counter()
     with contextlib.redirect_stderr(open(os.devnull, "w")):  # noqa: SIM115
-        _ = on._sample_latents(data[0]).image  # builds the cache (what the first training step does)
+        _ = on.inputs.sample_latents(data[0]).image  # builds the cache (what the first training step does)
     build_s = time.perf_counter() - t0
-    store = on._latent_cache.store
+    store = on.inputs.latent_cache.store
 
     # same batches, same seed: the same loss with and without the cache
     torch.manual_seed(1)
@@ -209,7 +209,7 @@ def counted(args) -> dict:
     }
     policy.encoders.text(batch["task"])  # the text embedding is cached per instruction
     latents = torch.randn(1, k1, s.latent_channels, s.latent_size, s.latent_size)
-    policy._sample_latents = lambda batch: SampleLatents(latents, None, None)  # what the cache serves
+    policy.inputs.sample_latents = lambda batch: SampleLatents(latents, None, None)  # what the cache serves
     counter = flop_counter()
     with counter:
         loss, _ = policy.forward(batch)

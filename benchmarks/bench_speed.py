@@ -88,7 +88,7 @@ def bench_pad(policy: PadPolicy, args, equal_steps: int) -> Result:
         policy.config.num_inference_steps = r.default_steps
 
     with torch.no_grad():
-        current, present, text = policy._conditioning(obs)
+        current, present, text = policy.inputs.conditioning(obs)
         s = policy.spec
         noisy = {
             IMAGE: torch.randn(1, s.n_future * s.latent_channels, s.latent_size, s.latent_size),

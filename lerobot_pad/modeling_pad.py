@@ -1,20 +1,18 @@
-"""PAD policy: the LeRobot glue around PAD's joint diffusion over images and poses.
+"""PAD policy: LeRobot's policy API around PAD's joint diffusion over images and poses.
 
-    training  : LeRobot batch (frames now, t+i, ..., t+k*i; or only now, the rest from the latent cache)
-                -> frozen encoders -> the modality bundle -> PadDiffusion.compute_loss -> weighted by the
-                lambda ramp -> (loss, logged losses)
-    execution : observation -> PadDiffusion.sample -> PadPrediction -> executor -> (B, action_dim)
+    training  : LeRobot batch -> PadInputs.training (the door, lerobot_pad.inputs: frozen encoders, latent
+                cache) -> PadDiffusion.compute_loss -> weighted by the lambda ramp -> (loss, logged losses)
+    execution : observation -> PadInputs.observation -> PadDiffusion.sample -> PadPrediction -> executor
+                -> (B, action_dim)
 
-PadPolicy is the only place that knows LeRobot's batch keys. Normalisation is LeRobot's: its processors
-normalise the batches, and the pose controller's maps to robot units are LeRobot's normaliser steps with
-the statistics kept in the checkpoint.
+Normalisation is LeRobot's: its processors normalise the batches, and the pose controller's maps to robot
+units are LeRobot's normaliser steps with the statistics kept in the checkpoint.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-from dataclasses import dataclass, replace
 
 import torch
 from huggingface_hub import ModelCard
@@ -39,23 +37,12 @@ from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
-from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
-from lerobot_pad.model.augment import draw_shifts, shift_frames
+from lerobot_pad.inputs import FrozenEncoders, PadInputs
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.ema import DenoiserEma
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
-from lerobot_pad.model.text_encoders import TextEncoder, load_text_encoder
-from lerobot_pad.training_latents import SampleLatents, TrainingLatents
-
-
-@dataclass
-class FrozenEncoders:
-    """Frozen pretrained encoders. Kept outside the module tree so that they are not saved into
-    model.safetensors, not optimised and not wrapped by DDP; the checkpoint names them instead."""
-
-    image: PixelEncoder | VaeEncoder
-    text: TextEncoder
-    extra: PixelEncoder | None
+from lerobot_pad.model.text_encoders import load_text_encoder
+from lerobot_pad.training_latents import TrainingLatents
 
 
 class PadPolicy(PreTrainedPolicy):
@@ -73,8 +60,6 @@ class PadPolicy(PreTrainedPolicy):
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
         extra = PixelEncoder(config.extra_channels, config.extra_size) if config.extra_feature else None
         self.encoders = FrozenEncoders(image, load_text_encoder(config.text_encoder, config.text_max_length), extra)
-        # The dataset's encoded frames, when training on one (config.latent_cache); never at execution.
-        self._latent_cache = TrainingLatents.for_policy(config, dataset_meta, image, extra)
         self.spec = JointDiTSpec(
             depth=config.depth,
             hidden_size=config.hidden_size,
@@ -130,6 +115,11 @@ class PadPolicy(PreTrainedPolicy):
         if dataset_meta is not None:
             config.trained_on = dataset_fingerprint(dataset_meta, (OBS_STATE, ACTION))
         self._adapting = dataset_meta is not None  # a checkpoint loaded now is fine-tuned on this dataset
+        # The batch -> bundle door; with the dataset's encoded frames when training on one (config.latent_cache).
+        self.inputs = PadInputs(config, self.spec, self.encoders,
+                                TrainingLatents.for_policy(config, dataset_meta, image, extra),
+                                self.normalize_state, self.normalize_action)
+        self._normalizers: dict[tuple, object] = {}  # LeRobot steps over the kept statistics, built once
         self.executor = make_executor(config, RobotUnits(self.unnormalize_state, self.normalize_action))
         self.last_prediction: PadPrediction | None = None
         self._loss_sums: dict[str, float] = {}  # per-modality losses since the last log
@@ -159,19 +149,28 @@ class PadPolicy(PreTrainedPolicy):
                 encoder._apply(fn, recurse)
         return self
 
+    def _normalizer(self, step_class, key: str, stats: FeatureStats):
+        """LeRobot's (un)normaliser step for `key`, rebuilt only when the statistics changed (set, loaded or
+        moved): the pose controller converts units at every env step."""
+        version = (step_class, key, *((t.data_ptr(), t._version) for t in stats.buffers()))
+        if version not in self._normalizers:
+            self._normalizers = {k: v for k, v in self._normalizers.items() if k[:2] != (step_class, key)}
+            self._normalizers[version] = normalizer_step(step_class, self.config, key, stats)
+        return self._normalizers[version]
+
     def unnormalize_state(self, state: Tensor) -> Tensor:
         """observation.state (or predicted future states) from the policy's space to robot units."""
-        step = normalizer_step(UnnormalizerProcessorStep, self.config, OBS_STATE, self.state_stats)
+        step = self._normalizer(UnnormalizerProcessorStep, OBS_STATE, self.state_stats)
         return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
 
     def normalize_state(self, state: Tensor) -> Tensor:
         """observation.state in robot units to the policy's space, as LeRobot's preprocessor does."""
-        step = normalizer_step(NormalizerProcessorStep, self.config, OBS_STATE, self.state_stats)
+        step = self._normalizer(NormalizerProcessorStep, OBS_STATE, self.state_stats)
         return step(create_transition(observation={OBS_STATE: state}))[TransitionKey.OBSERVATION][OBS_STATE]
 
     def normalize_action(self, action: Tensor) -> Tensor:
         """An action in robot units to the policy's space (the postprocessor undoes it)."""
-        step = normalizer_step(NormalizerProcessorStep, self.config, ACTION, self.action_stats)
+        step = self._normalizer(NormalizerProcessorStep, ACTION, self.action_stats)
         return step(create_transition(action=action))[TransitionKey.ACTION]
 
     # --- LeRobot API ---------------------------------------------------------------------------------
@@ -203,11 +202,7 @@ class PadPolicy(PreTrainedPolicy):
 
     def forward(self, batch: dict[str, Tensor], reduction: str = "mean") -> tuple[Tensor, dict]:
         c = self.config
-        sample = self._sample_latents(batch)  # the k+1 latents, decoded now or from the cache
-        if self.training and c.random_shift > 0:
-            sample = self._randomly_shifted(sample)
-        current, present, text = self._conditioning(batch, sample)
-        clean = self._targets(batch, present, sample=sample)
+        current, present, text, clean = self.inputs.training(batch, shift=self.training)
         terms = self.diffusion.compute_loss(clean, current, present, text)
         w_image, w_pose, w_extra = self.loss_weights()
         weights = {IMAGE: w_image, POSE: w_pose, EXTRA: w_extra}
@@ -237,20 +232,18 @@ class PadPolicy(PreTrainedPolicy):
         shared-noise model runs them by inpainting, less well.
         """
         c, s = self.config, self.spec
-        # Inverse dynamics is given the future frames: their latents and the current one in one pass.
-        sample = self._sample_latents(batch) if mode == "inverse_dynamics" else None
-        current, present, text = self._conditioning(batch, sample)
+        if mode == "policy":
+            current, present, text = self.inputs.observation(batch)
+            given = {}
+        else:
+            current, present, text, given = self.inputs.analysis(batch, mode)
         shapes = {
             IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.latent_size),
             POSE: (s.pose_target_dim,),
         }
         if c.extra_feature:
             shapes[EXTRA] = (s.n_future * s.extra_channels, s.extra_size, s.extra_size)
-        given = {}
-        if mode in ("forward_dynamics", "inverse_dynamics"):
-            only = (POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA)
-            targets = self._targets(batch, present, only, sample=sample)
-            given = {n: v for n, v in targets.items() if n in shapes}
+        given = {n: v for n, v in given.items() if n in shapes}
         steps = num_inference_steps or c.num_inference_steps
         b, n = text.shape[0], c.plan_samples if mode == "policy" else 1
         if n > 1:  # n draws per observation in one batch: (B*n, ...), each observation's n in a row
@@ -293,177 +286,11 @@ class PadPolicy(PreTrainedPolicy):
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
         """(B, action_dim) normalised; replans when the executor has run out of plan."""
         self.eval()
-        pose = self._current_pose(batch)
+        pose = self.inputs.current_pose(batch)
         if self.executor.needs_plan(pose):
             self.last_prediction = self.predict(batch)
             self.executor.set_plan(self.last_prediction, pose)
         return self.executor.next_action(pose)
-
-    # --- batch -> modality bundle --------------------------------------------------------------------
-    def _current_pose(self, batch: dict[str, Tensor]) -> Tensor:
-        """The current observation.state, (B, S): the first of the delta frames in training (the only one
-        with the latent cache), the only one at execution. The one place that decides which state row is "now"."""
-        if OBS_STATE not in batch:
-            raise KeyError(f"PAD needs {OBS_STATE!r} in the batch; got keys {sorted(batch)}.")
-        state = batch[OBS_STATE]
-        state = state[:, 0] if state.ndim == 3 else state
-        if state.shape[-1] != self.config.state_dim:
-            raise ValueError(
-                f"observation.state has size {state.shape[-1]} but this policy was built for {self.config.state_dim}: "
-                "use a checkpoint trained on the same robot, or fine-tune this one on that robot's data."
-            )
-        return state
-
-    def _sample_latents(self, batch: dict[str, Tensor]) -> SampleLatents:
-        """The latents of a training batch's k+1 frames: encoded now (or taken from the latent cache,
-        checked) when the batch holds the k+1 decoded frames; from the latent cache, with the pose targets
-        (future states or action chunk), when it holds only the current one (LeRobot loads that when the
-        cache is on)."""
-        c = self.config
-        if c.camera_key not in batch:
-            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
-        frames = batch[c.camera_key]  # (B, k+1, 3, H, W), or (B, 3, H, W): only the current frame
-        if frames.ndim == 4:
-            return self._cached_sample(batch)
-        if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
-            raise ValueError(
-                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample (or only the current "
-                f"one, with the latent cache), got {tuple(frames.shape)}: load the dataset with the policy's "
-                "delta timestamps (LeRobot's make_dataset does; lerobot_pad.loading.open_dataset loads the k+1)."
-            )
-        cached = None if self._latent_cache is None else self._latent_cache.latents(batch, frames)
-        image = _encode(self.encoders.image, frames) if cached is None else cached
-        extra = self._extra_frames(batch)  # (B, k+1, Ce, H, W)
-        if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):
-            raise ValueError(f"{c.extra_feature} should hold the k+1 frames of {c.camera_key}, got {tuple(extra.shape)}.")
-        states = batch.get(OBS_STATE)
-        future_states = states[:, 1:] if c.pose_target == "state" and states is not None and states.ndim == 3 else None
-        return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
-
-    def _randomly_shifted(self, sample: SampleLatents) -> SampleLatents:
-        """The sample's k+1 frames moved by one random offset per sample (config.random_shift); the extra
-        modality's by the same fraction of its size."""
-        most = self.config.random_shift
-        shifts = draw_shifts(sample.image.shape[0], most, sample.image.device)  # (B, 2)
-        extra = sample.extra
-        if extra is not None:
-            scale = extra.shape[-1] / sample.image.shape[-1]
-            extra = shift_frames(extra, torch.round(shifts * scale), round(most * scale))
-        return replace(sample, image=shift_frames(sample.image, shifts, most), extra=extra)
-
-    def _cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
-        """A batch holding only the current frame of each observation key, completed from the latent cache."""
-        c = self.config
-        if self._latent_cache is None or not TrainingLatents.serves(batch):
-            why = "the policy was built without dataset_meta" if self._latent_cache is None else (
-                "the batch has no 'index' / 'episode_index' of a LeRobotDataset sample")
-            raise ValueError(
-                f"{c.camera_key} holds only the current frame {tuple(batch[c.camera_key].shape)}, as LeRobot loads a "
-                f"dataset when the latent cache is on (latent_cache={c.latent_cache!r}), but {why}, so there is no "
-                "cache to take the k future frames from: build the policy with dataset_meta (LeRobot's make_policy "
-                "does), or train with --policy.latent_cache=off so that LeRobot loads the k+1 frames."
-            )
-        cached = self._latent_cache.sample(batch)
-        states = None if cached.future_states is None else self.normalize_state(cached.future_states)
-        actions = None if cached.actions is None else self.normalize_action(cached.actions)
-        return replace(cached, future_states=states, actions=actions)
-
-    def _conditioning(
-        self, batch: dict[str, Tensor], sample: SampleLatents | None = None
-    ) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
-        """(current, present, text): the clean current value and the presence (B,) of each modality,
-        and the instruction embedding (B, text_dim). sample: the batch's latents when the caller has them
-        (training), else the current frames are encoded."""
-        c = self.config
-        if c.camera_key not in batch:
-            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
-        image = batch[c.camera_key]
-        image = image[:, 0] if image.ndim == 5 else image  # (B, 3, H, W)
-        if image.shape[1] != 3:
-            raise ValueError(f"{c.camera_key} has {image.shape[1]} channels; PAD expects RGB (B, 3, H, W).")
-        b, device, dtype = image.shape[0], image.device, image.dtype
-        pose_present = _presence(batch.get(POSE_IS_PAD), b, device)
-        current = {
-            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0] if sample is None else sample.image[:, 0],
-            POSE: self._current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
-        }
-        present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
-        if c.extra_feature:
-            # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
-            if sample is not None:
-                extra_now = None if sample.extra is None else sample.extra[:, 0]
-            else:
-                extra = self._extra_frames(batch)
-                extra = None if extra is None else extra[:, :1] if extra.ndim == 5 else extra[:, None]
-                extra_now = None if extra is None else _encode(self.encoders.extra, extra)[:, 0]
-            if extra_now is None:
-                present[EXTRA] = torch.zeros(b, device=device)
-                current[EXTRA] = torch.zeros(b, *self._extra_latent_shape(1)[1:], device=device, dtype=dtype)
-            else:
-                present[EXTRA] = _presence(batch.get(EXTRA_IS_PAD), b, device)
-                current[EXTRA] = extra_now.to(dtype) * present[EXTRA][:, None, None, None]
-        tasks = batch.get("task")
-        tasks = [""] * b if tasks is None else [tasks] * b if isinstance(tasks, str) else list(tasks)
-        text = self.encoders.text(tasks).to(device=device, dtype=dtype)  # (B, text_dim)
-        return current, present, text
-
-    def _targets(
-        self,
-        batch: dict[str, Tensor],
-        present: dict[str, Tensor],
-        only: tuple[str, ...] = (IMAGE, POSE, EXTRA),
-        sample: SampleLatents | None = None,
-    ) -> dict[str, Tensor]:
-        """The clean future values the denoiser learns, of the modalities in `only`: image (B, k*C, h, w)
-        from the k future frames, pose (B, n*d) from the action chunk or the future states, extra
-        (B, k*Ce, he, we). sample: the batch's latents when the caller has them (else made here if needed)."""
-        c = self.config
-        out = {}
-        dtype = batch[c.camera_key].dtype
-        # Pose targets a batch holds itself (the action chunk, or the k+1 delta states) need no latents:
-        # forward dynamics asks for the poses only, and should not encode the k+1 frames to get them.
-        key, in_batch = (ACTION if c.pose_target == "action" else OBS_STATE), None
-        if POSE in only:
-            if key not in batch:
-                raise KeyError(f"PAD needs {key!r} in the batch for its pose targets; got keys {sorted(batch)}.")
-            in_batch = batch[key] if batch[key].ndim == 3 else None  # (B, horizon, A) or (B, k+1, S)
-            if in_batch is not None and c.pose_target == "state":
-                in_batch = in_batch[:, 1:]  # (B, k, S)
-        needs_sample = IMAGE in only or (EXTRA in only and c.extra_feature) or (POSE in only and in_batch is None)
-        if sample is None and needs_sample:
-            sample = self._sample_latents(batch)
-        if IMAGE in only:
-            out[IMAGE] = sample.image[:, 1:].flatten(1, 2).to(dtype)
-        if POSE in only:
-            poses = in_batch
-            if poses is None:  # only the current row: the latent cache took the targets from the dataset
-                poses = sample.actions if c.pose_target == "action" else sample.future_states
-            if poses is None:
-                what = "the action chunk" if c.pose_target == "action" else "the k+1 delta states"
-                raise ValueError(
-                    f"{key} should hold {what} per sample, got {tuple(batch[key].shape)}: load the dataset with "
-                    "the policy's delta timestamps (lerobot_pad.loading.frame_delta_timestamps), or train with the "
-                    "latent cache of a policy built with dataset_meta."
-                )
-            out[POSE] = poses.flatten(1).to(dtype) * present[POSE][:, None]  # video-only: zeros
-        if EXTRA in only and c.extra_feature:
-            if sample.extra is None:  # a batch without the extra key: zeros (masked by its presence)
-                b, device = batch[c.camera_key].shape[0], batch[c.camera_key].device
-                out[EXTRA] = torch.zeros(b, *self._extra_latent_shape(c.n_future_frames), dtype=dtype,
-                                         device=device).flatten(1, 2)
-            else:
-                out[EXTRA] = sample.extra[:, 1:].flatten(1, 2).to(dtype)  # (B, k*Ce, he, we)
-        return out
-
-    def _extra_frames(self, batch: dict[str, Tensor]) -> Tensor | None:
-        """The extra modality's frames, (B, [T,] Ce, H, W), its first `extra_channels` channels; None when
-        the batch lacks the key."""
-        extra = batch.get(self.config.extra_feature)
-        return None if extra is None else extra[..., : self.config.extra_channels, :, :]
-
-    def _extra_latent_shape(self, frames: int) -> tuple[int, int, int, int]:
-        s = self.spec
-        return (frames, s.extra_channels, s.extra_size, s.extra_size)
 
     # --- checkpoints ---------------------------------------------------------------------------------
     @classmethod
@@ -502,19 +329,6 @@ class PadPolicy(PreTrainedPolicy):
         card = super().generate_model_card(dataset_repo_id, model_type, license, tags)
         card.text = model_card_text(self.config) + card.text
         return card
-
-
-def _encode(encoder: PixelEncoder | VaeEncoder, frames: Tensor) -> Tensor:
-    """(B, T, C, H, W) in [0, 1] -> (B, T, Cl, h, w) latents."""
-    latents = encoder.encode(frames.flatten(0, 1))
-    return latents.view(*frames.shape[:2], *latents.shape[1:])
-
-
-def _presence(is_pad: Tensor | None, batch_size: int, device: torch.device) -> Tensor:
-    """(B,) float, 1 = present, from a dataset's `<modality>_is_pad` flags (absent: all present)."""
-    if is_pad is None:
-        return torch.ones(batch_size, device=device)
-    return (~is_pad.to(device).bool().reshape(batch_size, -1)[:, 0]).float()
 
 
 def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> None:

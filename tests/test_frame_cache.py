@@ -102,10 +102,10 @@ def test_the_cache_gives_the_tensors_and_loss_of_decoding_every_frame(depth_root
     assert torch.equal(on_batch["index"], off_batch["index"])  # the same samples, in the same order
 
     off, on = _policy(off_config, meta), _policy(on_config, meta)
-    assert off._latent_cache is None and on._latent_cache is not None
+    assert off.inputs.latent_cache is None and on.inputs.latent_cache is not None
     randomize(off)  # DiT's zero init would give the same loss whatever the inputs
     on.load_state_dict(off.state_dict())
-    want, got = off._sample_latents(off_batch), on._sample_latents(on_batch)  # the second builds the stores
+    want, got = off.inputs.sample_latents(off_batch), on.inputs.sample_latents(on_batch)  # the second builds the stores
     assert got.image.shape == (30, k + 1, 3, 16, 16) and got.extra.shape == (30, k + 1, 1, 16, 16)
     tolerance = dict(rtol=0, atol=1e-3)  # float16 storage of values in [-1, 1]
     torch.testing.assert_close(got.image, want.image, **tolerance)  # per sample, per frame, incl. clamped ones
@@ -119,7 +119,7 @@ def test_the_cache_gives_the_tensors_and_loss_of_decoding_every_frame(depth_root
         assert off_batch["action"].shape == (30, off_config.action_horizon, 2)
         torch.testing.assert_close(got.actions, off_batch["action"], rtol=0, atol=1e-6)  # clamped chunks too
         assert got.future_states is None and want.future_states is None and want.actions is None
-    torch.testing.assert_close(on._current_pose(on_batch), off._current_pose(off_batch))
+    torch.testing.assert_close(on.inputs.current_pose(on_batch), off.inputs.current_pose(off_batch))
 
     torch.manual_seed(3)
     loss_off, info_off = off.forward(off_batch)
@@ -144,14 +144,14 @@ def test_the_cache_never_serves_another_frame(depth_root, tmp_path):
     config = _config(meta, tmp_path / "cache")
     batch = _batch(depth_root, config, meta)
     policy = _policy(config, meta)
-    policy._sample_latents(batch)
-    stores = policy._latent_cache.store, policy._latent_cache.extra_store
+    policy.inputs.sample_latents(batch)
+    stores = policy.inputs.latent_cache.store, policy.inputs.latent_cache.extra_store
     assert stores[0].folder != stores[1].folder  # one store per camera (and encoder)
     assert stores[0].key["camera"] == "observation.image" and stores[1].key["camera"] == DEPTH
 
     def fails(match: str, **changed) -> None:
         with pytest.raises(LatentCacheError, match=match):
-            policy._sample_latents(dict(batch, **changed))
+            policy.inputs.sample_latents(dict(batch, **changed))
 
     fails("not the ones the latent cache", index=batch["index"] + 1)  # an off-by-one index
     fails("not the ones the latent cache", episode_index=(batch["episode_index"] + 1) % 3)  # other episode bounds
@@ -163,8 +163,8 @@ def test_the_cache_never_serves_another_frame(depth_root, tmp_path):
 
     # another encoder (size): another store, never the first one's latents
     smaller = _policy(_config(meta, tmp_path / "cache", image_size=8), meta)
-    assert smaller._sample_latents(batch).image.shape[-1] == 8
-    assert smaller._latent_cache.store.folder not in {s.folder for s in stores}
+    assert smaller.inputs.sample_latents(batch).image.shape[-1] == 8
+    assert smaller.inputs.latent_cache.store.folder not in {s.folder for s in stores}
 
 
 def test_only_the_current_frame_and_no_cache_fails_with_the_fix(depth_root, tmp_path):
@@ -198,17 +198,17 @@ def test_rebuilt_when_the_dataset_changes(tmp_path):
     meta = _meta(root)
     config = _config(meta, tmp_path / "cache")
     first = _policy(config, meta)
-    first._sample_latents(_batch(root, config, meta))
+    first.inputs.sample_latents(_batch(root, config, meta))
 
     shutil.rmtree(root)
     make_depth_dataset(root, episodes=2, seed=1)  # same size and layout, other frames
     meta = _meta(root)
     config = _config(meta, tmp_path / "cache")
     policy = _policy(config, meta)
-    served = policy._sample_latents(_batch(root, config, meta))
-    assert policy._latent_cache.store.folder != first._latent_cache.store.folder
+    served = policy.inputs.sample_latents(_batch(root, config, meta))
+    assert policy.inputs.latent_cache.store.folder != first.inputs.latent_cache.store.folder
     off = _policy(_config(meta, "off"), meta)
-    expected = off._sample_latents(_batch(root, off.config, meta))
+    expected = off.inputs.sample_latents(_batch(root, off.config, meta))
     torch.testing.assert_close(served.image, expected.image, rtol=0, atol=1e-3)
     torch.testing.assert_close(served.extra, expected.extra, rtol=0, atol=1e-3)
 
@@ -301,5 +301,5 @@ def test_cache_latents_command_builds_the_extra_store_too(depth_root, tmp_path):
     assert len(folders) == 2 and all(folder.parent == cache for folder in folders)
     meta = _meta(depth_root)
     policy = _policy(_config(meta, cache), meta)  # training finds the command's stores (same keys)
-    policy._sample_latents(_batch(depth_root, policy.config, meta))
-    assert [policy._latent_cache.store.folder, policy._latent_cache.extra_store.folder] == folders
+    policy.inputs.sample_latents(_batch(depth_root, policy.config, meta))
+    assert [policy.inputs.latent_cache.store.folder, policy.inputs.latent_cache.extra_store.folder] == folders

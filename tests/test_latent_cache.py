@@ -101,16 +101,16 @@ def test_the_cache_serves_each_samples_own_frames_and_the_same_loss(dataset_root
     assert batch["observation.image_is_pad"].any()  # some future frames are clamped to their episode's end
     encoded = _encoded(policy, frames)
 
-    cached = policy._sample_latents(batch).image  # builds the cache on first use
+    cached = policy.inputs.sample_latents(batch).image  # builds the cache on first use
     (folder,) = _folders(tmp_path / "cache")
-    assert (folder / COMPLETE).is_file() and policy._latent_cache.store.folder == folder
+    assert (folder / COMPLETE).is_file() and policy.inputs.latent_cache.store.folder == folder
     torch.testing.assert_close(cached, encoded, rtol=1e-5, atol=1e-5)  # per sample, per frame, incl. clamped ones
 
     torch.manual_seed(3)
     with_cache, info = policy.forward(batch)
     plain = PadPolicy(_config(meta, vae_dir, None), dataset_stats=meta.stats, dataset_meta=meta)
     plain.load_state_dict(policy.state_dict())
-    assert plain._latent_cache is None
+    assert plain.inputs.latent_cache is None
     torch.manual_seed(3)
     without, info_plain = plain.forward(batch)
     torch.testing.assert_close(with_cache, without, rtol=1e-5, atol=1e-6)
@@ -118,7 +118,7 @@ def test_the_cache_serves_each_samples_own_frames_and_the_same_loss(dataset_root
 
     # float16 storage: the same latents to float16 precision, another cache (dtype is in the key)
     half = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float16")
-    torch.testing.assert_close(half._sample_latents(batch).image, encoded, rtol=2e-3, atol=2e-3)
+    torch.testing.assert_close(half.inputs.sample_latents(batch).image, encoded, rtol=2e-3, atol=2e-3)
     assert len(_folders(tmp_path / "cache")) == 2
     half.load_state_dict(policy.state_dict())
     torch.manual_seed(3)
@@ -129,38 +129,38 @@ def test_it_never_serves_a_mismatched_frame(dataset_root, vae_dir, tmp_path):
     meta = _meta(dataset_root)
     policy = _policy(meta, vae_dir, tmp_path / "cache")
     batch = _all_samples(dataset_root, policy.config)
-    _ = policy._sample_latents(batch).image
+    _ = policy.inputs.sample_latents(batch).image
     key = policy.config.camera_key
 
     shifted = dict(batch, index=batch["index"] + 1)  # an off-by-one index
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        _ = policy._sample_latents(shifted).image
+        _ = policy.inputs.sample_latents(shifted).image
     other_episode = dict(batch, episode_index=(batch["episode_index"] + 1) % 3)  # other episode bounds
     with pytest.raises(LatentCacheError, match="not the ones the latent cache"):
-        _ = policy._sample_latents(other_episode).image
+        _ = policy.inputs.sample_latents(other_episode).image
     swapped = batch[key].clone()
     swapped[0, 1] = swapped[1, 2]  # one future frame of one sample replaced by another frame
     with pytest.raises(LatentCacheError, match="1 of 90 frames"):
-        _ = policy._sample_latents(dict(batch, **{key: swapped})).image
+        _ = policy.inputs.sample_latents(dict(batch, **{key: swapped})).image
     augmented = (batch[key] * 0.9).clamp(0, 1)  # image transforms: the frames are not the stored ones
     with pytest.raises(LatentCacheError, match="image_transforms"):
-        _ = policy._sample_latents(dict(batch, **{key: augmented})).image
+        _ = policy.inputs.sample_latents(dict(batch, **{key: augmented})).image
 
     # a tampered store is caught too
-    store = policy._latent_cache.store
+    store = policy.inputs.latent_cache.store
     thumbs = np.load(store.folder / "thumbnails.npy", mmap_mode="r+")
     thumbs[5] = 0
     thumbs.flush()
     fresh = _policy(meta, vae_dir, tmp_path / "cache")
     with pytest.raises(LatentCacheError, match="frame 5"):
-        _ = fresh._sample_latents(batch).image
+        _ = fresh.inputs.sample_latents(batch).image
 
     # execution never touches the cache; a batch that is no dataset sample is encoded
     executing = _policy(meta, vae_dir, tmp_path / "cache").eval()
     executing.select_action(observation(executing.config, image_hw=(32, 32)))
     no_index = {k: v for k, v in batch.items() if k not in ("index", "episode_index")}
-    torch.testing.assert_close(executing._sample_latents(no_index).image, _encoded(policy, batch[key]))
-    assert executing._latent_cache.store is None
+    torch.testing.assert_close(executing.inputs.sample_latents(no_index).image, _encoded(policy, batch[key]))
+    assert executing.inputs.latent_cache.store is None
 
 
 def test_the_key_names_dataset_camera_size_encoder_and_dtype(dataset_root, vae_dir, tmp_path):
@@ -233,13 +233,13 @@ def test_rebuilt_when_the_dataset_changes(vae_dir, tmp_path):
     meta = _meta(root)
     policy = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float32")
     batch = _all_samples(root, policy.config)
-    _ = policy._sample_latents(batch).image
+    _ = policy.inputs.sample_latents(batch).image
 
     make_toy_dataset(root, episodes=2, length=10, image_size=32, seed=1, overwrite=True)  # same size, new frames
     meta = _meta(root)
     policy = _policy(meta, vae_dir, tmp_path / "cache", latent_cache_dtype="float32")
     batch = _all_samples(root, policy.config)
-    served = policy._sample_latents(batch).image
+    served = policy.inputs.sample_latents(batch).image
     assert len(_folders(tmp_path / "cache")) == 2
     frames = batch[policy.config.camera_key]
     expected = _encoded(policy, frames)

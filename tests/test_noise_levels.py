@@ -35,8 +35,8 @@ def _independent(make_policy, mix: dict[str, float] | None = None, **overrides) 
 
 
 def _clean_targets(policy, batch):
-    current, present, _ = policy._conditioning(batch)
-    return policy._targets(batch, present)
+    current, present, _ = policy.inputs.conditioning(batch)
+    return policy.inputs.targets(batch, present)
 
 
 def test_independent_levels_reach_each_modality_and_its_loss(make_policy):
@@ -67,7 +67,7 @@ def test_each_training_case_feeds_and_scores_what_it_says(make_policy, case, cle
     policy.diffusion.model = recorder = _Recorder(policy.diffusion.model)
     batch = train_batch(policy.config, batch_size=8)
     targets = _clean_targets(policy, batch)
-    current, present, text = policy._conditioning(batch)
+    current, present, text = policy.inputs.conditioning(batch)
     terms = policy.diffusion.compute_loss(targets, current, present, text)
     call = recorder.calls[0]
     other = IMAGE if no_loss == POSE else POSE
@@ -84,7 +84,7 @@ def test_video_only_samples_never_train_on_clean_frames(make_policy):
     policy = _independent(make_policy, {"inverse_dynamics": 1.0})
     batch = train_batch(policy.config, batch_size=4)
     batch["pose_is_pad"] = torch.tensor([True, True, False, False])
-    current, present, text = policy._conditioning(batch)
+    current, present, text = policy.inputs.conditioning(batch)
     terms = policy.diffusion.compute_loss(_clean_targets(policy, batch), current, present, text)
     assert terms.present[IMAGE].tolist() == [1.0, 1.0, 0.0, 0.0]  # no poses to infer: frames stay noised
     assert terms.present[POSE].tolist() == [0.0, 0.0, 1.0, 1.0]
@@ -144,7 +144,7 @@ def test_a_shared_noise_checkpoint_runs_in_every_mode_and_starts_an_independent_
     independent = make_policy(noise_levels="independent")
     missing = independent.load_state_dict(shared.state_dict(), strict=False).missing_keys
     assert missing and all(k.startswith("diffusion.model.pose_t_embed.") for k in missing)
-    current, present, text = shared._conditioning(batch)
+    current, present, text = shared.inputs.conditioning(batch)
     from lerobot_pad.model.dit import Modality
 
     x = {n: Modality(torch.randn_like(v), current[n], present[n]) for n, v in _clean_targets(shared, batch).items()}

@@ -387,3 +387,23 @@ def test_policy_end_to_end_in_lerobot_vector_env(pad_policy, monkeypatch):
         np.testing.assert_allclose(seen, state, atol=1e-5)
     finally:
         venv.close()
+
+
+def test_unit_conversions_are_built_once_and_follow_new_statistics(make_policy, monkeypatch):
+    """The controller converts units at every env step: LeRobot's normaliser step is built once, and
+    again only when the statistics change (fine-tuning sets new ones, a checkpoint loads its own)."""
+    from lerobot_pad import modeling_pad
+
+    policy = make_policy(pose_target="state", executor="pose_controller")
+    built = []
+    real = modeling_pad.normalizer_step
+    monkeypatch.setattr(modeling_pad, "normalizer_step", lambda *a, **k: built.append(a[2]) or real(*a, **k))
+    state = torch.full((2, policy.config.state_dim), 0.25)
+    first = policy.unnormalize_state(state)
+    for _ in range(5):
+        torch.testing.assert_close(policy.unnormalize_state(state), first)
+    assert built == ["observation.state"]  # one step for six conversions
+    stats = {k: v * 2 for k, v in policy.state_stats.as_dict().items()}
+    policy.state_stats.set(stats)
+    assert not torch.allclose(policy.unnormalize_state(state), first)  # the new statistics are used
+    assert built == ["observation.state"] * 2
