@@ -27,6 +27,7 @@ from pathlib import Path
 
 from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, collect_job, eval_jobs, run_jobs, train_job
 from lerobot_pad.evaluation.fair_results import gather, write_results
+from lerobot_pad.evaluation.processes import sigterm_as_interrupt
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, heldout_runs, sweeps, tuning_runs
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR
 
@@ -67,10 +68,6 @@ def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
     return out
 
 
-def _sigterm(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C: every job interrupted and waited for
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -84,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
     layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget)
-    previous = signal.signal(signal.SIGTERM, _sigterm)
+    previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
 
     def results(winning: dict[str, str] | None) -> None:

@@ -28,6 +28,7 @@ import signal
 import sys
 from pathlib import Path
 
+from lerobot_pad.evaluation.processes import sigterm_as_interrupt
 from lerobot_pad.evaluation.recipe import (
     CONFIGS_DIR,
     DEFAULT_RUNS,
@@ -137,13 +138,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[Settings, list[Run], list
     return settings, runs, stages
 
 
-def _sigterm(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C: every child interrupted and waited for
-
-
 def main(argv: list[str] | None = None) -> int:
     settings, runs, stages = parse_args(argv)
-    previous = signal.signal(signal.SIGTERM, _sigterm)
+    previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     try:
         return Recipe(settings, runs).run_stages(stages)
     except RecipeError as err:

@@ -57,6 +57,12 @@ class ProcessGroup:
             os.killpg(self.popen.pid, sig)
 
 
+def sigterm_as_interrupt(signum: int, frame: object) -> None:
+    """A SIGTERM handler for a parent of children: the same clean shutdown as Ctrl-C (every child
+    interrupted and waited for)."""
+    raise KeyboardInterrupt
+
+
 def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None,
                    cpus: Collection[int] | None = None) -> Child:
     """Starts `cmd` in its own session with stdout and stderr to `log` (None: the terminal), on the CPU
