@@ -46,6 +46,9 @@ _PLACES: dict[str, tuple[tuple[str, str], ...]] = {
         ("lerobot.sim.integrations.metaworld", "MetaworldEnv"),
         ("lerobot.envs.metaworld", "MetaworldEnv"),
     ),
+    # What lerobot-record (0.4.4) and lerobot-rollout (0.5+) run at every robot step with a policy.
+    "predict_action": (("lerobot.common.control_utils", "predict_action"),
+                       ("lerobot.utils.control_utils", "predict_action")),
     "METAWORLD_TASK_DESCRIPTIONS": (
         ("lerobot.sim.integrations.metaworld", "TASK_DESCRIPTIONS"),
         ("lerobot.envs.metaworld", "TASK_DESCRIPTIONS"),

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,8 +47,8 @@ class PadConfig(PreTrainedConfig):
     language instruction.
 
     Inputs / outputs (taken from the dataset or the env by LeRobot):
-        - one camera image among the `observation.image*` features (pick it with `image_feature` when the
-          dataset has several), RGB;
+        - the RGB cameras among the `observation.image*` features (all of them, or the ones `cameras`
+          names), each resized to `image_size`;
         - `observation.state` (the current pose);
         - `action`;
         - optionally an extra image-like modality such as depth (`extra_feature`);
@@ -74,8 +76,25 @@ class PadConfig(PreTrainedConfig):
             (the halves swapped: the table of checkpoints written by lerobot-pad 0.1, whose config.json has
             no position_layout; loading one sets it, so they keep seeing the positions they learned).
         n_future_frames: k, the number of future frames (and poses) predicted jointly.
-        frame_interval: Dataset frames between two predicted frames (the paper: 4).
-        image_feature: Which `observation.image*` feature to use. None: the only camera in the dataset.
+        frame_interval: Dataset frames between two predicted frames (the paper: 4). Set from
+            `frame_interval_s` when that is given.
+        frame_interval_s: The same in seconds, turned into frames at `fps` (rounded, at least 1), so that
+            one config sees the same future on a 30 fps arm, 80 fps Meta-World and 5 fps Bridge. None:
+            `frame_interval` counts frames.
+        action_horizon_s: `action_horizon` in seconds, turned into steps at `fps`. None: `action_horizon`.
+        fps: The frame rate the frame counts are for: set from the dataset when the policy is built on one
+            (and kept in the checkpoint). Needed by hand only for horizons in seconds with
+            `latent_cache="off"`, because LeRobot asks which frames to load before it opens the dataset
+            for the policy.
+        cameras: The `observation.image*` cameras PAD sees, in this order; the first is the main camera
+            (the extra modality and the pose keypoints follow it). None: every RGB camera of the dataset
+            (or `image_feature`). The cameras' latents sit side by side in the image modality, each
+            patchified with the same position table and told apart by a learned camera embedding.
+        predicted_cameras: The cameras whose future frames are denoised (and imagined); the others
+            condition the prediction through their current frame only. None: every camera. A camera missing
+            from a frame (`<name>_is_pad` True, `features.camera_is_pad`) is masked, not zero-filled.
+        image_feature: One camera: the same as `cameras=[image_feature]` (what checkpoints written before
+            several cameras name).
         image_encoder: "sd-vae" (frozen diffusers AutoencoderKL, latents scaled by its scaling factor) or
             "pixels" (the image resized to `image_size` is its own latent: no weights, runs offline).
             None: "pixels" for the CPU presets, "sd-vae" otherwise.
@@ -212,6 +231,9 @@ class PadConfig(PreTrainedConfig):
     frame_interval: int = 4
     pose_target: str = "action"
     action_horizon: int | None = None
+    frame_interval_s: float | None = None
+    action_horizon_s: float | None = None
+    fps: float | None = None
     n_action_steps: int = 1
     executor: str | None = None
 
@@ -224,6 +246,8 @@ class PadConfig(PreTrainedConfig):
     controller_max_replans: int | None = 20
 
     # Encoders.
+    cameras: list[str] | None = None
+    predicted_cameras: list[str] | None = None
     image_feature: str | None = None
     image_encoder: str | None = None
     vae: str = DEFAULT_VAE
@@ -306,7 +330,11 @@ class PadConfig(PreTrainedConfig):
         self.image_encoder = self.image_encoder or ("pixels" if cpu else "sd-vae")
         self.text_encoder = self.text_encoder or (DEFAULT_SENTENCE_MODEL if cpu else DEFAULT_CLIP)
         self.image_size = self.image_size or (256 if self.image_encoder == "sd-vae" else 32)
-        self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
+        for name in ("frame_interval_s", "action_horizon_s", "fps"):
+            if getattr(self, name) is not None and getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0 (or None), got {getattr(self, name)}.")
+        if self.fps is not None:
+            self._frames_from_seconds()
         self.executor = self.executor or ("action_queue" if self.pose_target == "action" else "pose_controller")
         _check_choice("image_encoder", self.image_encoder, IMAGE_ENCODERS)
         _check_choice("pose_target", self.pose_target, POSE_TARGETS)
@@ -342,10 +370,8 @@ class PadConfig(PreTrainedConfig):
         for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps", "plan_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
-        if self.pose_target == "action" and self.n_action_steps > self.action_horizon:
-            raise ValueError(
-                f"n_action_steps ({self.n_action_steps}) cannot exceed action_horizon ({self.action_horizon})."
-            )
+        if not self.seconds_pending:
+            self._check_horizon()
         if self.executor == "pose_controller" and self.pose_target != "state":
             raise ValueError("executor='pose_controller' needs pose_target='state' (it follows predicted poses).")
         if self.executor == "action_queue" and self.pose_target != "action":
@@ -359,6 +385,46 @@ class PadConfig(PreTrainedConfig):
         if self.extra_size % self.extra_patch_size:
             raise ValueError(
                 f"extra_size ({self.extra_size}) must be a multiple of extra_patch_size ({self.extra_patch_size})."
+            )
+
+    # --- Horizons in seconds --------------------------------------------------------------------------
+    @property
+    def seconds_pending(self) -> bool:
+        """Whether a horizon is given in seconds but the frame rate that turns it into frames is not known yet."""
+        return self.fps is None and (self.frame_interval_s is not None or self.action_horizon_s is not None)
+
+    def use_fps(self, fps: float) -> None:
+        """The frame counts for data recorded at `fps` (the dataset's): horizons given in seconds become
+        frames at that rate. Called by PadPolicy with the dataset it is built on."""
+        if self.fps is not None and abs(self.fps - fps) > 1e-6 and self.frame_interval_s is None and self.action_horizon_s is None:
+            logging.info("PAD: the dataset runs at %g fps, the frame counts were for %g fps; they are kept "
+                         "(give the horizons in seconds to keep their duration instead).", fps, self.fps)
+        self.fps = float(fps)
+        self._frames_from_seconds()
+        self._check_horizon()
+
+    def _frames_from_seconds(self) -> None:
+        if self.frame_interval_s is not None:
+            self.frame_interval = _frames(self.frame_interval_s, self.fps)
+        if self.action_horizon_s is not None:
+            self.action_horizon = _frames(self.action_horizon_s, self.fps)
+        elif self.frame_interval_s is not None and self.pose_target == "action":
+            self.action_horizon = self.n_future_frames * self.frame_interval
+
+    def _check_horizon(self) -> None:
+        self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
+        if self.pose_target == "action" and self.n_action_steps > self.action_horizon:
+            raise ValueError(
+                f"n_action_steps ({self.n_action_steps}) cannot exceed action_horizon ({self.action_horizon})."
+            )
+
+    def _frames_known(self) -> None:
+        if self.seconds_pending:
+            raise ValueError(
+                f"frame_interval_s={self.frame_interval_s} / action_horizon_s={self.action_horizon_s} need the "
+                "dataset's frame rate, which LeRobot gives the policy only after it asked which frames to load: "
+                "keep the latent cache on (--policy.latent_cache=auto, the default), or give --policy.fps=<the "
+                "dataset's fps>, or count the horizons in frames (--policy.frame_interval, --policy.action_horizon)."
             )
 
     # --- LeRobot hooks -------------------------------------------------------------------------------
@@ -378,6 +444,7 @@ class PadConfig(PreTrainedConfig):
     def frame_delta_indices(self) -> list[int]:
         """The frames a training sample is made of: the current one and the k future ones, `frame_interval`
         apart. What the offline tools load from a dataset, whether the latent cache is on or not."""
+        self._frames_known()
         return [i * self.frame_interval for i in range(self.n_future_frames + 1)]
 
     @property
@@ -392,6 +459,7 @@ class PadConfig(PreTrainedConfig):
         """The action rows a training sample's chunk is made of (pose_target="action"): now and the next
         action_horizon - 1. What the offline tools load, whether the latent cache is on or not; None for
         state targets, which need no action sequence."""
+        self._frames_known()
         return list(range(self.action_horizon)) if self.pose_target == "action" else None
 
     @property
@@ -409,12 +477,29 @@ class PadConfig(PreTrainedConfig):
 
     # --- Features ------------------------------------------------------------------------------------
     @property
+    def camera_keys(self) -> list[str]:
+        """The `observation.image*` keys PAD sees, the main camera first (validated by `validate_features`)."""
+        if self.cameras:
+            return list(self.cameras)
+        return [self.image_feature] if self.image_feature is not None else self._cameras()
+
+    @property
     def camera_key(self) -> str:
-        """The `observation.image*` key PAD sees (validated by `validate_features`)."""
-        if self.image_feature is not None:
-            return self.image_feature
-        cameras = self._cameras()
+        """The main camera: the extra modality, the pose keypoints and the latent cache's check follow it."""
+        cameras = self.camera_keys
         return cameras[0] if cameras else ""
+
+    @property
+    def predicted_camera_keys(self) -> list[str]:
+        """The cameras whose future is denoised, in `camera_keys` order."""
+        return [self.camera_keys[i] for i in self.predicted_camera_indices]
+
+    @property
+    def predicted_camera_indices(self) -> tuple[int, ...]:
+        """Positions in `camera_keys` of the cameras whose future is denoised."""
+        cameras = self.camera_keys
+        chosen = cameras if self.predicted_cameras is None else self.predicted_cameras
+        return tuple(sorted(cameras.index(key) for key in chosen))
 
     def _cameras(self) -> list[str]:
         """The RGB cameras among the image features: not the extra modality, never a depth image."""
@@ -429,22 +514,32 @@ class PadConfig(PreTrainedConfig):
         return self.output_features[ACTION].shape[0]
 
     def validate_features(self) -> None:
-        cameras = self._cameras()
-        fix = "PAD needs one RGB camera (observation.image*), observation.state and action."
-        if not cameras:
+        """Checks the features against what PAD needs and fixes `cameras` to the ones it sees, so that a
+        checkpoint names them."""
+        available = self._cameras()
+        fix = "PAD needs an RGB camera (observation.image*), observation.state and action."
+        if not available:
             raise ValueError(f"The dataset has no camera image feature. {fix} Features: {self._feature_names()}")
-        if self.image_feature is None and len(cameras) > 1:
+        chosen = self.camera_keys
+        if unknown := [key for key in chosen if key not in available]:
+            flag = "--policy.cameras" if self.cameras else "--policy.image_feature"
+            raise ValueError(f"{flag}: {unknown} not among the dataset's cameras {available}.")
+        if len(set(chosen)) != len(chosen):
+            raise ValueError(f"--policy.cameras names a camera twice: {chosen}.")
+        predicted = self.predicted_cameras
+        if predicted is not None and (not predicted or any(k not in chosen for k in predicted)):
             raise ValueError(
-                f"The dataset has several cameras {cameras}: choose one with --policy.image_feature=<key>."
+                f"--policy.predicted_cameras={predicted} must name one or more of the cameras PAD sees, "
+                f"{chosen} (None: all of them)."
             )
-        if self.image_feature is not None and self.image_feature not in cameras:
-            raise ValueError(f"image_feature {self.image_feature!r} is not a camera of the dataset {cameras}.")
-        channels = self.input_features[self.camera_key].shape[0]
-        if channels != 3:
-            raise ValueError(
-                f"{self.camera_key} has {channels} channels, PAD's image modality expects RGB (3, H, W). "
-                "Pass a depth or other single-channel image as --policy.extra_feature instead."
-            )
+        for key in chosen:
+            channels = self.input_features[key].shape[0]
+            if channels != 3:
+                raise ValueError(
+                    f"{key} has {channels} channels, PAD's image modality expects RGB (3, H, W). "
+                    "Pass a depth or other single-channel image as --policy.extra_feature instead."
+                )
+        self.cameras = chosen
         if self.robot_state_feature is None:
             raise ValueError(f"The dataset has no observation.state feature. {fix} Features: {self._feature_names()}")
         if self.action_feature is None:
@@ -482,6 +577,11 @@ def cache_root(config: PadConfig) -> Path | None:
         base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
         return base / "lerobot_pad" / "latents"
     return Path(setting).expanduser()
+
+
+def _frames(seconds: float, fps: float) -> int:
+    """Seconds -> frames at `fps`, rounded half up, at least 1."""
+    return max(1, math.floor(seconds * fps + 0.5))
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:

@@ -21,7 +21,7 @@ import torch
 from diffusers import DDIMScheduler, DDPMScheduler, DPMSolverMultistepScheduler, UniPCMultistepScheduler
 from torch import Tensor, nn
 
-from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, Modality
+from lerobot_pad.model.dit import CAMERAS, EXTRA, IMAGE, POSE, JointDiT, Modality, image_loss_mask
 
 SOLVERS = {"ddim": DDIMScheduler, "dpmsolver++": DPMSolverMultistepScheduler, "unipc": UniPCMultistepScheduler}
 
@@ -50,7 +50,7 @@ class PadPrediction:
     """What one joint denoising returns, normalised, before any decoding."""
 
     poses: Tensor  # (B, n, d): the action chunk (n = action_horizon) or the k future states
-    image_latents: Tensor  # (B, k, C, h, w)
+    image_latents: Tensor  # (B, k, C, h, P*h): the P predicted cameras side by side
     extra_latents: Tensor | None = None  # (B, k, Ce, he, we)
 
 
@@ -135,6 +135,7 @@ class PadDiffusion(nn.Module):
         if solver not in SOLVERS:
             raise ValueError(f"Unknown solver {solver!r}: choose one of {sorted(SOLVERS)}.")
         self.model = model
+        self.spec = model.spec
         self.schedule = schedule
         self.clip = {name: clip.get(name, False) for name in (IMAGE, POSE, EXTRA)}
         self.clip_range = clip_range
@@ -189,11 +190,13 @@ class PadDiffusion(nn.Module):
             noisy = self.noise_scheduler.add_noise(v, noise[n], levels.of(n))
             noisy = torch.where(_per_sample(levels.clean[n], v), v, noisy)
             noisy = torch.where(_per_sample(levels.pure_noise[n], v), noise[n], noisy)
-            x[n] = Modality(noisy, current[n], present[n])
+            x[n] = _modality(n, noisy, current, present)
         out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
         has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) for n in clean}
         per_sample = {
-            n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n))) * self._loss_weight(levels.of(n)) * has_loss[n]
+            n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n)),
+                    image_loss_mask(self.spec, present.get(CAMERAS), out[n]) if n == IMAGE else None)
+            * self._loss_weight(levels.of(n)) * has_loss[n]
             for n in clean
         }
         return LossTerms(per_sample, has_loss)
@@ -262,7 +265,7 @@ class PadDiffusion(nn.Module):
             inputs = dict(x)
             for n, value in given.items():
                 inputs[n] = value if independent else self.noise_scheduler.add_noise(value, torch.randn_like(value), t_b)
-            bundle = {n: Modality(v, current[n], present[n]) for n, v in inputs.items()}
+            bundle = {n: _modality(n, v, current, present) for n, v in inputs.items()}
             out = denoiser(bundle, fixed.get(IMAGE, t_b), text, pose_timesteps=fixed.get(POSE, t_b))
             for n in denoised:
                 x0 = self._clean_estimate(n, out[n], x[n], t)
@@ -286,6 +289,15 @@ def _per_sample(flags: Tensor, like: Tensor) -> Tensor:
     return flags.view(-1, *([1] * (like.ndim - 1)))
 
 
-def _mse(prediction: Tensor, target: Tensor) -> Tensor:
-    """Per-sample mean squared error: (B, ...) -> (B,)."""
-    return (prediction.float() - target.float()).pow(2).flatten(1).mean(1)
+def _modality(name: str, noisy: Tensor, current: dict[str, Tensor], present: dict[str, Tensor]) -> Modality:
+    return Modality(noisy, current[name], present[name], present.get(CAMERAS) if name == IMAGE else None)
+
+
+def _mse(prediction: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+    """Per-sample mean squared error: (B, ...) -> (B,); over the elements where `mask` (broadcastable to
+    the prediction) is 1 when given."""
+    error = (prediction.float() - target.float()).pow(2)
+    if mask is None:
+        return error.flatten(1).mean(1)
+    mask = mask.float().expand_as(error)
+    return (error * mask).flatten(1).sum(1) / mask.flatten(1).sum(1).clamp(min=1)

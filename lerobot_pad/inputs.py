@@ -8,7 +8,9 @@ the latent cache and the normalisers handed in.
                           batch's own future frames or pose targets are given to the denoiser
 
 A training batch holds the k+1 frames of each camera (B, k+1, C, H, W), or only the current one when
-the latent cache serves the k future latents (B, C, H, W); an observation holds the current one.
+the latent cache serves the k future latents (B, C, H, W); an observation holds the current one. The
+cameras' latents are laid side by side along the width, (B, T, Cl, h, N*h), the image modality of
+several cameras; the presence bundle then holds `CAMERAS` (B, N) beside each modality's (B,).
 """
 
 from __future__ import annotations
@@ -21,9 +23,9 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_pad.configuration_pad import PadConfig
-from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
 from lerobot_pad.model.augment import draw_shifts, shift_frames
-from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiTSpec
+from lerobot_pad.model.dit import CAMERAS, EXTRA, IMAGE, POSE, JointDiTSpec
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.text_encoders import TextEncoder
 from lerobot_pad.training_latents import SampleLatents, TrainingLatents
@@ -97,19 +99,22 @@ class PadInputs:
         (future states or action chunk), when it holds only the current one (LeRobot loads that when the
         cache is on)."""
         c = self.config
-        if c.camera_key not in batch:
-            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
-        frames = batch[c.camera_key]  # (B, k+1, 3, H, W), or (B, 3, H, W): only the current frame
-        if frames.ndim == 4:
+        self.check_cameras(batch)
+        if batch[c.camera_key].ndim == 4:  # (B, 3, H, W): only the current frame
             return self.cached_sample(batch)
-        if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
-            raise ValueError(
-                f"{c.camera_key} should hold k+1={c.n_future_frames + 1} frames per sample (or only the current "
-                f"one, with the latent cache), got {tuple(frames.shape)}: load the dataset with the policy's "
-                "delta timestamps (LeRobot's make_dataset does; lerobot_pad.loading.open_dataset loads the k+1)."
-            )
-        cached = None if self.latent_cache is None else self.latent_cache.latents(batch, frames)
-        image = _encode(self.encoders.image, frames) if cached is None else cached
+        latents = []
+        for key in c.camera_keys:
+            frames = batch[key]  # (B, k+1, 3, H, W)
+            if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
+                raise ValueError(
+                    f"{key} should hold k+1={c.n_future_frames + 1} frames per sample (or only the current "
+                    f"one, with the latent cache), got {tuple(frames.shape)}: load the dataset with the policy's "
+                    "delta timestamps (LeRobot's make_dataset does; lerobot_pad.loading.open_dataset loads the k+1)."
+                )
+            cached = None if self.latent_cache is None else self.latent_cache.latents(batch, frames, key)
+            latents.append(_encode(self.encoders.image, frames) if cached is None else cached)
+        image = torch.cat(latents, dim=-1)  # (B, k+1, Cl, h, N*h)
+        frames = batch[c.camera_key]
         extra = self.extra_frames(batch)  # (B, k+1, Ce, H, W)
         if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):
             raise ValueError(f"{c.extra_feature} should hold the k+1 frames of {c.camera_key}, got {tuple(extra.shape)}.")
@@ -152,19 +157,26 @@ class PadInputs:
         and the instruction embedding (B, text_dim). sample: the batch's latents when the caller has them
         (training), else the current frames are encoded."""
         c = self.config
-        if c.camera_key not in batch:
-            raise KeyError(f"PAD needs {c.camera_key!r} in the batch; got keys {sorted(batch)}.")
-        image = batch[c.camera_key]
-        image = image[:, 0] if image.ndim == 5 else image  # (B, 3, H, W)
-        if image.shape[1] != 3:
-            raise ValueError(f"{c.camera_key} has {image.shape[1]} channels; PAD expects RGB (B, 3, H, W).")
-        b, device, dtype = image.shape[0], image.device, image.dtype
+        self.check_cameras(batch)
+        if sample is None:
+            now = [batch[key][:, 0] if batch[key].ndim == 5 else batch[key] for key in c.camera_keys]  # (B, 3, H, W)
+            for key, image in zip(c.camera_keys, now, strict=True):
+                if image.shape[1] != 3:
+                    raise ValueError(f"{key} has {image.shape[1]} channels; PAD expects RGB (B, 3, H, W).")
+            image_now = torch.cat([_encode(self.encoders.image, image[:, None])[:, 0] for image in now], dim=-1)
+        else:
+            image_now = sample.image[:, 0]  # (B, Cl, h, N*h)
+        b, device, dtype = image_now.shape[0], image_now.device, batch[c.camera_key].dtype
         pose_present = _presence(batch.get(POSE_IS_PAD), b, device)
+        present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
+        cameras = self.camera_presence(batch, b, device)
+        if cameras is not None:  # a missing camera's filler pixels condition nothing
+            present[CAMERAS] = cameras
+            image_now = image_now * cameras.repeat_interleave(image_now.shape[-1] // len(c.camera_keys), 1)[:, None, None]
         current = {
-            IMAGE: _encode(self.encoders.image, image[:, None])[:, 0] if sample is None else sample.image[:, 0],
+            IMAGE: image_now.to(dtype),
             POSE: self.current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
         }
-        present = {IMAGE: torch.ones(b, device=device), POSE: pose_present}
         if c.extra_feature:
             # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
             if sample is not None:
@@ -231,6 +243,21 @@ class PadInputs:
             else:
                 out[EXTRA] = sample.extra[:, 1:].flatten(1, 2).to(dtype)  # (B, k*Ce, he, we)
         return out
+
+    def check_cameras(self, batch: dict[str, Tensor]) -> None:
+        if missing := [key for key in self.config.camera_keys if key not in batch]:
+            raise KeyError(
+                f"PAD needs the cameras {missing} in the batch (it was trained on {self.config.camera_keys}); "
+                f"got keys {sorted(batch)}. A robot or env must give every camera the policy saw."
+            )
+
+    def camera_presence(self, batch: dict[str, Tensor], batch_size: int, device: torch.device) -> Tensor | None:
+        """(B, N) float, 1 = the sample has this camera, from its `<camera>_is_pad` flags; None when the
+        batch flags none (every camera present)."""
+        flags = [batch.get(camera_is_pad(key)) for key in self.config.camera_keys]
+        if all(flag is None for flag in flags):
+            return None
+        return torch.stack([_presence(flag, batch_size, device) for flag in flags], dim=1)
 
     def extra_frames(self, batch: dict[str, Tensor]) -> Tensor | None:
         """The extra modality's frames, (B, [T,] Ce, H, W), its first `extra_channels` channels; None when

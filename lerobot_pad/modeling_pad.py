@@ -55,6 +55,8 @@ class PadPolicy(PreTrainedPolicy):
         super().__init__(config)
         if dataset_meta is not None:
             take_dataset_features(config, dataset_meta)
+            config.use_fps(dataset_meta.fps)
+        config._frames_known()
         config.validate_features()
         self.config = config
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
@@ -80,6 +82,8 @@ class PadPolicy(PreTrainedPolicy):
             pose_embedding=config.pose_embedding,
             position_layout=config.position_layout,
             pose_keypoints=config.pose_keypoints,
+            cameras=len(config.camera_keys),
+            predicted_cameras=None if config.predicted_cameras is None else config.predicted_camera_indices,
         )
         _check_patch_size(config, image)
         if 2 * config.random_shift >= image.latent_size:
@@ -238,7 +242,7 @@ class PadPolicy(PreTrainedPolicy):
         else:
             current, present, text, given = self.inputs.analysis(batch, mode)
         shapes = {
-            IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.latent_size),
+            IMAGE: (s.n_future * s.latent_channels, s.latent_size, s.cameras * s.latent_size),
             POSE: (s.pose_target_dim,),
         }
         if c.extra_feature:
@@ -254,9 +258,11 @@ class PadPolicy(PreTrainedPolicy):
         if n > 1:  # the poses' mean over the n draws; the first draw's frames
             x = {k: v.view(b, n, *v.shape[1:]).mean(1) if k == POSE else v.view(b, n, *v.shape[1:])[:, 0]
                  for k, v in x.items()}
+        h = s.latent_size  # the predicted cameras' latents, side by side
+        image = torch.cat([x[IMAGE][..., i * h : (i + 1) * h] for i in s.predicted], dim=-1)
         return PadPrediction(
             poses=x[POSE].view(b, *self.pose_shape),
-            image_latents=x[IMAGE].view(b, s.n_future, s.latent_channels, s.latent_size, s.latent_size),
+            image_latents=image.view(b, s.n_future, s.latent_channels, h, len(s.predicted) * h),
             extra_latents=x[EXTRA].view(b, s.n_future, s.extra_channels, s.extra_size, s.extra_size)
             if c.extra_feature
             else None,
@@ -264,9 +270,12 @@ class PadPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def decode_frames(self, prediction: PadPrediction) -> Tensor:
-        """Predicted future frames as images in [0, 1]: (B, k, 3, S, S)."""
-        latents = prediction.image_latents
-        frames = self.encoders.image.decode(latents.flatten(0, 1))
+        """Predicted future frames as images in [0, 1]: (B, k, 3, S, P*S), the P predicted cameras
+        (`config.predicted_cameras`) side by side, each decoded on its own."""
+        latents = prediction.image_latents  # (B, k, C, h, P*h)
+        per_camera = latents.split(self.spec.latent_size, dim=-1)
+        frames = [self.encoders.image.decode(part.flatten(0, 1)) for part in per_camera]
+        frames = torch.cat(frames, dim=-1)
         return frames.view(*latents.shape[:2], *frames.shape[1:])
 
     @torch.no_grad()

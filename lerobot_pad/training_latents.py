@@ -112,7 +112,7 @@ class SampleLatents:
     """A training sample's k+1 frames as the denoiser sees them (now first), and its pose targets when
     they came from the cache (future states or action chunk)."""
 
-    image: Tensor  # (B, k+1, C, h, w) latents of the camera's frames: now, then the k future ones
+    image: Tensor  # (B, k+1, C, h, N*w) latents of the cameras' frames side by side: now, then the k future ones
     extra: Tensor | None  # (B, k+1, Ce, he, we) latents of the extra modality; None: the batch has none
     future_states: Tensor | None  # (B, k, S) observation.state at the k future frames; None unless
     # pose_target="state". From TrainingLatents.sample unnormalised (the dataset's column); PadPolicy
@@ -124,15 +124,20 @@ class SampleLatents:
 
 class TrainingLatents:
     """PadPolicy's view of the cache: the latents of a training batch's k+1 frames. Opens (or builds) the
-    stores (and reads the episode bounds) on first use: the camera's (`store`), the extra modality's
+    stores (and reads the episode bounds) on first use: each camera's (`stores`), the extra modality's
     (`extra_store`)."""
 
     def __init__(self, config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder, extra: PixelEncoder | None = None):
         self.config, self.meta, self.encoder, self.extra_encoder = config, meta, encoder, extra
         self.bounds: EpisodeBounds | None = None
-        self.store: LatentStore | None = None
+        self.stores: dict[str, LatentStore] = {}
         self.extra_store: LatentStore | None = None
         self._columns: dict[str, Tensor] = {}  # (total_frames, D) observation.state / action, unnormalised
+
+    @property
+    def store(self) -> LatentStore | None:
+        """The main camera's store, once opened."""
+        return self.stores.get(self.config.camera_key)
 
     @classmethod
     def for_policy(cls, config: PadConfig, meta, encoder, extra: PixelEncoder | None = None) -> TrainingLatents | None:
@@ -143,10 +148,11 @@ class TrainingLatents:
         """Whether `batch` is a dataset sample the cache can complete (it carries its frame indices)."""
         return "index" in batch and "episode_index" in batch
 
-    def _image_store(self) -> LatentStore:
-        if self.store is None:
-            self.store = open_latent_cache(self.config, self.meta, self.encoder)
-        return self.store
+    def _image_store(self, camera: str | None = None) -> LatentStore:
+        camera = camera or self.config.camera_key
+        if camera not in self.stores:
+            self.stores[camera] = open_latent_cache(self.config, self.meta, self.encoder, camera_key=camera)
+        return self.stores[camera]
 
     def _extra_store(self) -> LatentStore:
         if self.extra_store is None:
@@ -167,11 +173,12 @@ class TrainingLatents:
             self._columns[key] = read_column(self.meta, key)
         return self._columns[key]
 
-    def latents(self, batch: dict[str, Tensor], frames: Tensor) -> Tensor | None:
-        """frames (B, k+1, 3, H, W) of the batch -> their latents (B, k+1, C, h, w), checked, or None."""
+    def latents(self, batch: dict[str, Tensor], frames: Tensor, camera: str | None = None) -> Tensor | None:
+        """frames (B, k+1, 3, H, W) of the batch's `camera` (default: the main one) -> their latents
+        (B, k+1, C, h, w), checked, or None."""
         if not self.serves(batch):
             return None
-        store = self._image_store()
+        store = self._image_store(camera)
         indices = self._frame_indices(batch)
         store.check(indices, frames)
         return store.gather(indices).to(device=frames.device, dtype=frames.dtype)
@@ -182,9 +189,12 @@ class TrainingLatents:
         c = self.config
         frame = batch[c.camera_key]  # (B, 3, H, W)
         indices = self._frame_indices(batch)  # (B, k+1)
-        store = self._image_store()
-        store.check(indices[:, 0], frame)
-        image = store.gather(indices).to(device=frame.device, dtype=frame.dtype)
+        latents = []
+        for camera in c.camera_keys:
+            store = self._image_store(camera)
+            store.check(indices[:, 0], batch[camera])
+            latents.append(store.gather(indices).to(device=frame.device, dtype=frame.dtype))
+        image = torch.cat(latents, dim=-1)  # (B, k+1, C, h, N*w)
         extra = None
         if c.extra_feature and c.extra_feature in batch:
             extra_store = self._extra_store()

@@ -94,7 +94,7 @@ def dataset_meta_like(repo_id: str, state_dim: int, action_dim: int, low: float,
         "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
     }
     stats = {"observation.state": _flat_stats(state_dim, low, high), "action": _flat_stats(action_dim, low, high)}
-    return SimpleNamespace(repo_id=repo_id, total_frames=frames, features=features, stats=stats)
+    return SimpleNamespace(repo_id=repo_id, total_frames=frames, features=features, stats=stats, fps=10)
 
 
 def train_batch(config: PadConfig, batch_size: int = 4, generator: torch.Generator | None = None) -> dict:

@@ -97,13 +97,17 @@ def test_image_of_unexpected_channels():
         PadPolicy(tiny_config(input_features=inputs, output_features=outputs))
 
 
-def test_several_cameras_need_a_choice():
+def test_every_camera_is_seen_unless_one_is_chosen():
     inputs, outputs = tiny_features()
     inputs["observation.images.wrist"] = PolicyFeature(FeatureType.VISUAL, (3, 24, 24))
-    with pytest.raises(ValueError, match="--policy.image_feature"):
-        PadPolicy(tiny_config(input_features=inputs, output_features=outputs))
+    both = PadPolicy(tiny_config(input_features=inputs, output_features=outputs))
+    assert both.config.cameras == ["observation.image", "observation.images.wrist"] and both.spec.cameras == 2
     policy = PadPolicy(tiny_config(input_features=inputs, output_features=outputs, image_feature="observation.images.wrist"))
-    assert policy.config.camera_key == "observation.images.wrist"
+    assert policy.config.camera_keys == ["observation.images.wrist"] and policy.spec.cameras == 1
+    with pytest.raises(ValueError, match=r"--policy.cameras: \['observation.images.top'\] not among"):
+        PadPolicy(tiny_config(input_features=inputs, output_features=outputs, cameras=["observation.images.top"]))
+    with pytest.raises(ValueError, match="predicted_cameras"):
+        PadPolicy(tiny_config(input_features=inputs, output_features=outputs, predicted_cameras=["observation.images.top"]))
 
 
 def test_unknown_model_size():

@@ -365,7 +365,7 @@ def _meta(state_dim=4, action_dim=4):
         "observation.state": {"dtype": "float32", "shape": (state_dim,), "names": None},
         "action": {"dtype": "float32", "shape": (action_dim,), "names": None},
     }
-    return SimpleNamespace(repo_id="robot/new", total_frames=50, features=features,
+    return SimpleNamespace(repo_id="robot/new", total_frames=50, features=features, fps=10,
                            stats={"observation.state": stats(state_dim), "action": stats(action_dim)})
 
 

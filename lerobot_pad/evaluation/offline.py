@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from lerobot_pad.loading import load_policy, open_dataset, read_config
-from lerobot_pad.model.image_encoders import resize
+from lerobot_pad.model.image_encoders import side_by_side
 
 if TYPE_CHECKING:
     from lerobot.configs.policies import PreTrainedConfig
@@ -197,10 +197,9 @@ def prediction_quality(
             add(prefix + "gripper_first_abs", (future[:, 0, 3] - state[:, 1, 3]).abs())
 
     def image_figures(prediction, raw, prefix: str) -> None:
-        frames = raw[c.camera_key]  # (B, k+1, 3, H, W) in [0, 1]
-        predicted = policy.decode_frames(prediction).cpu()  # (B, k, 3, s, s)
-        b, size = predicted.shape[0], predicted.shape[-1]
-        true = resize(frames.flatten(0, 1), size).view(b, -1, 3, size, size).clamp(0, 1)
+        predicted = policy.decode_frames(prediction).cpu()  # (B, k, 3, s, P*s)
+        # (B, k+1, 3, s, P*s): the predicted cameras' frames in [0, 1], side by side as predicted
+        true = side_by_side([raw[key] for key in c.predicted_camera_keys], predicted.shape[-2]).clamp(0, 1)
         add(prefix + "image_mse", ((predicted - true[:, 1:]) ** 2).mean((2, 3, 4)))
         if not prefix:
             add("copy_current_mse", ((true[:, :1] - true[:, 1:]) ** 2).mean((2, 3, 4)))

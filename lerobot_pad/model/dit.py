@@ -1,7 +1,10 @@
 """The joint Diffusion Transformer of PAD.
 
 One DiT with adaLN-Zero blocks denoises three modalities at once:
-    image  : k noisy future latents + the clean current latent, stacked on channels, patchified
+    image  : k noisy future latents + the clean current latent, stacked on channels, patchified; with
+             several cameras their latents sit side by side along the width (B, C, h, N*h), each camera
+             patchified on its own with the same position table and told apart by a learned camera
+             embedding; a camera can be conditioning only (its future is neither fed nor learned)
     pose   : k noisy future poses (or an action chunk) + the current pose [+ keypoints of the current
              frame] -> MLP (or the authors' Linear) -> ONE token
     extra  : (optional, e.g. depth) same layout as the image, its own patchifier
@@ -23,15 +26,17 @@ import torch.nn.functional as F  # noqa: N812
 from torch import Tensor, nn
 
 IMAGE, POSE, EXTRA = "image", "pose", "extra"  # the modality names of a bundle
+CAMERAS = "cameras"  # the presence bundle's (B, N) camera presence, beside each modality's (B,)
 
 
 @dataclass
 class Modality:
     """One modality of a denoiser input: what is denoised, what it is conditioned on, who has it."""
 
-    noisy: Tensor  # image/extra (B, k*C, h, w); pose (B, pose_target_dim)
-    current: Tensor  # image/extra (B, C, h, w); pose (B, pose_current_dim)
+    noisy: Tensor  # image (B, k*C, h, N*h) for N cameras side by side; extra (B, k*Ce, he, we); pose (B, pose_target_dim)
+    current: Tensor  # image (B, C, h, N*h); extra (B, Ce, he, we); pose (B, pose_current_dim)
     present: Tensor  # (B,) float, 1 = the sample has this modality, 0 = padded (masked, no loss)
+    cameras: Tensor | None = None  # image only: (B, N) float, 1 = the sample has this camera (None: all)
 
 
 @dataclass(frozen=True)
@@ -57,10 +62,20 @@ class JointDiTSpec:
     pose_embedding: str = "mlp"  # "mlp" (Linear-SiLU-Linear) or "linear" (the authors': Linear + 1-D sin-cos)
     position_layout: str = "dit"  # of the fixed 2-D sin-cos table, see sincos_2d
     pose_keypoints: int = 0  # spatial-softmax keypoints of the current frame in the pose token's input (0: none)
+    cameras: int = 1  # N, cameras side by side in the image modality
+    predicted_cameras: tuple[int, ...] | None = None  # the cameras whose future is denoised (None: all)
+
+    @property
+    def camera_tokens(self) -> int:
+        return (self.latent_size // self.patch_size) ** 2
 
     @property
     def image_tokens(self) -> int:
-        return (self.latent_size // self.patch_size) ** 2
+        return self.cameras * self.camera_tokens
+
+    @property
+    def predicted(self) -> tuple[int, ...]:
+        return tuple(range(self.cameras)) if self.predicted_cameras is None else tuple(self.predicted_cameras)
 
     @property
     def extra_tokens(self) -> int:
@@ -227,6 +242,18 @@ def unpatchify(x: Tensor, channels: int, patch: int) -> Tensor:
     return torch.einsum("bhwpqc->bchpwq", x).reshape(b, channels, g * patch, g * patch)
 
 
+def image_loss_mask(spec: JointDiTSpec, cameras: Tensor | None, like: Tensor) -> Tensor | None:
+    """Which elements of an image estimate `like` (B, k*C, h, N*h) have a loss: those of the predicted
+    cameras a sample has (`cameras` (B, N), None: all), as (B, 1, 1, N*h) float; None when every one has."""
+    if cameras is None and len(spec.predicted) == spec.cameras:
+        return None
+    keep = torch.zeros(spec.cameras, device=like.device, dtype=like.dtype)
+    keep[list(spec.predicted)] = 1
+    per_camera = keep[None] if cameras is None else cameras.to(like.dtype) * keep[None]  # (B or 1, N)
+    per_camera = per_camera.expand(like.shape[0], -1)
+    return per_camera.repeat_interleave(like.shape[-1] // spec.cameras, dim=1)[:, None, None, :]
+
+
 class JointDiT(nn.Module):
     """Denoiser of image latents, poses and an optional extra modality in one token sequence."""
 
@@ -238,6 +265,8 @@ class JointDiT(nn.Module):
         grid = s.latent_size // s.patch_size
         image_pos = sincos_2d(d, grid, s.position_layout)
         self.image_embed = PatchEmbed((s.n_future + 1) * s.latent_channels, s.patch_size, d, image_pos)
+        if s.cameras > 1:  # which camera a token shows (one camera: none, as the paper and DiT)
+            self.camera_embed = nn.Parameter(torch.zeros(s.cameras, d))
         pose_in = s.pose_target_dim + s.pose_current_dim + 2 * s.pose_keypoints
         if s.pose_keypoints:
             self.keypoints = CurrentFrameKeypoints(s.latent_channels, s.latent_size, s.pose_keypoints)
@@ -274,6 +303,8 @@ class JointDiT(nn.Module):
             nn.init.zeros_(embed.proj.bias)
         for layer in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
             nn.init.normal_(layer.weight, std=0.02)
+        if self.spec.cameras > 1:
+            nn.init.normal_(self.camera_embed, std=0.02)
         if self.spec.pose_timestep:
             # Zero output at init: the model starts as the shared-timestep one (also when a shared-noise
             # checkpoint is fine-tuned with independent noise levels).
@@ -300,24 +331,53 @@ class JointDiT(nn.Module):
         if s.extra_channels:
             self.extra_embed.pos.copy_(aligned_positions(image_pos, grid, s.extra_size // s.extra_patch_size)[None])
 
-    def attention_mask(self, pose_present: Tensor, extra_present: Tensor | None = None) -> Tensor:
+    def attention_mask(
+        self, pose_present: Tensor, extra_present: Tensor | None = None, cameras: Tensor | None = None
+    ) -> Tensor:
         """(B, 1, L, L) bool, True where query token i may attend to key token j.
 
-        Keys of a missing modality are blocked for every query; image queries may not attend to pose
-        and extra keys unless `image_attends_to_other_modalities`. Every query keeps the image keys, so
-        no row is empty.
+        Keys of a missing modality (or camera, `cameras` (B, N)) are blocked for every query; image
+        queries may not attend to pose and extra keys unless `image_attends_to_other_modalities`. Every
+        query keeps the image keys of the cameras present and every image token itself, so no row is empty.
         """
         s = self.spec
         b, device = pose_present.shape[0], pose_present.device
         n_img = s.image_tokens
         key_ok = torch.ones(b, s.num_tokens, dtype=torch.bool, device=device)
+        if cameras is not None:
+            key_ok[:, :n_img] = cameras.bool().repeat_interleave(s.camera_tokens, dim=1)
         key_ok[:, n_img] = pose_present
         if s.extra_channels:
             key_ok[:, n_img + 1 :] = extra_present[:, None]
         mask = key_ok[:, None, :].expand(b, s.num_tokens, s.num_tokens).clone()
         if not s.image_attends_to_other_modalities:
             mask[:, :n_img, n_img:] = False
+        if cameras is not None:
+            diagonal = torch.arange(n_img, device=device)
+            mask[:, diagonal, diagonal] = True
         return mask[:, None]
+
+    def _embed_image(self, image: Modality) -> Tensor:
+        """(B, (k+1)*C, h, N*h) -> (B, N*T_I, D): each camera patchified on its own, then its embedding."""
+        s = self.spec
+        noisy = image.noisy
+        if len(s.predicted) < s.cameras:  # conditioning-only cameras: their futures are not fed
+            noisy = noisy * image_loss_mask(s, None, noisy)
+        x = torch.cat([noisy, image.current], dim=1)  # the noisy futures first, the clean current frame last
+        b = x.shape[0]
+        per_camera = torch.stack(x.chunk(s.cameras, dim=-1), dim=1).flatten(0, 1)  # (B*N, (k+1)*C, h, h)
+        tokens = self.image_embed(per_camera).reshape(b, s.image_tokens, -1)
+        if s.cameras > 1:
+            tokens = tokens + self.camera_embed.repeat_interleave(s.camera_tokens, dim=0)
+        return tokens
+
+    def _image_out(self, tokens: Tensor, c: Tensor) -> Tensor:
+        """(B, N*T_I, D) -> (B, k*C, h, N*h)."""
+        s = self.spec
+        b = tokens.shape[0]
+        out = self.image_head(tokens, c).reshape(b * s.cameras, s.camera_tokens, -1)
+        out = unpatchify(out, s.n_future * s.latent_channels, s.patch_size)  # (B*N, k*C, h, h)
+        return torch.cat(out.view(b, s.cameras, *out.shape[1:]).unbind(1), dim=-1)
 
     def forward(
         self, x: dict[str, Modality], timesteps: Tensor, text: Tensor, pose_timesteps: Tensor | None = None
@@ -330,8 +390,9 @@ class JointDiT(nn.Module):
         image, pose = x[IMAGE], x[POSE]
         extra = x.get(EXTRA) if s.extra_channels else None
         # Channel order as the authors: the noisy futures first, the clean current frame last.
-        tokens = [self.image_embed(torch.cat([image.noisy, image.current], dim=1))]  # (B, T_I, D)
-        pose_in = [pose.noisy, pose.current] + ([self.keypoints(image.current)] if s.pose_keypoints else [])
+        tokens = [self._embed_image(image)]  # (B, N*T_I, D)
+        main_now = image.current[..., : s.latent_size]  # the main camera's current latent (B, C, h, h)
+        pose_in = [pose.noisy, pose.current] + ([self.keypoints(main_now)] if s.pose_keypoints else [])
         tokens.append(self.pose_embed(torch.cat(pose_in, dim=1))[:, None])  # (B, 1, D)
         if s.extra_channels:
             tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
@@ -339,12 +400,13 @@ class JointDiT(nn.Module):
         c = self.t_embed(timesteps) + self.text_proj(text)  # (B, D)
         if s.pose_timestep:
             c = c + self.pose_t_embed(timesteps if pose_timesteps is None else pose_timesteps)
-        mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None)
+        mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None,
+                                   image.cameras)
         for block in self.blocks:
             h = block(h, c, mask)
         n_img = s.image_tokens
         out = {
-            IMAGE: unpatchify(self.image_head(h[:, :n_img], c), s.n_future * s.latent_channels, s.patch_size),
+            IMAGE: self._image_out(h[:, :n_img], c),
             POSE: self.pose_head(h[:, n_img : n_img + 1], c)[:, 0],
         }
         if s.extra_channels:

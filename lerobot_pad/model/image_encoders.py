@@ -21,6 +21,13 @@ def resize(images: Tensor, size: int) -> Tensor:
     return F.interpolate(images, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
 
 
+def side_by_side(frames: list[Tensor], size: int) -> Tensor:
+    """Cameras' frames (..., C, H_i, W_i) each resized to size x size and laid side by side along the width:
+    (..., C, size, N*size), the layout of the image modality of several cameras."""
+    squares = [resize(f.flatten(0, -4), size).view(*f.shape[:-2], size, size) for f in frames]
+    return torch.cat(squares, dim=-1)
+
+
 class PixelEncoder(nn.Module):
     """No weights: latent = resized image in [-1, 1]."""
 

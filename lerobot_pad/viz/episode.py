@@ -12,6 +12,7 @@ from torch import Tensor
 from tqdm import tqdm
 
 from lerobot_pad.loading import load_policy, open_dataset
+from lerobot_pad.model.image_encoders import side_by_side
 from lerobot_pad.viz.drawing import imagination_grid, save_mp4, save_png
 
 logger = logging.getLogger(__name__)
@@ -56,14 +57,15 @@ def imagine_episode(
     torch.manual_seed(seed)
     for index in tqdm(range(0, len(dataset), every), desc=f"imagining episode {episode}", unit="frame"):
         item = dataset[index]
-        frames = item[c.camera_key]  # (k+1, 3, H, W)
+        # (k+1, 3, S, P*S): the predicted cameras side by side, as the model imagines them
+        frames = side_by_side([item[key] for key in c.predicted_camera_keys], policy.encoders.image.size)
         # a batch of one sample with its delta frames (LeRobot's batch step adds no dimension to those)
         batch = {k: v[None] for k, v in item.items() if isinstance(v, Tensor)}
         batch["task"] = [item["task"]]
         batch = preprocessor(batch)
         prediction = policy.predict(batch, num_inference_steps=num_inference_steps, mode=mode)
         imagined = policy.decode_frames(prediction)[0]
-        pad = item.get(f"{c.camera_key}_is_pad")
+        pad = item.get(f"{c.camera_key}_is_pad")  # LeRobot's: the frames past the episode's end
         grid = imagination_grid(frames[0], imagined, frames[1:], None if pad is None else ~pad[1:])
         grids.append(grid)
         written.append(save_png(grid, output_dir / f"episode_{episode:04d}_frame_{index:05d}.png"))

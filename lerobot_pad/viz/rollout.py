@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 
 from lerobot_pad.loading import make_processors
+from lerobot_pad.model.image_encoders import side_by_side
 from lerobot_pad.viz.drawing import GREY, imagination_grid, save_mp4, save_png, to_uint8
 
 if TYPE_CHECKING:
@@ -116,13 +117,15 @@ class ImaginationRecorder:
         return preprocess
 
     def observe(self, observation: dict) -> None:
-        key = self.policy.config.camera_key
-        if key not in observation:  # a camera the policy's preprocessor renames
-            cameras = [k for k in observation if k.startswith("observation.image")]
-            if not cameras:
+        config = self.policy.config
+        keys = [k for k in config.predicted_camera_keys if k in observation]
+        if not keys:  # a camera the policy's preprocessor renames
+            keys = [k for k in observation if k.startswith("observation.image")][:1]
+            if not keys:
                 raise RolloutSettingsError(f"The env gives no camera image: {sorted(observation)}.")
-            key = cameras[0]
-        self._pending = to_uint8(observation[key][:1], self.tile)[0]  # (1, 3, H, W) in [0, 1]: read only
+        size = self.policy.encoders.image.size  # the predicted cameras side by side, as the model imagines them
+        frame = side_by_side([observation[k][:1] for k in keys], size)  # (1, 3, S, P*S) in [0, 1]: read only
+        self._pending = to_uint8(frame, self.tile)[0]
 
     def __call__(self, env: object) -> None:
         if self._pending is not None:  # the policy has acted on it: this step's prediction is there
