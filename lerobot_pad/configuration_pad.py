@@ -34,6 +34,21 @@ LATENT_CACHE_DTYPES = ("float16", "float32")
 LATENT_CACHE_ENV = "LEROBOT_PAD_LATENT_CACHE"  # overrides the folder of latent_cache="auto"
 LATENT_CACHE_OFF = (None, "", "off", "none", "null", "false")
 
+# The paper's training and sampling settings where the defaults differ from them (the defaults are this
+# project's small-data measurements): what configs/pad_xl2_metaworld_paper.json sets and what imported DiT
+# and authors' checkpoints, trained that way, are given.
+PAPER_SETTINGS: dict[str, object] = {
+    "prediction_type": "epsilon",
+    "solver": "ddim",
+    "num_inference_steps": 75,
+    "n_action_steps": 1,
+    "controller_max_replans": 20,
+    "pose_loss_weight_start": 0.0,
+    "loss_weight_ramp_steps": 100_000,
+    "optimizer_lr": 1e-4,
+    "ema_decay": 0.0,
+}
+
 # Frozen encoders the paper uses (the CPU presets' offline sentence model: DEFAULT_SENTENCE_MODEL).
 DEFAULT_VAE = "stabilityai/sd-vae-ft-mse"
 DEFAULT_CLIP = "openai/clip-vit-base-patch32"
@@ -45,6 +60,11 @@ class PadConfig(PreTrainedConfig):
     """Configuration of `PadPolicy`: one Diffusion Transformer that denoises k future image latents and
     the future robot poses (or actions) jointly, conditioned on the current image, the current pose and a
     language instruction.
+
+    The defaults are the settings this project measured best for small data (tens of demos) on one
+    machine (docs/results.md; docs/own_robot.md lists them): the compact preset on pixel latents, the
+    clean-sample target, lr 1e-3, a weights' average, DPM-Solver++ with 10 steps, 4 actions per plan.
+    The paper's XL/2 GPU recipe (`PAPER_SETTINGS`) is configs/pad_xl2_metaworld_paper.json.
 
     Inputs / outputs (taken from the dataset or the env by LeRobot):
         - the RGB cameras among the `observation.image*` features (all of them, or the ones `cameras`
@@ -129,7 +149,7 @@ class PadConfig(PreTrainedConfig):
         action_horizon: Number of future actions predicted with `pose_target="action"`. None:
             `n_future_frames * frame_interval`.
         n_action_steps: Actions executed from one prediction before replanning (1: execute the first
-            and replan, as the paper).
+            and replan, as the paper; 4: the measured best with 12-step chunks, docs/results.md).
         executor: How predictions become env actions: "action_queue" (predicted actions, replanning every
             `n_action_steps`; needs pose_target="action") or "pose_controller" (the Meta-World
             pose-target controller; needs pose_target="state"). None: the one that fits `pose_target`.
@@ -140,8 +160,8 @@ class PadConfig(PreTrainedConfig):
         controller_tolerance: The target is reached closer than this, in metres (the authors: 0.005).
         controller_max_steps_per_target: Env steps per predicted target before replanning (the authors: 50).
         controller_max_replans: Predictions per episode; afterwards the hand is held still until the env
-            resets (the authors: 20, with 50-step budgets in 1000-step episodes). None: unlimited, as in
-            configs/pad_metaworld_cpu.json: with 4-frame targets even perfect predictions need 17-22 per
+            resets (the authors: 20, with 50-step budgets in 1000-step episodes). None (the default):
+            unlimited: with 4-frame targets even perfect predictions need 17-22 per
             Meta-World episode, so the cap leaves a model no room for a short step (docs/results.md).
         extra_feature: Dataset key of an extra image-like modality, values in [0, 1], e.g. the depth our
             Meta-World collector records ("observation.images.depth", never taken for an RGB camera);
@@ -155,7 +175,8 @@ class PadConfig(PreTrainedConfig):
             ones, whose forward-dynamics mode predicts the frames from the actions.
         num_train_timesteps: DDPM steps of the forward process.
         beta_schedule, beta_start, beta_end: DDPM noise schedule (the authors: linear 1e-4..0.02).
-        num_inference_steps: Solver steps at execution (the paper: 75 DDIM steps).
+        num_inference_steps: Solver steps at execution (the paper: 75 DDIM steps; the default: 10 of
+            DPM-Solver++, as good as DDIM 20 on held-out demos, docs/results.md).
         solver: The diffusers solver that samples at execution: "ddim" (the paper), "dpmsolver++"
             (DPMSolverMultistepScheduler) or "unipc" (UniPCMultistepScheduler), multistep solvers made to
             reach DDIM's quality in fewer steps (docs/results.md: one measurement). It holds no weights: a checkpoint trained with any samples with
@@ -180,7 +201,7 @@ class PadConfig(PreTrainedConfig):
             need not sum to 1.
         prediction_type: What the denoiser predicts, as diffusers names it: "epsilon" (the noise; the paper
             and DiT), "sample" (the clean latents and poses directly, as LeRobot's diffusion policy can;
-            the CPU config's: with pixel latents and narrow tokens it learns actions and frames far better,
+            the default: with pixel latents and narrow tokens it learns actions and frames far better,
             docs/results.md) or "v_prediction" (v = sqrt(abar) noise - sqrt(1 - abar) clean, Salimans & Ho 2022).
         snr_gamma: Min-SNR-gamma loss weighting (Hang et al., 2023; 5 in their paper): each sample's loss
             weighted as an x0 loss times min(SNR(t), gamma), so that the many easy low-noise levels do not
@@ -194,7 +215,8 @@ class PadConfig(PreTrainedConfig):
         image_loss_weight: lambda_I, fixed.
         pose_loss_weight_start, pose_loss_weight_end: lambda_A ramps linearly between them.
         extra_loss_weight_start, extra_loss_weight_end: lambda_E ramps linearly between them.
-        loss_weight_ramp_steps: Optimiser steps of the ramps (the paper: 0 -> 2 over 100k).
+        loss_weight_ramp_steps: Optimiser steps of the ramps (the paper: 0 -> 2 over 100k; the default:
+            1 -> 2 over 2000, since small-data runs are a few thousand steps long).
         restart_loss_ramp_on_new_dataset: When a checkpoint is fine-tuned (`lerobot-train
             --policy.path=...`) on another dataset than it was trained on, start the ramps again from
             step 0 (the paper's adaptation stage does). Resuming (`--resume=true`) or continuing on the
@@ -208,7 +230,9 @@ class PadConfig(PreTrainedConfig):
             optimiser step, and act (select_action, predict, lerobot-pad-imagine) with it, as DiT and the
             diffusion policy paper do; 0 acts with the last step's weights. The decay warms up as
             min(ema_decay, (1 + n) / (10 + n)) over the n updates; fine-tuning on another dataset restarts
-            it. The average is saved with the weights (model.safetensors holds both).
+            it. The average is saved with the weights (model.safetensors holds both). The default 0.999
+            (the paper: none).
+        optimizer_lr: AdamW's learning rate (the default 1e-3 suits the CPU presets; the paper's XL/2: 1e-4).
         random_shift: Training augmentation: move all k+1 frames of a sample (and its extra frames) by the
             same random offset of up to this many latent pixels in each direction, the border replicated
             (DrQ's random shift; the diffusion policy's random crop does the same). Pixels of the image
@@ -216,7 +240,7 @@ class PadConfig(PreTrainedConfig):
     """
 
     # Architecture.
-    model_size: str = "tiny"
+    model_size: str = "compact"
     depth: int | None = None
     hidden_size: int | None = None
     num_heads: int | None = None
@@ -234,7 +258,7 @@ class PadConfig(PreTrainedConfig):
     frame_interval_s: float | None = None
     action_horizon_s: float | None = None
     fps: float | None = None
-    n_action_steps: int = 1
+    n_action_steps: int = 4
     executor: str | None = None
 
     # Pose-target controller (executor="pose_controller"); the authors' Meta-World values.
@@ -243,7 +267,7 @@ class PadConfig(PreTrainedConfig):
     controller_slow_radius: float = 0.03
     controller_tolerance: float = 0.005
     controller_max_steps_per_target: int = 50
-    controller_max_replans: int | None = 20
+    controller_max_replans: int | None = None
 
     # Encoders.
     cameras: list[str] | None = None
@@ -276,10 +300,10 @@ class PadConfig(PreTrainedConfig):
     beta_schedule: str = "linear"
     beta_start: float = 1e-4
     beta_end: float = 0.02
-    num_inference_steps: int = 75
-    solver: str = "ddim"
+    num_inference_steps: int = 10
+    solver: str = "dpmsolver++"
     plan_samples: int = 1
-    prediction_type: str = "epsilon"
+    prediction_type: str = "sample"
     snr_gamma: float | None = None
     noise_levels: str = "shared"
     noise_level_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
@@ -288,24 +312,24 @@ class PadConfig(PreTrainedConfig):
 
     # Loss.
     image_loss_weight: float = 1.0
-    pose_loss_weight_start: float = 0.0
+    pose_loss_weight_start: float = 1.0
     pose_loss_weight_end: float = 2.0
     extra_loss_weight_start: float = 0.0
     extra_loss_weight_end: float = 2.0
-    loss_weight_ramp_steps: int = 100_000
+    loss_weight_ramp_steps: int = 2000
     restart_loss_ramp_on_new_dataset: bool = True
     trained_on: str | None = None
     loss_log_freq: int = 100
 
     # Training presets (the paper: AdamW, lr 1e-4).
-    optimizer_lr: float = 1e-4
+    optimizer_lr: float = 1e-3
     optimizer_betas: tuple[float, float] = (0.9, 0.999)
     optimizer_eps: float = 1e-8
     optimizer_weight_decay: float = 0.0
     optimizer_grad_clip_norm: float = 1.0
     scheduler_name: str = "constant"
     scheduler_warmup_steps: int = 0
-    ema_decay: float = 0.0
+    ema_decay: float = 0.999
     random_shift: int = 0
 
     def __post_init__(self) -> None:

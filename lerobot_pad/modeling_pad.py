@@ -184,6 +184,16 @@ class PadPolicy(PreTrainedPolicy):
     def reset(self) -> None:
         self.executor.reset()
 
+    def count_queued_actions(self) -> int:
+        """Actions planned and not yet executed (LeRobot 0.5+'s robot rollout times a plan when it is 0)."""
+        queued = getattr(self.executor, "queued", None)
+        return 0 if queued is None else int(queued())
+
+    def drop_queued_actions(self) -> None:
+        """Forgets the plan being executed, so that the next select_action plans anew (LeRobot 0.5+'s robot
+        rollout calls it when the instruction changes)."""
+        self.executor.reset()
+
     def update(self) -> None:
         """Called by LeRobot's train loop after every optimiser step."""
         self.optimizer_steps += 1

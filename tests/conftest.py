@@ -55,6 +55,13 @@ def tiny_config(extra: bool = False, **overrides) -> PadConfig:
         pose_loss_weight_end=1.0,
         extra_loss_weight_start=1.0,
         extra_loss_weight_end=1.0,
+        # The paper's training and sampling (not the small-data defaults), which these tests were written for.
+        prediction_type="epsilon",
+        solver="ddim",
+        ema_decay=0.0,
+        n_action_steps=1,
+        controller_max_replans=20,
+        optimizer_lr=1e-4,
     )
     if extra:
         kwargs.update(extra_feature="observation.depth", extra_size=16, extra_patch_size=8)

@@ -54,7 +54,7 @@ def test_a_one_camera_checkpoint_predicts_what_it_predicted_before_several_camer
     config = PadConfig(
         input_features=inputs, output_features=outputs, device="cpu", model_size="tiny", depth=2, hidden_size=32,
         num_heads=2, patch_size=4, image_size=16, n_future_frames=2, frame_interval=2, num_inference_steps=3,
-        prediction_type="sample", pose_keypoints=2,
+        prediction_type="sample", pose_keypoints=2, solver="ddim", ema_decay=0.0, n_action_steps=1,
     )
     policy = PadPolicy(config).eval()
     weights = {k.removeprefix("model."): v for k, v in tensors.items() if k.startswith("model.")}

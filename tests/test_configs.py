@@ -78,3 +78,42 @@ def test_paper_recipe_builds_the_papers_xl2():
     assert policy.observation_delta_indices is None  # the latent cache ("auto"): LeRobot decodes only "now"
     assert policy.num_inference_steps == 75 and policy.image_encoder == "sd-vae"
     assert policy.text_encoder == "openai/clip-vit-base-patch32"
+
+
+def _documented_defaults() -> dict[str, tuple[str, str]]:
+    """{field: (default, the paper's)} from the defaults table of docs/own_robot.md."""
+    import re
+
+    text = (Path(__file__).parents[1] / "docs" / "own_robot.md").read_text()
+    table = text.split("## The defaults of `--policy.type=pad`", 1)[1]
+    rows = re.findall(r"^\| `(\w+)` \| `([^`]+)` \| `([^`]+)` \|", table, flags=re.M)
+    return {name: (default, paper) for name, default, paper in rows}
+
+
+def test_the_defaults_of_policy_type_pad_are_the_documented_ones():
+    """`lerobot-train --policy.type=pad` alone: the small-data settings docs/own_robot.md lists; the paper's
+    column is PAPER_SETTINGS, which the paper's config file and imported checkpoints use."""
+    from lerobot_pad.configuration_pad import PAPER_SETTINGS
+
+    documented = _documented_defaults()
+    assert len(documented) >= 9
+    defaults = PadConfig(device="cpu")
+    paper_file = parse("pad_xl2_metaworld_paper.json").policy
+    for name, (default, paper) in documented.items():
+        assert str(getattr(defaults, name)) == default, name
+        if name == "model_size":
+            assert paper_file.model_size == paper
+            continue
+        assert str(PAPER_SETTINGS[name]) == paper, name
+        assert getattr(paper_file, name) == PAPER_SETTINGS[name], name
+    assert set(PAPER_SETTINGS) <= set(documented)
+    assert (defaults.image_encoder, defaults.image_size) == ("pixels", 32)  # offline: no VAE, no Hub
+
+
+def test_the_robot_config_counts_its_horizons_in_seconds():
+    policy = parse("pad_robot.json").policy
+    assert policy.seconds_pending and policy.cameras is None  # every camera; frames once the fps is known
+    policy.use_fps(30)
+    assert (policy.frame_interval, policy.action_horizon, policy.n_action_steps) == (6, 24, 8)
+    policy.use_fps(10)
+    assert (policy.frame_interval, policy.action_horizon) == (2, 8)

@@ -441,3 +441,55 @@ def test_a_dataset_without_episodes_it_did_not_write_is_kept(sources, tmp_path):
     with pytest.raises(PlanMismatchError, match="did not write"):
         MixJob(config(robot, [video], foreign))
     assert (foreign / "meta" / "info.json").is_file()
+
+
+def test_a_two_camera_robot_mixed_with_slower_video_keeps_both_cameras_and_seconds(sources, tmp_path):
+    """An SO-100-shaped recording (front + wrist, 30 fps) co-trained with Bridge-format video (one camera,
+    5 fps): both robot cameras are carried, the video frames mark the wrist missing, --match_fps resamples
+    the video to 30 fps, and PAD trains on the mixture with a horizon in seconds, the wrist masked."""
+    from conftest import config_for_dataset
+
+    from lerobot_pad import PadPolicy
+    from lerobot_pad.datasets.so100_like import CAMERAS, SO100_REPO_ID, make_so100_like_dataset
+    from lerobot_pad.features import camera_is_pad
+    from lerobot_pad.loading import open_dataset
+
+    _, video = sources
+    robot = tmp_path / "so100"
+    make_so100_like_dataset(robot, episodes=2, length=12, height=24, width=32)
+    with pytest.raises(MixingError, match="drop --video_stride"):
+        config(robot, [video], tmp_path / "x", match_fps=True,
+               videos=(SourceSpec(video, "local/video", stride=2),)).validate()
+    settings = config(robot, [video], tmp_path / "mix", match_fps=True, image_size=16, robot_fraction=0.4,
+                      robot=SourceSpec(robot, SO100_REPO_ID))
+    job = MixJob(settings)
+    assert "resampled to 30 fps" in job.describe()
+    assert [job.videos[0].seconds_per_step] == [pytest.approx(1 / 30)]
+    assert job.videos[0].lengths() == [6 * n for n in VIDEO_LENGTHS]  # 5 fps -> 30 fps: each frame 6 times
+    summary = job.run()
+    assert not summary.interrupted
+    wrist, wrist_pad = CAMERAS[1], camera_is_pad(CAMERAS[1])
+    dataset = LeRobotDataset("local/mix", root=tmp_path / "mix")
+    assert {"observation.image", wrist, wrist_pad} <= set(dataset.meta.features)
+    robot_rows = [i for i in range(len(dataset)) if not bool(dataset[i][POSE_IS_PAD])]
+    video_rows = [i for i in range(len(dataset)) if bool(dataset[i][POSE_IS_PAD])]
+    assert robot_rows and video_rows
+    assert not bool(dataset[robot_rows[0]][wrist_pad]) and bool(dataset[video_rows[0]][wrist_pad])
+    assert float(dataset[video_rows[0]][wrist].max()) == 0.0  # black, and flagged
+    first = video_rows[0]  # a video episode's first 6 output steps are its first source frame
+    assert all(torch.equal(dataset[first]["observation.image"], dataset[first + j]["observation.image"]) for j in range(6))
+    assert not torch.equal(dataset[first]["observation.image"], dataset[first + 6]["observation.image"])
+
+    policy_config = config_for_dataset(dataset.meta.features, model_size="tiny", depth=1, hidden_size=32,
+                                       num_heads=2, patch_size=4, image_size=16, frame_interval_s=0.2,
+                                       latent_cache="off")
+    policy = PadPolicy(policy_config, dataset_stats=dataset.meta.stats, dataset_meta=dataset.meta)
+    assert policy.config.camera_keys == ["observation.image", wrist] and policy.config.frame_interval == 6
+    loader = torch.utils.data.DataLoader(open_dataset(policy.config, tmp_path / "mix", "local/mix"), batch_size=8,
+                                         shuffle=True, generator=torch.Generator().manual_seed(0))
+    from lerobot.policies.factory import make_pre_post_processors
+
+    preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
+    batch = preprocessor(next(iter(loader)))
+    loss, info = policy.forward(batch)
+    assert torch.isfinite(loss) and info["image_loss"] > 0

@@ -108,3 +108,10 @@ def test_the_robot_inference_step_gives_joint_actions_at_the_robot_rate(so100_ch
     assert ((actions >= low - margin) & (actions <= high + margin)).all()
     assert (actions.abs().max(0).values > 1.0).any(), "degrees, not the policy's [-1, 1]"
     assert len(plans) == 3  # n_action_steps=3: one plan at steps 1, 4 and 7
+    # LeRobot 0.5+'s rollout reads the queue to time plans and drops it when the instruction changes
+    assert policy.count_queued_actions() == 2
+    policy.drop_queued_actions()
+    assert policy.count_queued_actions() == 0
+    predict_action(observation, policy, torch.device("cpu"), preprocessor, postprocessor, use_amp=False,
+                   task="touch the green pad", robot_type="so100_follower")
+    assert len(plans) == 4 and policy.count_queued_actions() == 2

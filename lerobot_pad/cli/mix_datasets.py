@@ -64,7 +64,10 @@ def _parser() -> argparse.ArgumentParser:
         help="Side of the square output images (default: the robot camera's).",
     )
     parser.add_argument(
-        "--robot_camera", default=None, help="Robot camera key (default: its only colour camera)."
+        "--robot_camera",
+        default=None,
+        help="Robot camera key (default: all its colour cameras, the first as observation.image; video frames "
+        "mark the others missing).",
     )
     parser.add_argument(
         "--video_camera",
@@ -78,6 +81,12 @@ def _parser() -> argparse.ArgumentParser:
         action="append",
         default=None,
         help="Keep every N-th video frame (each becomes one output step at the robot's fps); once or once per --video.",
+    )
+    parser.add_argument(
+        "--match_fps",
+        action="store_true",
+        help="Resample every video to the robot's fps (frames repeated or skipped), so that horizons in seconds "
+        "(--policy.frame_interval_s) are the same future in every source.",
     )
     parser.add_argument(
         "--max_robot_repeats", type=int, default=10, help="Most times a robot episode is written."
@@ -114,6 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             video_backend=args.video_backend,
             image_writer_threads=args.image_writer_threads,
             progress=not args.no_progress,
+            match_fps=args.match_fps,
         )
         job = MixJob(config)
     except MixingError as err:

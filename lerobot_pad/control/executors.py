@@ -73,6 +73,10 @@ class ActionQueueExecutor:
     def next_action(self, pose: Tensor) -> Tensor:
         return self._queue.popleft()
 
+    def queued(self) -> int:
+        """Actions planned and not yet executed."""
+        return len(self._queue)
+
 
 # executor name -> factory(config, units)
 EXECUTOR_FACTORIES: dict[str, Callable[[PadConfig, RobotUnits], Executor]] = {

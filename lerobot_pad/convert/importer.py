@@ -31,7 +31,7 @@ import draccus
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
-from lerobot_pad.configuration_pad import CPU_PRESETS, DEFAULT_CLIP, MODEL_SIZES, PadConfig
+from lerobot_pad.configuration_pad import CPU_PRESETS, DEFAULT_CLIP, MODEL_SIZES, PAPER_SETTINGS, PadConfig
 from lerobot_pad.convert import dit as dit_format
 from lerobot_pad.convert import pad_authors
 from lerobot_pad.convert.common import ConversionError, Report, load_checkpoint
@@ -118,8 +118,9 @@ def parse_overrides(policy_args: list[str]) -> dict[str, str]:
 
 def build_config(imported: Imported, overrides: dict[str, str], features: FeatureDefaults | None = None,
                  dataset_meta=None) -> PadConfig:
-    """PadConfig = the file's fields, unless overridden, + the overrides + the features."""
-    fields = dict(imported.fields)
+    """PadConfig = the paper's training and sampling settings (the weights were trained that way) + the
+    file's fields, unless overridden, + the overrides + the features."""
+    fields = dict(PAPER_SETTINGS) | dict(imported.fields)
     if "model_size" in overrides:  # a named size decides the four sizes, except those given one by one
         for name in SIZE_FIELDS:
             fields.pop(name, None)
@@ -152,7 +153,7 @@ def build_config(imported: Imported, overrides: dict[str, str], features: Featur
 
 
 def _arg(value: Any) -> str:
-    return str(value).lower() if isinstance(value, bool) else str(value)
+    return "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def _set_features(config: PadConfig, imported: Imported, defaults: FeatureDefaults, dataset_meta) -> None:

@@ -4,8 +4,9 @@ reading the tree (and the CLI's --help) does not import LeRobot.
 
 Bridge already in LeRobot format: community copies on the Hub (256 px, 5 fps, often empty task
 strings) can be used directly. A v3 copy (meta/info.json `"codebase_version": "v3.0"`) trains as it is:
-`lerobot-train --dataset.repo_id=<user>/<copy> --dataset.root=<folder>`, choosing its camera with
-`--policy.image_feature=<key>` when it has several. A v2.1 copy goes through LeRobot's own converter,
+`lerobot-train --dataset.repo_id=<user>/<copy> --dataset.root=<folder>`: every camera reaches PAD
+(choose some with `--policy.cameras`); a frame whose `<name>_is_pad` flag is True has that camera
+masked. A v2.1 copy goes through LeRobot's own converter,
 in place (the old files are kept as `<name>_old`):
 `python -m lerobot.datasets.v30.convert_dataset_v21_to_v30 --repo-id=<user>/<copy> --root=<parent>
 --push-to-hub=false`, where `<parent>/<user>/<copy>` is the local copy (without --root it downloads

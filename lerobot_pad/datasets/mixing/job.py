@@ -2,22 +2,28 @@
 LeRobotDataset, rewrite its stats from the robot episodes; resumable.
 
 What the output holds, per frame:
-    - `observation.image`: the robot's camera or a video source's camera, resized to S x S (antialiased
-      bilinear, aspect ratio not kept);
+    - `observation.image`: the robot's (main) camera or a video source's camera, resized to S x S
+      (antialiased bilinear, aspect ratio not kept);
+    - the robot's other colour cameras, when it has several and `--robot_camera` names none (an SO-100's
+      wrist camera beside its front one), under their own keys, resized the same, with their
+      `<name>_is_pad` flags (`features.camera_is_pad`): False on robot frames; video frames, which have
+      one camera, get a black picture and True, so that PAD masks them;
     - `observation.state`, `action`: the robot's, with its sizes and names; zeros on video frames;
     - `pose_is_pad` (`features.POSE_IS_PAD`): False on robot frames, True on video frames;
     - when the robot dataset has a depth camera (`features.DEPTH`): that camera resized to S x S and
       `extra_is_pad` (False on robot frames; video frames get a black depth image and True);
     - the frame's own task string.
-  Every other robot feature (observation.environment_state, next.reward, next.success, task_id, other
-  cameras) is dropped; the plan lists them.
+  Every other robot feature (observation.environment_state, next.reward, next.success, task_id, the
+  other cameras when `--robot_camera` picks one) is dropped; the plan lists them.
 
-Frame rates. The output has the robot's fps and a video frame becomes one output step, so PAD's
+Frame rates. The output has the robot's fps. By default a video frame becomes one output step, so PAD's
 `frame_interval` counts source frames, not seconds: 4 steps are 0.05 s of an 80 fps Meta-World demo and
-0.8 s of 5 fps BridgeData-v2. Frames are the unit by choice, as in the authors' code, which indexes frames.
-`video_stride` N keeps every N-th frame of the video sources that are faster than wanted; for a slow
-video source, record the robot data at a lower fps instead. The plan prints the seconds per output step
-of each source.
+0.8 s of 5 fps BridgeData-v2, as in the authors' code, which indexes frames. `video_stride` N keeps every
+N-th frame of the video sources that are faster than wanted. `match_fps` instead resamples every video
+source to the robot's fps (output step j shows the source frame at or before j / fps: a 5 fps source's
+frames repeat 6 times in a 30 fps mixture, a faster one's are skipped), so that a horizon in seconds
+(`--policy.frame_interval_s`) is the same future in every source. The plan prints the seconds per output
+step of each source.
 
 Normalisation statistics. LeRobot computes stats over all frames, and the video frames' zeros would
 widen the min/max of observation.state and action (PAD normalises them min-max to [-1, 1]). After
@@ -36,6 +42,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import shutil
 import time
 import warnings
@@ -70,7 +77,7 @@ from lerobot_pad.datasets.mixing.plan import (
     plan_mix,
 )
 from lerobot_pad.datasets.writing import existing_info, feature_signature, open_local, save_episode
-from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
+from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
 
 MIX_INFO = Path("meta") / "pad_mix.json"
 STATS = Path("meta") / "stats.json"
@@ -89,31 +96,35 @@ def _open_dataset(spec: SourceSpec, video_backend: str) -> LeRobotDataset:
     return open_local(spec.repo_id, spec.root, MixingError, "repair or re-create it.", video_backend=video_backend)
 
 
-def _pick_camera(meta: Any, spec: SourceSpec, role: str, flag: str) -> str:
+def _pick_cameras(meta: Any, spec: SourceSpec, role: str, flag: str) -> list[str]:
+    """The source's cameras, the main one first: the one `flag` names; else its only colour camera, or
+    (the robot) all of its colour cameras."""
     cameras = list(meta.camera_keys)
     if spec.camera is not None:
         if spec.camera not in cameras:
             raise MixingError(f"{role} source {spec.root} has no camera {spec.camera!r}; it has {cameras}.")
-        return spec.camera
+        return [spec.camera]
     colour = [key for key in cameras if "depth" not in key]
-    if len(colour) != 1:
+    if not colour or (len(colour) > 1 and role != "robot"):
         raise MixingError(
             f"{role} source {spec.root} has {len(colour) or 'no'} colour cameras {colour}; "
             + (f"pick one with {flag}." if colour else "a source needs one.")
         )
-    return colour[0]
+    return colour
 
 
 class Source:
     """An input dataset read episode by episode: the camera (and, for the robot, state, action, depth)."""
 
-    def __init__(self, spec: SourceSpec, role: Literal["robot", "video"], video_backend: str):
+    def __init__(self, spec: SourceSpec, role: Literal["robot", "video"], video_backend: str,
+                 resample_to: float | None = None):
         self.spec, self.role, self.video_backend = spec, role, video_backend
+        self.resample_to = resample_to  # an output fps this source is resampled to (None: frame by frame)
         self.dataset = _open_dataset(spec, video_backend)
         meta = self.meta = self.dataset.meta
         flag = "--robot_camera" if role == "robot" else "--video_camera"
-        self.camera = _pick_camera(meta, spec, role, flag)
-        self.image_keys = [self.camera]
+        self.camera, *self.other_cameras = _pick_cameras(meta, spec, role, flag)
+        self.image_keys = [self.camera, *self.other_cameras]
         self.vector_keys: list[str] = []
         if role == "robot":
             missing = [key for key in (OBS_STATE, ACTION) if key not in meta.features]
@@ -142,15 +153,24 @@ class Source:
 
     @property
     def seconds_per_step(self) -> float:
-        return self.spec.stride / self.fps
+        return 1 / self.resample_to if self.resample_to else self.spec.stride / self.fps
+
+    def indices(self, episode: int) -> list[int]:
+        """The stored frames (global indices) episode `episode` contributes, one per output step: every
+        stride-th, or resampled to `resample_to` fps (the frame at or before each output step's time)."""
+        start, end = self.ranges[episode]
+        if not self.resample_to:
+            return list(range(start, end, self.spec.stride))
+        steps = max(1, math.floor((end - start) * self.resample_to / self.fps + 1e-9))
+        return [start + min(end - start - 1, math.floor(j * self.fps / self.resample_to + 1e-9)) for j in range(steps)]
 
     def lengths(self) -> list[int]:
-        """Frames each episode contributes (after the stride)."""
-        return [len(range(start, end, self.spec.stride)) for start, end in self.ranges]
+        """Frames each episode contributes (after the stride or the resampling)."""
+        return [len(self.indices(episode)) for episode in range(len(self.ranges))]
 
     def fingerprint(self) -> dict[str, Any]:
         """What identifies this source in `meta/pad_mix.json`."""
-        return {
+        found = {
             "root": str(self.spec.root.resolve()),
             "repo_id": self.spec.repo_id,
             "camera": self.camera,
@@ -159,11 +179,12 @@ class Source:
             "episodes": len(self.ranges),
             "frames": int(self.meta.total_frames),
         }
+        found |= {"other_cameras": self.other_cameras} if self.other_cameras else {}
+        return found | ({"resampled_to_fps": self.resample_to} if self.resample_to else {})
 
     def frames(self, episode: int) -> Iterator[dict[str, Any]]:
         """The frames of `episode` (every stride-th): PIL images, numpy vectors and the task string."""
-        start, end = self.ranges[episode]
-        indices = list(range(start, end, self.spec.stride))
+        indices = self.indices(episode)
         video_keys = [key for key in self.image_keys if self.meta.features[key]["dtype"] == "video"]
         for offset in range(0, len(indices), READ_CHUNK):
             chunk = indices[offset : offset + READ_CHUNK]
@@ -206,16 +227,16 @@ def _square(shape: Sequence[int], size: int) -> tuple[int, int, int]:
 
 
 def mix_features(robot: Source, image_size: int) -> dict[str, dict[str, Any]]:
-    """The features of the mixture: one square camera, the robot's state and action, the modality flags."""
+    """The features of the mixture: the square main camera (and the robot's other ones, flagged), the
+    robot's state and action, the modality flags."""
+    square = {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]}
     features = {
-        OBS_IMAGE: {
-            "dtype": "image",
-            "shape": (image_size, image_size, 3),
-            "names": ["height", "width", "channels"],
-        },
+        OBS_IMAGE: dict(square),
+        **{camera: dict(square) for camera in robot.other_cameras},
         OBS_STATE: dict(robot.meta.features[OBS_STATE]),
         ACTION: dict(robot.meta.features[ACTION]),
         POSE_IS_PAD: {"dtype": "bool", "shape": (1,), "names": None},
+        **{camera_is_pad(camera): {"dtype": "bool", "shape": (1,), "names": None} for camera in robot.other_cameras},
     }
     if DEPTH in robot.image_keys:
         depth = robot.meta.features[DEPTH]
@@ -337,7 +358,8 @@ class MixJob:
         config.validate()
         self.config = config
         self.robot = Source(config.robot, "robot", config.video_backend)
-        self.videos = [Source(spec, "video", config.video_backend) for spec in config.videos]
+        resample = self.robot.fps if config.match_fps else None
+        self.videos = [Source(spec, "video", config.video_backend, resample) for spec in config.videos]
         self.sources = [self.robot, *self.videos]
         height, width = self.robot.meta.features[self.robot.camera]["shape"][:2]
         if config.image_size is None and height != width:
@@ -421,8 +443,9 @@ class MixJob:
             name = "robot" if index == ROBOT else f"video {index}"
             lengths = source.lengths()
             stride = f", stride {source.spec.stride}" if source.spec.stride > 1 else ""
+            stride += f", resampled to {source.resample_to:g} fps" if source.resample_to else ""
             lines.append(
-                f"  {name} {source.spec.root} ({source.camera}): {len(lengths)} episodes, {sum(lengths)} frames "
+                f"  {name} {source.spec.root} ({', '.join(source.image_keys)}): {len(lengths)} episodes, {sum(lengths)} frames "
                 f"at {source.fps} fps{stride} -> {source.seconds_per_step:.4g} s per output step"
             )
         robot_out = plan.robot_frames / plan.robot_repeats
@@ -527,11 +550,15 @@ class MixJob:
             for key in (OBS_STATE, ACTION)
         }
         pad = np.array([not robot])
+        black = Image.new("RGB", (size, size))  # the robot's other cameras on a video frame (flagged)
         for source_frame in self.sources[entry.source].frames(entry.episode):
             frame = {
                 OBS_IMAGE: _resize(source_frame[self.sources[entry.source].camera], size),
                 POSE_IS_PAD: pad,
             }
+            for camera in self.robot.other_cameras:
+                frame[camera] = _resize(source_frame[camera], size) if robot else black
+                frame[camera_is_pad(camera)] = pad
             frame.update({key: source_frame[key] for key in (OBS_STATE, ACTION)} if robot else zeros)
             if depth:
                 frame[DEPTH] = _resize(source_frame[DEPTH], size) if robot else blank_depth

@@ -67,6 +67,7 @@ class MixConfig:
     video_backend: str = "pyav"  # torchcodec, LeRobot's default, cannot load FFmpeg on some machines
     image_writer_threads: int = 4
     progress: bool = True
+    match_fps: bool = False  # resample the video sources to the robot's fps (frames repeated or skipped)
 
     def validate(self) -> None:
         """Raises MixingError naming the bad value."""
@@ -84,6 +85,11 @@ class MixConfig:
         for spec in self.videos:
             if spec.stride < 1:
                 raise MixingError(f"--video_stride must be at least 1, got {spec.stride} for {spec.root}.")
+            if spec.stride > 1 and self.match_fps:
+                raise MixingError(
+                    f"--video_stride {spec.stride} and --match_fps both set the video's frame rate ({spec.root}): "
+                    "--match_fps resamples every video to the robot's fps; drop --video_stride."
+                )
         out = self.root.resolve()
         for spec in (self.robot, *self.videos):
             if spec.root.resolve() == out:
