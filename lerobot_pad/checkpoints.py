@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -132,6 +133,21 @@ def keep_legacy_position_layout(policy, model_file: str) -> None:
     policy.model.use_position_layout("rows_first")
     if policy.ema is not None:
         policy.ema.module.use_position_layout("rows_first")
+    policy.spec = policy.model.spec
+
+
+def keep_legacy_timestep_conditioning(policy, model_file: str) -> None:
+    """A checkpoint trained with independent noise levels before per-modality conditioning (its config.json
+    names no timestep_conditioning) learned one conditioning vector of both levels for every token: keep it."""
+    config_file = Path(model_file).with_name("config.json")
+    if policy.config.noise_levels != "independent" or not config_file.is_file():
+        return
+    if "timestep_conditioning" in json.loads(config_file.read_text()):
+        return
+    logging.warning("PAD: %s predates timestep_conditioning: its tokens keep the summed conditioning.", config_file)
+    policy.config.timestep_conditioning = "summed"
+    for model in (policy.model, *([policy.ema.module] if policy.ema is not None else [])):
+        model.spec = replace(model.spec, timestep_conditioning="summed")
     policy.spec = policy.model.spec
 
 

@@ -16,7 +16,7 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_pad.diffusion import DEFAULT_NOISE_MIX, NOISE_CASES, SOLVERS
 from lerobot_pad.features import DEPTH
-from lerobot_pad.model.dit import POSITION_LAYOUTS
+from lerobot_pad.model.dit import POSITION_LAYOUTS, TIMESTEP_CONDITIONINGS
 from lerobot_pad.model.sizes import CPU_PRESETS, MODEL_SIZES
 from lerobot_pad.model.text_encoders import DEFAULT_SENTENCE_MODEL
 
@@ -194,6 +194,12 @@ class PadConfig(PreTrainedConfig):
             video) keep the pose token masked out in either case (rather than "fully noised": a padded
             token carries no information either way, and masking keeps the two settings' video samples
             identical).
+        timestep_conditioning: With independent levels, how the two levels condition the tokens:
+            "per_modality" (the image and extra tokens modulated by the observations' level, the pose token
+            by its own: each modality learns its level cleanly) or "summed" (both levels' embeddings added
+            into one vector for every token: what lerobot-pad before 0.5 did; loading one of its
+            checkpoints, whose config.json names no timestep_conditioning, sets it). No effect with shared
+            levels.
         noise_level_mix: With independent levels, the probability of each training case per sample:
             "shared" (one random level for both: what the policy mode samples), "independent" (a random
             level each), "forward_dynamics" (the pose clean, no pose loss), "inverse_dynamics" (the frames
@@ -306,6 +312,7 @@ class PadConfig(PreTrainedConfig):
     prediction_type: str = "sample"
     snr_gamma: float | None = None
     noise_levels: str = "shared"
+    timestep_conditioning: str = "per_modality"
     noise_level_mix: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_NOISE_MIX))
     clip_sample: bool = True
     clip_sample_range: float = 1.0
@@ -366,6 +373,7 @@ class PadConfig(PreTrainedConfig):
         _check_choice("prediction_type", self.prediction_type, PREDICTION_TYPES)
         _check_choice("solver", self.solver, tuple(SOLVERS))
         _check_choice("noise_levels", self.noise_levels, NOISE_LEVELS)
+        _check_choice("timestep_conditioning", self.timestep_conditioning, TIMESTEP_CONDITIONINGS)
         if self.image_attends_to_other_modalities is None:
             self.image_attends_to_other_modalities = self.noise_levels == "independent"
         if self.noise_levels == "independent" and not self.image_attends_to_other_modalities:

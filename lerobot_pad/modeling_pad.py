@@ -28,6 +28,7 @@ from lerobot_pad.checkpoints import (
     dataset_fingerprint,
     feature_shapes,
     keep_legacy_position_layout,
+    keep_legacy_timestep_conditioning,
     load_matching_tensors,
     model_card_text,
     summarize,
@@ -79,6 +80,7 @@ class PadPolicy(PreTrainedPolicy):
             extra_patch_size=config.extra_patch_size,
             image_attends_to_other_modalities=config.image_attends_to_other_modalities,
             pose_timestep=config.noise_levels == "independent",
+            timestep_conditioning=config.timestep_conditioning,
             pose_embedding=config.pose_embedding,
             position_layout=config.position_layout,
             pose_keypoints=config.pose_keypoints,
@@ -315,6 +317,7 @@ class PadPolicy(PreTrainedPolicy):
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
         keep_legacy_position_layout(model, model_file)
+        keep_legacy_timestep_conditioning(model, model_file)
         if not model._adapting:  # evaluation: the checkpoint must fit as it is
             check_checkpoint_shapes(model, model_file, feature_shapes(model.config))
             model = super()._load_as_safetensor(model, model_file, map_location, strict)

@@ -124,6 +124,6 @@ def test_paper_sizes_default_to_the_paper_encoders():
     assert config.image_encoder == "sd-vae" and config.vae == "stabilityai/sd-vae-ft-mse"
     assert config.image_size == 256
     assert config.text_encoder == "openai/clip-vit-base-patch32"
-    assert config.num_inference_steps == 75
+    assert config.num_inference_steps == 10  # the small-data default; the paper's 75: its config file
     overridden = PadConfig(model_size="B/2", depth=3, patch_size=4, device="cpu")
     assert (overridden.depth, overridden.hidden_size, overridden.num_heads, overridden.patch_size) == (3, 768, 12, 4)

@@ -149,9 +149,58 @@ def test_a_shared_noise_checkpoint_runs_in_every_mode_and_starts_an_independent_
 
     x = {n: Modality(torch.randn_like(v), current[n], present[n]) for n, v in _clean_targets(shared, batch).items()}
     t = torch.tensor([10, 900])
-    ours, theirs = independent.model(x, t, text, pose_timesteps=torch.tensor([500, 3])), shared.model(x, t, text)
+    # per-modality conditioning: the same as the shared model when both levels are the shared one
+    ours, theirs = independent.model(x, t, text, pose_timesteps=t), shared.model(x, t, text)
     for name in (IMAGE, POSE):
         torch.testing.assert_close(ours[name], theirs[name])
+    # summed conditioning (checkpoints before 0.5): the pose's level adds nothing until it is learned
+    summed = make_policy(noise_levels="independent", timestep_conditioning="summed")
+    summed.load_state_dict(shared.state_dict(), strict=False)
+    ours = summed.model(x, t, text, pose_timesteps=torch.tensor([500, 3]))
+    for name in (IMAGE, POSE):
+        torch.testing.assert_close(ours[name], theirs[name])
+
+
+def test_each_token_group_is_modulated_by_its_own_noise_level(make_policy):
+    from lerobot_pad.model.dit import modulation
+
+    policy = randomize(make_policy(noise_levels="independent"))
+    model, text = policy.model, torch.randn(2, policy.spec.text_dim)
+    t = torch.tensor([100, 700])
+    first = model.blocks[0].adaLN_modulation
+
+    def per_token(t_pose):
+        c, c_pose, groups = model.conditioning(t, t_pose, text)
+        return torch.cat(modulation(first, torch.stack([c, c_pose], 1), groups, 6), dim=-1)  # (B, L, 6D)
+
+    a, b = per_token(torch.tensor([100, 700])), per_token(torch.tensor([900, 5]))
+    n_img = policy.spec.image_tokens
+    torch.testing.assert_close(a[:, :n_img], b[:, :n_img])  # the image tokens follow the image's level only
+    assert not torch.allclose(a[:, n_img], b[:, n_img])  # the pose token follows its own
+    with torch.no_grad():  # without what the pose embedding learned, equal levels modulate both alike
+        model.pose_t_embed.mlp[2].weight.zero_()
+        model.pose_t_embed.mlp[2].bias.zero_()
+    a = per_token(t)
+    torch.testing.assert_close(a[:, n_img], a[:, 0])
+
+
+def test_an_independent_checkpoint_written_before_per_modality_conditioning_keeps_its_conditioning(make_policy, tmp_path):
+    import json
+
+    old = randomize(make_policy(noise_levels="independent", timestep_conditioning="summed"))
+    old.save_pretrained(tmp_path / "old")
+    config_file = tmp_path / "old" / "config.json"
+    written = json.loads(config_file.read_text())
+    del written["timestep_conditioning"]  # as lerobot-pad 0.4 wrote it
+    config_file.write_text(json.dumps(written))
+    loaded = PadPolicy.from_pretrained(tmp_path / "old")
+    assert loaded.config.timestep_conditioning == "summed" and loaded.model.spec.timestep_conditioning == "summed"
+    batch = train_batch(loaded.config, batch_size=2)
+    torch.manual_seed(0)
+    ours = loaded.predict(batch)
+    torch.manual_seed(0)
+    theirs = old.eval().predict(batch)
+    torch.testing.assert_close(ours.poses, theirs.poses)
 
 
 @pytest.mark.parametrize(

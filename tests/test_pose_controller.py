@@ -109,7 +109,8 @@ def test_registered_and_built_from_config():
     defaults = PoseController.from_config(pad_config(), RobotUnits())
     p = defaults.planner
     assert (p.speed, p.slow_speed, p.slow_radius, p.tolerance) == (0.6, 0.3, 0.03, 0.005)
-    assert (defaults.max_steps, defaults.max_plans) == (50, 20)
+    assert (defaults.max_steps, defaults.max_plans) == (50, None)  # the default: replans as often as needed
+    assert PoseController.from_config(pad_config(controller_max_replans=20), RobotUnits()).max_plans == 20
     assert pad_config(executor=None).executor == "pose_controller"  # the executor that fits state targets
     # Training needs no controller: a 3-d action is refused when the controller is asked to act.
     three = make_executor(pad_config(output_features={"action": PolicyFeature(FeatureType.ACTION, (3,))}))

@@ -64,6 +64,7 @@ class CpuCadence:
         self.done = False
         self.steps = 0
         self.data_s = self.update_s = 0.0
+        self.update_begin = self.start  # when the running update began (set by before_update)
         self.update_end: float | None = None
 
     @property

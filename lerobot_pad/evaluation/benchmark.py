@@ -10,7 +10,6 @@ job runs on one core of its own, one thread (OMP_NUM_THREADS=1), its data worker
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import shutil
 import time
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
-from lerobot_pad.evaluation.processes import Child, Launch, launch_process, stop
+from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.protocol import Budget, Split, TrainingRun, train_flags
 
 
@@ -144,13 +143,6 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                             layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
                             done, after=(f"train/{run.name}",), prepare=prepare))
     return jobs
-
-
-def child_env() -> dict[str, str]:
-    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false",
-               OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    env.setdefault("MUJOCO_GL", "egl")
-    return env
 
 
 def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_process,

@@ -63,6 +63,16 @@ def sigterm_as_interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def child_env(one_thread: bool = True) -> dict[str, str]:
+    """The environment of a child torch process: offline, no wandb, no tokenizer threads, EGL rendering;
+    `one_thread`: one OpenMP/MKL thread (several torch processes share the cores)."""
+    env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
+    env.setdefault("MUJOCO_GL", "egl")
+    if one_thread:
+        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    return env
+
+
 def launch_process(cmd: list[str], env: Mapping[str, str], log: Path | None,
                    cpus: Collection[int] | None = None) -> Child:
     """Starts `cmd` in its own session with stdout and stderr to `log` (None: the terminal), on the CPU

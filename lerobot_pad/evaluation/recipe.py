@@ -9,7 +9,6 @@ lerobot-pad-eval-suite, ...), started and stopped as lerobot_pad.evaluation.proc
 from __future__ import annotations
 
 import json
-import os
 import re
 import shlex
 import shutil
@@ -21,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.evaluation.processes import Child, Launch, launch_process, stop
+from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.suite import per_task_success
 
 STAGES = ("collect", "train", "eval", "diagnose", "table")
@@ -210,11 +209,7 @@ class Recipe:
         return str(path)
 
     def env(self, one_thread: bool) -> dict[str, str]:
-        env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", TOKENIZERS_PARALLELISM="false")
-        env.setdefault("MUJOCO_GL", "egl")
-        if one_thread:  # several torch processes share the cores
-            env["OMP_NUM_THREADS"] = "1"
-        return env
+        return child_env(one_thread)
 
     def run_record(self, name: str) -> dict[str, Any]:
         return self.record["runs"].setdefault(name, {})

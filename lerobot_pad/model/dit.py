@@ -8,8 +8,11 @@ One DiT with adaLN-Zero blocks denoises three modalities at once:
     pose   : k noisy future poses (or an action chunk) + the current pose [+ keypoints of the current
              frame] -> MLP (or the authors' Linear) -> ONE token
     extra  : (optional, e.g. depth) same layout as the image, its own patchifier
-The conditioning vector of every block is timestep embedding + projected text embedding. Tokens of a
-modality a sample lacks are padded: nobody attends to them and their predictions are discarded.
+The conditioning vector of every block is timestep embedding + projected text embedding. With independent
+noise levels (`pose_timestep`) each token group is modulated by its own level: the image and extra tokens
+by the observations' timestep, the pose token by the pose's ("per_modality"; "summed", of checkpoints
+written before it, adds both levels into one vector for every token). Tokens of a modality a sample lacks
+are padded: nobody attends to them and their predictions are discarded.
 
 The network takes one bundle, {modality name: Modality(noisy, current, present)}, and returns the
 per-modality estimate (noise or clean sample) shaped like each noisy input. The module knows tensors
@@ -59,6 +62,7 @@ class JointDiTSpec:
     extra_patch_size: int = 8
     image_attends_to_other_modalities: bool = False
     pose_timestep: bool = False  # a second timestep embedding: the pose's own noise level (independent)
+    timestep_conditioning: str = "per_modality"  # with pose_timestep: "per_modality" or "summed" (see above)
     pose_embedding: str = "mlp"  # "mlp" (Linear-SiLU-Linear) or "linear" (the authors': Linear + 1-D sin-cos)
     position_layout: str = "dit"  # of the fixed 2-D sin-cos table, see sincos_2d
     pose_keypoints: int = 0  # spatial-softmax keypoints of the current frame in the pose token's input (0: none)
@@ -86,8 +90,19 @@ class JointDiTSpec:
         return self.image_tokens + 1 + self.extra_tokens
 
 
-def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
-    return x * (1 + scale.unsqueeze(1)) + shift.unsqueeze(1)
+TIMESTEP_CONDITIONINGS = ("per_modality", "summed")
+
+
+def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:  # x (B, L, D); shift, scale (B, 1 or L, D)
+    return x * (1 + scale) + shift
+
+
+def modulation(layer: nn.Module, c: Tensor, groups: Tensor | None, chunks: int) -> tuple[Tensor, ...]:
+    """adaLN parameters per token: c (B, D) for every token, or (B, G, D) one per token group with `groups`
+    (L,) each token's group -> `chunks` tensors (B, 1 or L, D)."""
+    out = layer(c)
+    out = out[:, None] if c.ndim == 2 else out[:, groups]
+    return out.chunk(chunks, dim=-1)
 
 
 class TimestepEmbedder(nn.Module):
@@ -182,10 +197,10 @@ class DiTBlock(nn.Module):
         )
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 6 * hidden_size))  # noqa: N815
 
-    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None) -> Tensor:
-        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = self.adaLN_modulation(c).chunk(6, dim=1)
-        x = x + gate_msa.unsqueeze(1) * self.attn(modulate(self.norm1(x), shift_msa, scale_msa), mask)
-        return x + gate_mlp.unsqueeze(1) * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
+    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None, groups: Tensor | None = None) -> Tensor:
+        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = modulation(self.adaLN_modulation, c, groups, 6)
+        x = x + gate_msa * self.attn(modulate(self.norm1(x), shift_msa, scale_msa), mask)
+        return x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
 
 
 class FinalLayer(nn.Module):
@@ -197,8 +212,8 @@ class FinalLayer(nn.Module):
         self.linear = nn.Linear(hidden_size, out_size)
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))  # noqa: N815
 
-    def forward(self, x: Tensor, c: Tensor) -> Tensor:
-        shift, scale = self.adaLN_modulation(c).chunk(2, dim=1)
+    def forward(self, x: Tensor, c: Tensor) -> Tensor:  # c (B, D): the conditioning of these tokens
+        shift, scale = modulation(self.adaLN_modulation, c, None, 2)
         return self.linear(modulate(self.norm(x), shift, scale))
 
 
@@ -379,6 +394,27 @@ class JointDiT(nn.Module):
         out = unpatchify(out, s.n_future * s.latent_channels, s.patch_size)  # (B*N, k*C, h, h)
         return torch.cat(out.view(b, s.cameras, *out.shape[1:]).unbind(1), dim=-1)
 
+    def conditioning(
+        self, timesteps: Tensor, pose_timesteps: Tensor | None, text: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor | None]:
+        """(c of the image and extra tokens, c of the pose token, token groups or None when one c serves
+        every token), each c (B, D): timestep embedding + projected text embedding."""
+        s = self.spec
+        text_c = self.text_proj(text)
+        c = self.t_embed(timesteps) + text_c
+        if not s.pose_timestep:
+            return c, c, None
+        t_pose = timesteps if pose_timesteps is None else pose_timesteps
+        if s.timestep_conditioning == "summed":
+            c = c + self.pose_t_embed(t_pose)
+            return c, c, None
+        # The pose token at its own level; pose_t_embed, zero at init, is what it learns beyond the shared
+        # embedding, so a shared-noise checkpoint fine-tuned with independent levels starts as itself.
+        c_pose = self.t_embed(t_pose) + self.pose_t_embed(t_pose) + text_c
+        groups = torch.zeros(s.num_tokens, dtype=torch.long, device=c.device)
+        groups[s.image_tokens] = 1
+        return c, c_pose, groups
+
     def forward(
         self, x: dict[str, Modality], timesteps: Tensor, text: Tensor, pose_timesteps: Tensor | None = None
     ) -> dict[str, Tensor]:
@@ -397,17 +433,16 @@ class JointDiT(nn.Module):
         if s.extra_channels:
             tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
         h = torch.cat(tokens, dim=1)  # (B, L, D)
-        c = self.t_embed(timesteps) + self.text_proj(text)  # (B, D)
-        if s.pose_timestep:
-            c = c + self.pose_t_embed(timesteps if pose_timesteps is None else pose_timesteps)
+        c, c_pose, groups = self.conditioning(timesteps, pose_timesteps, text)  # (B, D) each
         mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None,
                                    image.cameras)
+        per_group = c if groups is None else torch.stack([c, c_pose], dim=1)  # (B, D) or (B, 2, D)
         for block in self.blocks:
-            h = block(h, c, mask)
+            h = block(h, per_group, mask, groups)
         n_img = s.image_tokens
         out = {
             IMAGE: self._image_out(h[:, :n_img], c),
-            POSE: self.pose_head(h[:, n_img : n_img + 1], c)[:, 0],
+            POSE: self.pose_head(h[:, n_img : n_img + 1], c_pose)[:, 0],
         }
         if s.extra_channels:
             out[EXTRA] = unpatchify(
