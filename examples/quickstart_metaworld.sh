@@ -33,9 +33,9 @@ $BIN/lerobot-eval --policy.path="$CKPT" --policy.device=cpu --env.type=metaworld
     --output_dir="$OUT/eval"
 
 echo "== 4/4 what the model imagines: a demo episode and the first 120 steps of a rollout"
-$BIN/lerobot-pad-imagine --checkpoint "$CKPT" --dataset_root "$OUT/data" --episode 0 --every 12 \
+$BIN/lerobot-pad-imagine --policy.path="$CKPT" --dataset.root="$OUT/data" --episode 0 --every 12 \
     --output_dir "$OUT/imagined/dataset"
-$BIN/lerobot-pad-imagine --checkpoint "$CKPT" --env.task="$TASK" --max_steps 120 \
+$BIN/lerobot-pad-imagine --policy.path="$CKPT" --env.task="$TASK" --max_steps 120 \
     --output_dir "$OUT/imagined/rollout"
 
 success=$($BIN/python -c "import json; print(round(json.load(open('$OUT/eval/eval_info.json'))['overall']['pc_success'], 1))")

@@ -24,11 +24,11 @@ $BIN/lerobot-train --policy.type=pad --policy.model_size=tiny --policy.device=cp
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
 echo "== 3/4 predicted actions and frames vs the demonstrations on held-out episodes 14, 15"
-$BIN/lerobot-pad-evaluate-dataset --checkpoint "$CKPT" --dataset_root "$OUT/data" --episodes 14 15 \
+$BIN/lerobot-pad-evaluate-dataset --policy.path="$CKPT" --dataset.root="$OUT/data" --episodes 14 15 \
     --num_inference_steps 20 --max_frames 24 | tee "$OUT/prediction_quality.txt"
 
 echo "== 4/4 what the model imagines on held-out episode 14"
-$BIN/lerobot-pad-imagine --checkpoint "$CKPT" --dataset_root "$OUT/data" --episode 14 --every 6 \
+$BIN/lerobot-pad-imagine --policy.path="$CKPT" --dataset.root="$OUT/data" --episode 14 --every 6 \
     --num_inference_steps 20 --output_dir "$OUT/imagined"
 
 echo

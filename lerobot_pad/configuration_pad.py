@@ -497,10 +497,8 @@ class PadConfig(PreTrainedConfig):
     @property
     def action_delta_indices(self) -> list[int] | None:
         # With the latent cache on, the policy takes the chunk from the dataset's action column (read
-        # once), as it takes the future states: LeRobot 0.4.4's per-sample query of the 12 chunk rows
-        # decodes their images too (whole rows). Without it a batch loads 8.9-13.4x faster than with the
-        # k+1 frames and the chunk decoded, against 1.2-2.0x for the frames alone, at 64-480 px
-        # (benchmarks/bench_data_loading.py); it was the data workers' bottleneck of action-chunk runs.
+        # once), as it takes the future states: LeRobot 0.4.4's per-sample query of the chunk rows decodes
+        # their images too (whole rows), the data workers' bottleneck (docs/model.md, latent cache).
         return None if cache_root(self) is not None else self.action_chunk_indices
 
     @property

@@ -43,3 +43,15 @@ def test_the_wrappers_list_their_own_flags():
         out = subprocess.run([str(Path(sys.executable).with_name(name)), "--help"], capture_output=True, text=True,
                              timeout=120).stdout
         assert flag in out and "--help` lists them" in out, (name, out[-500:])
+
+
+def test_the_offline_tools_take_lerobots_flag_names():
+    """--policy.path / --dataset.root / --dataset.repo_id, as lerobot-train and lerobot-eval name them,
+    and the older --checkpoint / --dataset_root / --repo_id."""
+    from lerobot_pad.cli import evaluate_dataset, imagine
+
+    for parser in (imagine._parser(), evaluate_dataset._parser()):
+        lerobot = parser.parse_args(["--policy.path=ckpt", "--dataset.root=data", "--dataset.repo_id=me/d"])
+        ours = parser.parse_args(["--checkpoint=ckpt", "--dataset_root=data", "--repo_id=me/d"])
+        for args in (lerobot, ours):
+            assert (str(args.checkpoint), str(args.dataset_root), args.repo_id) == ("ckpt", "data", "me/d")

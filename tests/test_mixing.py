@@ -493,3 +493,27 @@ def test_a_two_camera_robot_mixed_with_slower_video_keeps_both_cameras_and_secon
     batch = preprocessor(next(iter(loader)))
     loss, info = policy.forward(batch)
     assert torch.isfinite(loss) and info["image_loss"] > 0
+
+
+def test_a_few_demos_per_task_and_the_other_episodes_as_video(tmp_path):
+    """The few-demo experiment's data: from one collection, the first 2 episodes of each task are robot
+    demos, the others video-only, never both, at the requested robot fraction."""
+    collection = make_source(tmp_path / "collection", fps=10, size=16, dim=4, lengths=[6] * 8, tasks=ROBOT_TASKS[:2],
+                             colour=ROBOT_COLOUR)  # 8 episodes alternating over 2 tasks
+    with pytest.raises(MixingError, match="would be both robot demos and video"):
+        MixJob(config(collection, [collection], tmp_path / "bad", robot=SourceSpec(collection, "local/c", per_task=2),
+                      videos=(SourceSpec(collection, "local/c", skip_per_task=1),)))
+    root = tmp_path / "few"
+    assert main(["--robot", f"{collection}=local/c", "--robot_episodes_per_task", "2", "--video", f"{collection}=local/c",
+                 "--video_skip_episodes_per_task", "2", "--root", str(root), "--repo_id", "local/few",
+                 "--robot_fraction", "0.4", "--no_progress"]) == 0
+    record = json.loads((root / "meta" / "pad_mix.json").read_text())
+    assert record["request"]["robot"]["episodes_taken"] == [0, 1, 2, 3]  # 2 per task (tasks alternate)
+    assert record["request"]["videos"][0]["episodes_taken"] == [4, 5, 6, 7]
+    rows = record["plan"]["episodes"]
+    robot = [(source, episode) for source, episode, *_ in rows if source == 0]
+    assert sorted({e for _, e in robot}) == [0, 1, 2, 3]  # positions in the robot's taken episodes
+    assert record["plan"]["robot_fraction"] == pytest.approx(0.4, abs=0.1)
+    dataset = LeRobotDataset("local/few", root=root)
+    flags = torch.stack([dataset[i][POSE_IS_PAD] for i in range(len(dataset))]).flatten()
+    assert 0 < float((~flags).float().mean()) < 1

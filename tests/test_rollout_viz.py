@@ -108,10 +108,10 @@ def test_cli_rollout_mode(checkpoint, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        ([], "give exactly one of --dataset_root"),
+        ([], "give exactly one of --dataset.root"),
         (["--dataset_root", "data", "--env.task=reach-v3"], "not both"),
         (["--env.task=reach-v3", "--episode", "3"], "--episode cannot be used with --env.task"),
-        (["--dataset_root", "data", "--max_steps", "5"], "--max_steps cannot be used with --dataset_root"),
+        (["--dataset_root", "data", "--max_steps", "5"], "--max_steps cannot be used with --dataset.root"),
         (["--env.task=reach-v2"], "use 'reach-v3'"),
         (["--env.task=reach-v3", "--max_steps", "0"], "max_steps must be at least 1"),
     ],

@@ -28,12 +28,14 @@ import json
 from pathlib import Path
 
 
-def main(argv: list[str] | None = None) -> None:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lerobot-pad-evaluate-dataset", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", type=Path, required=True)
-    parser.add_argument("--dataset_root", type=Path, required=True)
-    parser.add_argument("--repo_id", default=None, help="default: the checkpoint's training dataset")
+    parser.add_argument("--policy.path", "--checkpoint", dest="checkpoint", type=Path, required=True,
+                        help="a PAD or diffusion-policy pretrained_model folder (--checkpoint is the same)")
+    parser.add_argument("--dataset.root", "--dataset_root", dest="dataset_root", type=Path, required=True)
+    parser.add_argument("--dataset.repo_id", "--repo_id", dest="repo_id", default=None,
+                        help="default: the checkpoint's training dataset")
     parser.add_argument("--episodes", type=int, nargs="*", default=None, help="e.g. held-out episodes")
     parser.add_argument("--num_inference_steps", type=int, default=None)
     parser.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"],
@@ -42,7 +44,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--batch_size", type=int, default=16)
     parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = _parser().parse_args(argv)
     from lerobot_pad.evaluation.offline import UnsupportedCheckpointError, checkpoint_quality, report  # fast --help
 
     try:

@@ -25,13 +25,16 @@ ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps")
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--checkpoint", required=True, help="a PAD pretrained_model folder")
+    parser.add_argument("--policy.path", "--checkpoint", dest="checkpoint", required=True,
+                        help="a PAD pretrained_model folder (LeRobot's --policy.path; --checkpoint is the same)")
     mode = parser.add_argument_group("what to imagine on (exactly one)")
-    mode.add_argument("--dataset_root", default=None, help="dataset mode: a LeRobotDataset folder")
+    mode.add_argument("--dataset.root", "--dataset_root", dest="dataset_root", default=None,
+                      help="dataset mode: a LeRobotDataset folder")
     mode.add_argument("--env.task", dest="env_task", default=None,
                       help="rollout mode: Meta-World task(s) as lerobot-eval takes them, e.g. reach-v3")
     dataset = parser.add_argument_group("dataset mode")
-    dataset.add_argument("--repo_id", default=None, help="dataset repo id (default: read from the checkpoint's train config)")
+    dataset.add_argument("--dataset.repo_id", "--repo_id", dest="repo_id", default=None,
+                         help="dataset repo id (default: read from the checkpoint's train config)")
     dataset.add_argument("--episode", type=int, default=None, help="dataset episode (default 0)")
     dataset.add_argument("--every", type=int, default=None, help="frames between two pictures (default k * interval)")
     dataset.add_argument("--mode", default=None, choices=["policy", "forward_dynamics", "video"],
@@ -58,14 +61,15 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if (args.dataset_root is None) == (args.env_task is None):
         parser.error(
-            "give exactly one of --dataset_root <dir> (pictures for a dataset episode) or --env.task=<task> "
+            "give exactly one of --dataset.root=<dir> (pictures for a dataset episode) or --env.task=<task> "
             "(a rollout in LeRobot's Meta-World env)"
             + (", not both." if args.dataset_root is not None else ".")
         )
     wrong = ROLLOUT_ONLY if args.dataset_root is not None else DATASET_ONLY
-    given = [f"--{name.replace('env_', 'env.')}" for name in wrong if getattr(args, name) is not None]
+    flag = {"repo_id": "dataset.repo_id", "env_type": "env.type"}
+    given = [f"--{flag.get(name, name)}" for name in wrong if getattr(args, name) is not None]
     if given:
-        this = "--dataset_root" if args.dataset_root is not None else "--env.task"
+        this = "--dataset.root" if args.dataset_root is not None else "--env.task"
         parser.error(f"{', '.join(given)} cannot be used with {this}.")
 
     if args.env_task is not None:

@@ -3,6 +3,11 @@
     lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
         --root data/mix --repo_id local/mix --robot_fraction 0.7 --image_size 64
 
+A few-demo run, 3 robot demos per task and the collection's other episodes of those tasks as video:
+
+    lerobot-pad-mix-datasets --robot data/mw=local/mw --robot_episodes_per_task 3 \\
+        --video data/mw=local/mw --video_skip_episodes_per_task 3 --root data/mw_3demos --repo_id local/mw_3demos
+
 See `lerobot_pad.datasets.mixing` for what the output holds and why.
 """
 
@@ -83,6 +88,20 @@ def _parser() -> argparse.ArgumentParser:
         help="Keep every N-th video frame (each becomes one output step at the robot's fps); once or once per --video.",
     )
     parser.add_argument(
+        "--robot_episodes_per_task",
+        type=int,
+        default=None,
+        help="Take only the first N robot episodes of each task (a few-demo run; default: all).",
+    )
+    parser.add_argument(
+        "--video_skip_episodes_per_task",
+        type=int,
+        action="append",
+        default=None,
+        help="Skip the first N episodes of each task of a video source: with the robot dataset as --video too, "
+        "its other episodes become video (once or once per --video).",
+    )
+    parser.add_argument(
         "--match_fps",
         action="store_true",
         help="Resample every video to the robot's fps (frames repeated or skipped), so that horizons in seconds "
@@ -108,11 +127,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cameras = _per_video(args.video_camera, len(args.video), "--video_camera", None)
         strides = _per_video(args.video_stride, len(args.video), "--video_stride", 1)
+        skips = _per_video(args.video_skip_episodes_per_task, len(args.video), "--video_skip_episodes_per_task", 0)
         config = MixConfig(
-            robot=SourceSpec.parse(args.robot, camera=args.robot_camera),
+            robot=SourceSpec.parse(args.robot, camera=args.robot_camera, per_task=args.robot_episodes_per_task),
             videos=tuple(
-                SourceSpec.parse(text, camera, stride)
-                for text, camera, stride in zip(args.video, cameras, strides, strict=True)
+                SourceSpec.parse(text, camera, stride, skip_per_task=skip)
+                for text, camera, stride, skip in zip(args.video, cameras, strides, skips, strict=True)
             ),
             root=args.root,
             repo_id=args.repo_id,

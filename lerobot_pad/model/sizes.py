@@ -7,7 +7,7 @@ from __future__ import annotations
 # carries (k+1) x latent channels x patch^2 numbers: they must fit in the hidden size, or the denoiser
 # cannot reproduce the noise at high noise levels (tiny with patch 4 on pixels: 192 > 128, and its
 # imagined frames stayed noise), hence tiny's patch 2. "compact" keeps patch 4 and widens the tokens to
-# fit them (192 = 192): 65 tokens instead of tiny's 257, 2.1x cheaper a training step for 2.2x the weights.
+# fit them (192 = 192): 65 tokens instead of tiny's 257, a cheaper step for more weights (docs/results.md).
 MODEL_SIZES: dict[str, tuple[int, int, int, int]] = {
     "XL/2": (28, 1152, 16, 2),
     "XL/4": (28, 1152, 16, 4),

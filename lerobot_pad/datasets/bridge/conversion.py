@@ -21,10 +21,8 @@ ends with the dataset an uninterrupted one writes. Ctrl-C or SIGTERM stops after
 written and leaves a dataset that loads; only SIGKILL can leave a broken one. Worker processes read and
 decode trajectories; the main process alone writes.
 
-Speed: LeRobot's writer is the bottleneck, not reading (about 6 ms of CPU per frame to decode and
-squash a 640x480 JPEG). Measured on 2 busy cores: PNG frames (the default) about 10 frames/s at 256 px
-and 4 frames/s at native size; --encode_videos (AV1, what the full release needs: PNG frames of
-2M frames at 256 px take hundreds of GB) about 28 frames/s at 256 px.
+Speed: LeRobot's writer is the bottleneck, not reading; --encode_videos (AV1) writes faster than PNG
+frames and is what the full release needs (docs/tools.md has the measured rates).
 """
 
 from __future__ import annotations

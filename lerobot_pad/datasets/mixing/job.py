@@ -142,7 +142,11 @@ class Source:
             int(i): str(task) for task, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
         }
         episodes = meta.episodes
-        self.ranges = list(zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True))
+        self.episode_ids = _chosen_episodes(episodes["tasks"], spec.per_task, spec.skip_per_task)
+        if not self.episode_ids:
+            raise MixingError(f"{role} source {spec.root}: no episode is left after skipping {spec.skip_per_task} per task.")
+        every = list(zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True))
+        self.ranges = [every[i] for i in self.episode_ids]  # the taken episodes, by position
         columns = ["index", "timestamp", "task_index", *self.vector_keys]
         columns += [key for key in self.image_keys if meta.features[key]["dtype"] == "image"]
         self._table = self.dataset.hf_dataset.with_format(None).select_columns(columns)
@@ -180,6 +184,8 @@ class Source:
             "frames": int(self.meta.total_frames),
         }
         found |= {"other_cameras": self.other_cameras} if self.other_cameras else {}
+        if self.spec.per_task is not None or self.spec.skip_per_task:
+            found |= {"episodes_taken": self.episode_ids}
         return found | ({"resampled_to_fps": self.resample_to} if self.resample_to else {})
 
     def frames(self, episode: int) -> Iterator[dict[str, Any]]:
@@ -195,7 +201,7 @@ class Source:
                 )
             images = {key: rows[key] for key in self.image_keys if key not in video_keys}
             for key in video_keys:
-                images[key] = self._decode(key, episode, rows["timestamp"])
+                images[key] = self._decode(key, self.episode_ids[episode], rows["timestamp"])
             for t in range(len(chunk)):
                 frame = {key: images[key][t] for key in self.image_keys}
                 frame.update({key: self._vector(key, rows[key][t]) for key in self.vector_keys})
@@ -219,6 +225,19 @@ class Source:
         """Features of this source the mixture does not carry."""
         kept = {*self.image_keys, *(self.vector_keys if self.role == "robot" else ())}
         return [key for key in self.meta.features if key not in kept and key not in DEFAULT_FEATURES]
+
+
+def _chosen_episodes(tasks: Sequence[Sequence[str]], per_task: int | None, skip_per_task: int) -> list[int]:
+    """Indices of the episodes taken: per (first) task, in episode order, `skip_per_task` skipped, then up
+    to `per_task` (None: all the others)."""
+    seen: dict[str, int] = {}
+    chosen = []
+    for index, episode_tasks in enumerate(tasks):
+        task = episode_tasks[0] if len(episode_tasks) else ""
+        rank = seen[task] = seen.get(task, -1) + 1
+        if rank >= skip_per_task and (per_task is None or rank < skip_per_task + per_task):
+            chosen.append(index)
+    return chosen
 
 
 def _square(shape: Sequence[int], size: int) -> tuple[int, int, int]:
@@ -361,6 +380,14 @@ class MixJob:
         resample = self.robot.fps if config.match_fps else None
         self.videos = [Source(spec, "video", config.video_backend, resample) for spec in config.videos]
         self.sources = [self.robot, *self.videos]
+        for video in self.videos:
+            same = video.spec.root.resolve() == self.robot.spec.root.resolve()
+            if same and (shared := sorted(set(video.episode_ids) & set(self.robot.episode_ids))):
+                raise MixingError(
+                    f"{video.spec.root} is the robot source too and episodes {shared[:5]}{'...' if len(shared) > 5 else ''} "
+                    "would be both robot demos and video: skip them in the video with "
+                    "--video_skip_episodes_per_task (at least --robot_episodes_per_task)."
+                )
         height, width = self.robot.meta.features[self.robot.camera]["shape"][:2]
         if config.image_size is None and height != width:
             raise MixingError(

@@ -33,15 +33,20 @@ class PlanMismatchError(MixingError):
 
 @dataclass(frozen=True)
 class SourceSpec:
-    """One input dataset: its folder, the repo id to open it with, the camera and the frame stride."""
+    """One input dataset: its folder, the repo id to open it with, the camera, the frame stride and which
+    of its episodes are taken (per task, in episode order: `skip_per_task` skipped, then up to
+    `per_task`), so that one collection can give a few robot demos and, from its other episodes, video."""
 
     root: Path
     repo_id: str
     camera: str | None = None  # None: the dataset's only non-depth camera
     stride: int = 1  # keep every stride-th frame (video sources)
+    per_task: int | None = None  # None: every episode (after the skipped ones)
+    skip_per_task: int = 0
 
     @classmethod
-    def parse(cls, text: str, camera: str | None = None, stride: int = 1) -> SourceSpec:
+    def parse(cls, text: str, camera: str | None = None, stride: int = 1, per_task: int | None = None,
+              skip_per_task: int = 0) -> SourceSpec:
         """`<root>[=<repo_id>]`; the repo id defaults to local/<folder name>."""
         root, sep, repo_id = text.rpartition("=")
         if not sep:
@@ -49,7 +54,7 @@ class SourceSpec:
         root = root.strip()
         if not root:
             raise MixingError(f"Source {text!r} names no folder: write <root> or <root>=<repo_id>.")
-        return cls(Path(root), repo_id.strip() or f"local/{Path(root).name}", camera, stride)
+        return cls(Path(root), repo_id.strip() or f"local/{Path(root).name}", camera, stride, per_task, skip_per_task)
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,12 @@ class MixConfig:
                 raise MixingError(
                     f"--video_stride {spec.stride} and --match_fps both set the video's frame rate ({spec.root}): "
                     "--match_fps resamples every video to the robot's fps; drop --video_stride."
+                )
+        for spec in (self.robot, *self.videos):
+            if (spec.per_task is not None and spec.per_task < 1) or spec.skip_per_task < 0:
+                raise MixingError(
+                    f"{spec.root}: episodes per task must be at least 1 and the skipped ones at least 0 "
+                    f"(got {spec.per_task}, {spec.skip_per_task})."
                 )
         out = self.root.resolve()
         for spec in (self.robot, *self.videos):
