@@ -115,3 +115,22 @@ def test_the_robot_inference_step_gives_joint_actions_at_the_robot_rate(so100_ch
     predict_action(observation, policy, torch.device("cpu"), preprocessor, postprocessor, use_amp=False,
                    task="touch the green pad", robot_type="so100_follower")
     assert len(plans) == 4 and policy.count_queued_actions() == 2
+
+
+def test_cache_latents_encodes_every_camera(so100_root, tmp_path):
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_pad.cli.cache_latents import cache_latents, parse
+    from lerobot_pad.training_latents import TrainingLatents
+
+    cache = tmp_path / "cache"
+    cfg = parse([f"--dataset.repo_id={SO100_REPO_ID}", f"--dataset.root={so100_root}", "--policy.type=pad",
+                 "--policy.image_size=16", f"--policy.latent_cache={cache}", "--policy.device=cpu",
+                 "--policy.push_to_hub=false"])
+    folders = cache_latents(cfg)
+    assert len(folders) == 2 and all(folder.parent == cache for folder in folders)
+    meta = LeRobotDatasetMetadata(SO100_REPO_ID, root=so100_root)
+    policy = PadPolicy(cfg.policy, dataset_stats=meta.stats, dataset_meta=meta)
+    latents = policy.inputs.latent_cache
+    assert isinstance(latents, TrainingLatents)
+    assert [latents._image_store(camera).folder for camera in CAMERAS] == folders  # training finds both

@@ -1,5 +1,5 @@
-"""Encode every stored frame of a dataset's camera once with a PAD policy's frozen image encoder (and of its
-extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train
+"""Encode every stored frame of each camera a PAD policy sees once with its frozen image encoder (and of
+its extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train
 then reads (lerobot_pad.training_latents; the first training step builds it otherwise). The policy is
 named as lerobot-train names it:
 
@@ -69,7 +69,8 @@ def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
             f"The latent cache is off for this policy (latent_cache={config.latent_cache!r}): pass "
             "--policy.latent_cache=auto or --policy.latent_cache=<dir>."
         )
-    encoders = {config.camera_key: load_image_encoder(config.image_encoder, config.vae, config.image_size)}
+    image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
+    encoders = dict.fromkeys(config.camera_keys, image)  # every camera the policy sees, one encoder
     if config.extra_feature:
         encoders[config.extra_feature] = PixelEncoder(config.extra_channels, config.extra_size)
     folders = []
