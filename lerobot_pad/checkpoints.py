@@ -133,7 +133,7 @@ def keep_legacy_position_layout(policy, model_file: str) -> None:
     policy.model.use_position_layout("rows_first")
     if policy.ema is not None:
         policy.ema.module.use_position_layout("rows_first")
-    policy.spec = policy.model.spec
+    policy.spec = policy.diffusion.spec = policy.model.spec
 
 
 def keep_legacy_timestep_conditioning(policy, model_file: str) -> None:
@@ -142,13 +142,14 @@ def keep_legacy_timestep_conditioning(policy, model_file: str) -> None:
     config_file = Path(model_file).with_name("config.json")
     if policy.config.noise_levels != "independent" or not config_file.is_file():
         return
-    if "timestep_conditioning" in json.loads(config_file.read_text()):
-        return
+    written = json.loads(config_file.read_text())
+    if "timestep_conditioning" in written or written.get("noise_levels") != "independent":
+        return  # a shared-noise checkpoint fine-tuned with independent levels starts per modality
     logging.warning("PAD: %s predates timestep_conditioning: its tokens keep the summed conditioning.", config_file)
     policy.config.timestep_conditioning = "summed"
     for model in (policy.model, *([policy.ema.module] if policy.ema is not None else [])):
         model.spec = replace(model.spec, timestep_conditioning="summed")
-    policy.spec = policy.model.spec
+    policy.spec = policy.diffusion.spec = policy.model.spec
 
 
 def feature_shapes(config) -> dict[str, tuple]:

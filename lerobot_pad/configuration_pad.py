@@ -426,29 +426,50 @@ class PadConfig(PreTrainedConfig):
         return self.fps is None and (self.frame_interval_s is not None or self.action_horizon_s is not None)
 
     def use_fps(self, fps: float) -> None:
-        """The frame counts for data recorded at `fps` (the dataset's): horizons given in seconds become
-        frames at that rate. Called by PadPolicy with the dataset it is built on."""
-        if self.fps is not None and abs(self.fps - fps) > 1e-6 and self.frame_interval_s is None and self.action_horizon_s is None:
-            logging.info("PAD: the dataset runs at %g fps, the frame counts were for %g fps; they are kept "
-                         "(give the horizons in seconds to keep their duration instead).", fps, self.fps)
-        self.fps = float(fps)
-        self._frames_from_seconds()
+        """The frame counts for data recorded at `fps` (the dataset's; PadPolicy calls it with the dataset it
+        is built on): horizons given in seconds become frames at that rate.
+
+        A config whose frames were counted for another rate (a checkpoint fine-tuned on another robot):
+        `frame_interval_s` is counted again at the new rate (the latent cache serves those frames), while
+        the action chunk keeps its length, a shape of the network. With the latent cache off, LeRobot has
+        already loaded the frames at the old spacing, so the mismatch is refused."""
+        fps, previous = float(fps), self.fps
+        if previous is not None and abs(previous - fps) > 1e-6:
+            if self.frame_interval_s is None and self.action_horizon_s is None:
+                logging.warning("PAD: the dataset runs at %g fps; the frame counts, meant for %g fps, are kept "
+                                "(give the horizons in seconds to keep their duration instead).", fps, previous)
+            elif cache_root(self) is None:
+                raise ValueError(
+                    f"The dataset runs at {fps:g} fps but the policy counted its frames for {previous:g} fps, and "
+                    "with --policy.latent_cache=off LeRobot loaded the frames before the policy saw the dataset: "
+                    f"pass --policy.fps={fps:g} (or turn the latent cache on)."
+                )
+            else:
+                logging.warning(
+                    "PAD: the dataset runs at %g fps, the config counted its frames for %g fps: frame_interval_s "
+                    "is counted again; the action chunk keeps its %d steps (a shape of the network).",
+                    fps, previous, self.action_horizon,
+                )
+        self.fps = fps
+        self._frames_from_seconds(keep_horizon=previous is not None and self.action_horizon is not None)
         self._check_horizon()
 
-    def _frames_from_seconds(self) -> None:
+    def _frames_from_seconds(self, keep_horizon: bool = False) -> None:
         if self.frame_interval_s is not None:
             self.frame_interval = _frames(self.frame_interval_s, self.fps)
-        if self.action_horizon_s is not None:
+        if self.action_horizon_s is not None and not keep_horizon:
             self.action_horizon = _frames(self.action_horizon_s, self.fps)
-        elif self.frame_interval_s is not None and self.pose_target == "action":
-            self.action_horizon = self.n_future_frames * self.frame_interval
 
     def _check_horizon(self) -> None:
         self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
         if self.pose_target == "action" and self.n_action_steps > self.action_horizon:
-            raise ValueError(
-                f"n_action_steps ({self.n_action_steps}) cannot exceed action_horizon ({self.action_horizon})."
-            )
+            if self.frame_interval_s is None and self.action_horizon_s is None:
+                raise ValueError(
+                    f"n_action_steps ({self.n_action_steps}) cannot exceed action_horizon ({self.action_horizon})."
+                )
+            logging.warning("PAD: at %g fps the action chunk holds %d steps: n_action_steps %d -> %d.",
+                            self.fps, self.action_horizon, self.n_action_steps, self.action_horizon)
+            self.n_action_steps = self.action_horizon
 
     def _frames_known(self) -> None:
         if self.seconds_pending:
@@ -569,6 +590,11 @@ class PadConfig(PreTrainedConfig):
                     f"{key} has {channels} channels, PAD's image modality expects RGB (3, H, W). "
                     "Pass a depth or other single-channel image as --policy.extra_feature instead."
                 )
+        if self.cameras is None and len(chosen) > 2:
+            logging.warning(
+                "PAD sees all %d cameras of the dataset, %s: %dx the image tokens of one. Choose some with "
+                "--policy.cameras='[\"<key>\", ...]' if some are empty or redundant.", len(chosen), chosen, len(chosen),
+            )
         self.cameras = chosen
         if self.robot_state_feature is None:
             raise ValueError(f"The dataset has no observation.state feature. {fix} Features: {self._feature_names()}")

@@ -123,15 +123,18 @@ class PadInputs:
         return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
 
     def randomly_shifted(self, sample: SampleLatents) -> SampleLatents:
-        """The sample's k+1 frames moved by one random offset per sample (config.random_shift); the extra
-        modality's by the same fraction of its size."""
-        most = self.config.random_shift
-        shifts = draw_shifts(sample.image.shape[0], most, sample.image.device)  # (B, 2)
+        """The sample's k+1 frames moved by one random offset per sample and camera (config.random_shift),
+        each camera within its own tile; the extra modality by the main camera's offset, scaled to its size."""
+        most, image = self.config.random_shift, sample.image  # (B, T, C, h, N*h)
+        cameras = image.shape[-1] // image.shape[-2]
+        shifts = [draw_shifts(image.shape[0], most, image.device) for _ in range(cameras)]  # (B, 2) each
+        tiles = image.chunk(cameras, dim=-1)
+        image = torch.cat([shift_frames(tile, shift, most) for tile, shift in zip(tiles, shifts, strict=True)], dim=-1)
         extra = sample.extra
         if extra is not None:
-            scale = extra.shape[-1] / sample.image.shape[-1]
-            extra = shift_frames(extra, torch.round(shifts * scale), round(most * scale))
-        return replace(sample, image=shift_frames(sample.image, shifts, most), extra=extra)
+            scale = extra.shape[-2] / sample.image.shape[-2]
+            extra = shift_frames(extra, torch.round(shifts[0] * scale), round(most * scale))
+        return replace(sample, image=image, extra=extra)
 
     def cached_sample(self, batch: dict[str, Tensor]) -> SampleLatents:
         """A batch holding only the current frame of each observation key, completed from the latent cache."""

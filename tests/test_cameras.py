@@ -76,8 +76,6 @@ def test_two_cameras_reach_the_model_and_are_told_apart():
     assert policy.decode_frames(first).shape == (2, s.n_future, 3, 16, 32)
     other_wrist = dict(obs, **{WRIST: torch.rand(2, 3, 24, 24)})
     assert not torch.allclose(predict(policy, other_wrist).poses, first.poses)
-    swapped = dict(obs, **{"observation.image": obs[WRIST], WRIST: obs["observation.image"]})
-    assert not torch.allclose(predict(policy, swapped).poses, first.poses), "the camera embedding tells them apart"
     with pytest.raises(KeyError, match=r"cameras \['observation.images.wrist'\]"):
         policy.predict({k: v for k, v in obs.items() if k != WRIST})
 
@@ -145,3 +143,41 @@ def test_a_policy_built_on_a_dataset_counts_its_seconds_at_the_dataset_rate(toy_
     with pytest.raises(ValueError, match="frame rate"):
         PadPolicy(tiny_config(frame_interval_s=0.3))  # no dataset, no fps: the frames are not known
     assert TASKS
+
+
+def test_the_camera_embedding_tells_two_identical_views_apart():
+    """Two cameras showing the same picture, with the same noise: without the camera embedding the DiT is
+    symmetric in them and predicts the same for both; with it, not."""
+    from lerobot_pad.model.dit import IMAGE, POSE, Modality
+
+    policy = two_camera_policy()
+    s, model = policy.spec, policy.model
+    h = s.latent_size
+    one_noisy = torch.randn(2, s.n_future * s.latent_channels, h, h)
+    one_now = torch.randn(2, s.latent_channels, h, h)
+    x = {IMAGE: Modality(one_noisy.repeat(1, 1, 1, 2), one_now.repeat(1, 1, 1, 2), torch.ones(2)),
+         POSE: Modality(torch.randn(2, s.pose_target_dim), torch.randn(2, s.pose_current_dim), torch.ones(2))}
+    t, text = torch.tensor([10, 500]), torch.randn(2, s.text_dim)
+    with torch.no_grad():
+        apart = model(x, t, text)[IMAGE]
+        model.camera_embed.zero_()
+        alike = model(x, t, text)[IMAGE]
+    torch.testing.assert_close(alike[..., :h], alike[..., h:])
+    assert not torch.allclose(apart[..., :h], apart[..., h:], atol=1e-4)
+
+
+def test_a_random_shift_moves_each_camera_within_its_own_picture():
+    policy = two_camera_policy(random_shift=2, image_size=16).train()
+    batch = two_camera_batch(policy)
+    batch["observation.image"] = torch.zeros_like(batch["observation.image"])  # latents -1
+    batch[WRIST] = torch.ones_like(batch[WRIST])  # latents +1
+    torch.manual_seed(0)
+    sample = policy.inputs.randomly_shifted(policy.inputs.sample_latents(batch))
+    h = policy.spec.latent_size
+    assert torch.all(sample.image[..., :h] == -1) and torch.all(sample.image[..., h:] == 1)  # no pixel crossed
+    stripes = torch.zeros_like(batch[WRIST])
+    stripes[..., ::2] = 1  # the wrist picture moves (its own offset)
+    batch[WRIST] = stripes
+    torch.manual_seed(0)
+    moved = policy.inputs.randomly_shifted(policy.inputs.sample_latents(batch)).image[..., h:]
+    assert not torch.equal(moved, policy.inputs.sample_latents(batch).image[..., h:])

@@ -115,5 +115,14 @@ def test_the_robot_config_counts_its_horizons_in_seconds():
     assert policy.seconds_pending and policy.cameras is None  # every camera; frames once the fps is known
     policy.use_fps(30)
     assert (policy.frame_interval, policy.action_horizon, policy.n_action_steps) == (6, 24, 8)
+    # fine-tuned on a 10 fps robot: the frames are counted again, the chunk (a network shape) is kept
     policy.use_fps(10)
-    assert (policy.frame_interval, policy.action_horizon) == (2, 8)
+    assert (policy.frame_interval, policy.action_horizon) == (2, 24)
+    slow = parse("pad_robot.json").policy
+    slow.use_fps(5)  # 0.8 s is 4 steps at 5 fps: the queue cannot execute 8 of them
+    assert (slow.frame_interval, slow.action_horizon, slow.n_action_steps) == (1, 4, 4)
+    explicit = PadConfig(device="cpu", frame_interval_s=0.2, action_horizon=16, fps=30)
+    assert (explicit.frame_interval, explicit.action_horizon) == (6, 16)  # a given chunk length is kept
+    off = parse("pad_robot.json", "--policy.latent_cache=off", "--policy.fps=30").policy
+    with pytest.raises(ValueError, match="--policy.fps=10"):
+        off.use_fps(10)  # LeRobot loaded the frames for 30 fps

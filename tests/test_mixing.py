@@ -470,29 +470,41 @@ def test_a_two_camera_robot_mixed_with_slower_video_keeps_both_cameras_and_secon
     assert not summary.interrupted
     wrist, wrist_pad = CAMERAS[1], camera_is_pad(CAMERAS[1])
     dataset = LeRobotDataset("local/mix", root=tmp_path / "mix")
-    assert {"observation.image", wrist, wrist_pad} <= set(dataset.meta.features)
+    front = CAMERAS[0]
+    assert {front, wrist, wrist_pad} <= set(dataset.meta.features)  # the robot's own names: it deploys as is
+    assert "observation.image" not in dataset.meta.features
     robot_rows = [i for i in range(len(dataset)) if not bool(dataset[i][POSE_IS_PAD])]
     video_rows = [i for i in range(len(dataset)) if bool(dataset[i][POSE_IS_PAD])]
     assert robot_rows and video_rows
     assert not bool(dataset[robot_rows[0]][wrist_pad]) and bool(dataset[video_rows[0]][wrist_pad])
     assert float(dataset[video_rows[0]][wrist].max()) == 0.0  # black, and flagged
     first = video_rows[0]  # a video episode's first 6 output steps are its first source frame
-    assert all(torch.equal(dataset[first]["observation.image"], dataset[first + j]["observation.image"]) for j in range(6))
-    assert not torch.equal(dataset[first]["observation.image"], dataset[first + 6]["observation.image"])
+    assert all(torch.equal(dataset[first][front], dataset[first + j][front]) for j in range(6))
+    assert not torch.equal(dataset[first][front], dataset[first + 6][front])
 
     policy_config = config_for_dataset(dataset.meta.features, model_size="tiny", depth=1, hidden_size=32,
                                        num_heads=2, patch_size=4, image_size=16, frame_interval_s=0.2,
                                        latent_cache="off")
     policy = PadPolicy(policy_config, dataset_stats=dataset.meta.stats, dataset_meta=dataset.meta)
-    assert policy.config.camera_keys == ["observation.image", wrist] and policy.config.frame_interval == 6
+    assert policy.config.camera_keys == [front, wrist] and policy.config.frame_interval == 6
     loader = torch.utils.data.DataLoader(open_dataset(policy.config, tmp_path / "mix", "local/mix"), batch_size=8,
                                          shuffle=True, generator=torch.Generator().manual_seed(0))
     from lerobot.policies.factory import make_pre_post_processors
 
     preprocessor, _ = make_pre_post_processors(policy.config, dataset_stats=dataset.meta.stats)
     batch = preprocessor(next(iter(loader)))
-    loss, info = policy.forward(batch)
-    assert torch.isfinite(loss) and info["image_loss"] > 0
+    video = batch[POSE_IS_PAD].reshape(-1).bool()
+    assert video.any() and (~video).any() and torch.equal(batch[wrist_pad].reshape(-1).bool(), video)
+
+    def loss_of(b):
+        torch.manual_seed(0)
+        return float(policy.forward(b)[0].detach())
+
+    other_wrist = batch[wrist].clone()
+    other_wrist[video] = torch.rand_like(other_wrist[video])  # the video rows' (flagged) wrist pictures
+    assert loss_of(dict(batch, **{wrist: other_wrist})) == pytest.approx(loss_of(batch), rel=1e-6)
+    other_wrist[~video] = torch.rand_like(other_wrist[~video])  # a robot row's wrist counts
+    assert loss_of(dict(batch, **{wrist: other_wrist})) != pytest.approx(loss_of(batch), rel=1e-6)
 
 
 def test_a_few_demos_per_task_and_the_other_episodes_as_video(tmp_path):

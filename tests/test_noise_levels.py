@@ -162,26 +162,25 @@ def test_a_shared_noise_checkpoint_runs_in_every_mode_and_starts_an_independent_
 
 
 def test_each_token_group_is_modulated_by_its_own_noise_level(make_policy):
-    from lerobot_pad.model.dit import modulation
-
+    """A block whose tokens see only themselves (so no information flows between them): the image tokens'
+    outputs follow the image's level only, the pose token's its own."""
     policy = randomize(make_policy(noise_levels="independent"))
-    model, text = policy.model, torch.randn(2, policy.spec.text_dim)
-    t = torch.tensor([100, 700])
-    first = model.blocks[0].adaLN_modulation
+    model, s = policy.model, policy.spec
+    text, t = torch.randn(2, s.text_dim), torch.tensor([100, 700])
+    h = torch.randn(2, s.num_tokens, s.hidden_size)
+    alone = torch.eye(s.num_tokens, dtype=torch.bool)[None, None].expand(2, 1, -1, -1)
 
-    def per_token(t_pose):
-        c, c_pose, groups = model.conditioning(t, t_pose, text)
-        return torch.cat(modulation(first, torch.stack([c, c_pose], 1), groups, 6), dim=-1)  # (B, L, 6D)
+    def block_out(t_image, t_pose):
+        c, c_pose, segments = model.conditioning(t_image, t_pose, text)
+        return model.blocks[0](h, torch.stack([c, c_pose], dim=1), alone, segments)
 
-    a, b = per_token(torch.tensor([100, 700])), per_token(torch.tensor([900, 5]))
-    n_img = policy.spec.image_tokens
-    torch.testing.assert_close(a[:, :n_img], b[:, :n_img])  # the image tokens follow the image's level only
-    assert not torch.allclose(a[:, n_img], b[:, n_img])  # the pose token follows its own
-    with torch.no_grad():  # without what the pose embedding learned, equal levels modulate both alike
-        model.pose_t_embed.mlp[2].weight.zero_()
-        model.pose_t_embed.mlp[2].bias.zero_()
-    a = per_token(t)
-    torch.testing.assert_close(a[:, n_img], a[:, 0])
+    n_img = s.image_tokens
+    a, b = block_out(t, torch.tensor([100, 700])), block_out(t, torch.tensor([900, 5]))
+    torch.testing.assert_close(a[:, :n_img], b[:, :n_img])  # the pose's level leaves the image tokens alone
+    assert not torch.allclose(a[:, n_img], b[:, n_img])  # and moves the pose token
+    c = block_out(torch.tensor([900, 5]), torch.tensor([100, 700]))
+    torch.testing.assert_close(a[:, n_img], c[:, n_img])  # the image's level leaves the pose token alone
+    assert not torch.allclose(a[:, :n_img], c[:, :n_img])
 
 
 def test_an_independent_checkpoint_written_before_per_modality_conditioning_keeps_its_conditioning(make_policy, tmp_path):
@@ -322,3 +321,18 @@ def _at(present, step: int):
     t = torch.full((b,), step, dtype=torch.long)
     none = {n: torch.zeros(b, dtype=torch.bool) for n in present}
     return NoiseLevels(t, t, none, none)
+
+
+def test_only_an_old_independent_checkpoint_keeps_the_summed_conditioning(make_policy, tmp_path):
+    import json
+
+    from lerobot_pad.checkpoints import keep_legacy_timestep_conditioning
+
+    for written_levels, expected in (("shared", "per_modality"), ("independent", "summed")):
+        policy = make_policy(noise_levels="independent")  # fine-tuning with independent levels
+        folder = tmp_path / written_levels
+        folder.mkdir()
+        (folder / "config.json").write_text(json.dumps({"type": "pad", "noise_levels": written_levels}))
+        keep_legacy_timestep_conditioning(policy, str(folder / "model.safetensors"))
+        assert policy.config.timestep_conditioning == expected and policy.model.spec.timestep_conditioning == expected
+        assert policy.diffusion.spec is policy.model.spec

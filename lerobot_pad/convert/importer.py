@@ -163,6 +163,7 @@ def _set_features(config: PadConfig, imported: Imported, defaults: FeatureDefaul
         features = dataset_to_policy_features(dataset_meta.features)
         config.input_features = {k: f for k, f in features.items() if f.type is not FeatureType.ACTION}
         config.output_features = {k: f for k, f in features.items() if f.type is FeatureType.ACTION}
+        config.use_fps(dataset_meta.fps)
         return
     state_dim = defaults.state_dim or imported.pose_dim or 4
     config.input_features = {
@@ -178,6 +179,7 @@ def provisional_spec(config: PadConfig) -> JointDiTSpec:
     """The JointDiT shapes a config gives, without loading the encoders (sd-vae: 4 x image_size/8)."""
     vae = config.image_encoder == "sd-vae"
     config.validate_features()
+    config._frames_known()
     n, d = ((config.action_horizon, config.action_dim) if config.pose_target == "action"
             else (config.n_future_frames, config.state_dim))
     return JointDiTSpec(
@@ -187,7 +189,7 @@ def provisional_spec(config: PadConfig) -> JointDiTSpec:
         pose_current_dim=config.state_dim, pose_target_dim=n * d, text_dim=0,
         extra_channels=config.extra_channels, extra_size=config.extra_size, extra_patch_size=config.extra_patch_size,
         image_attends_to_other_modalities=config.image_attends_to_other_modalities,
-        pose_embedding=config.pose_embedding, pose_keypoints=config.pose_keypoints,
+        pose_embedding=config.pose_embedding, pose_keypoints=config.pose_keypoints, cameras=len(config.camera_keys),
     )
 
 

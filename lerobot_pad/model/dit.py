@@ -93,16 +93,26 @@ class JointDiTSpec:
 TIMESTEP_CONDITIONINGS = ("per_modality", "summed")
 
 
-def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:  # x (B, L, D); shift, scale (B, 1 or L, D)
-    return x * (1 + scale) + shift
+Segments = tuple[tuple[int, int, int], ...]  # (first token, end, group): contiguous token groups
 
 
-def modulation(layer: nn.Module, c: Tensor, groups: Tensor | None, chunks: int) -> tuple[Tensor, ...]:
-    """adaLN parameters per token: c (B, D) for every token, or (B, G, D) one per token group with `groups`
-    (L,) each token's group -> `chunks` tensors (B, 1 or L, D)."""
-    out = layer(c)
-    out = out[:, None] if c.ndim == 2 else out[:, groups]
-    return out.chunk(chunks, dim=-1)
+def modulate(x: Tensor, shift: Tensor, scale: Tensor) -> Tensor:
+    return x * (1 + scale.unsqueeze(1)) + shift.unsqueeze(1)
+
+
+def modulate_groups(x: Tensor, shift: Tensor, scale: Tensor, segments: Segments | None) -> Tensor:
+    """x (B, L, D) modulated by one (shift, scale) per token group: (B, D) for every token (segments None)
+    or (B, G, D) with `segments` saying which tokens are in which group."""
+    if segments is None:
+        return modulate(x, shift, scale)
+    return torch.cat([modulate(x[:, a:b], shift[:, g], scale[:, g]) for a, b, g in segments], dim=1)
+
+
+def gate_groups(gate: Tensor, x: Tensor, segments: Segments | None) -> Tensor:
+    """x (B, L, D) times one gate (B, D) for every token, or per token group (B, G, D)."""
+    if segments is None:
+        return gate.unsqueeze(1) * x
+    return torch.cat([gate[:, g].unsqueeze(1) * x[:, a:b] for a, b, g in segments], dim=1)
 
 
 class TimestepEmbedder(nn.Module):
@@ -197,10 +207,12 @@ class DiTBlock(nn.Module):
         )
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 6 * hidden_size))  # noqa: N815
 
-    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None, groups: Tensor | None = None) -> Tensor:
-        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = modulation(self.adaLN_modulation, c, groups, 6)
-        x = x + gate_msa * self.attn(modulate(self.norm1(x), shift_msa, scale_msa), mask)
-        return x + gate_mlp * self.mlp(modulate(self.norm2(x), shift_mlp, scale_mlp))
+    def forward(self, x: Tensor, c: Tensor, mask: Tensor | None, segments: Segments | None = None) -> Tensor:
+        """x (B, L, D); c (B, D), or (B, G, D) per token group with `segments`; mask (B, 1, L, L)."""
+        shift_msa, scale_msa, gate_msa, shift_mlp, scale_mlp, gate_mlp = self.adaLN_modulation(c).chunk(6, dim=-1)
+        attended = self.attn(modulate_groups(self.norm1(x), shift_msa, scale_msa, segments), mask)
+        x = x + gate_groups(gate_msa, attended, segments)
+        return x + gate_groups(gate_mlp, self.mlp(modulate_groups(self.norm2(x), shift_mlp, scale_mlp, segments)), segments)
 
 
 class FinalLayer(nn.Module):
@@ -213,7 +225,7 @@ class FinalLayer(nn.Module):
         self.adaLN_modulation = nn.Sequential(nn.SiLU(), nn.Linear(hidden_size, 2 * hidden_size))  # noqa: N815
 
     def forward(self, x: Tensor, c: Tensor) -> Tensor:  # c (B, D): the conditioning of these tokens
-        shift, scale = modulation(self.adaLN_modulation, c, None, 2)
+        shift, scale = self.adaLN_modulation(c).chunk(2, dim=1)
         return self.linear(modulate(self.norm(x), shift, scale))
 
 
@@ -318,8 +330,8 @@ class JointDiT(nn.Module):
             nn.init.zeros_(embed.proj.bias)
         for layer in (self.t_embed.mlp[0], self.t_embed.mlp[2]):
             nn.init.normal_(layer.weight, std=0.02)
-        if self.spec.cameras > 1:
-            nn.init.normal_(self.camera_embed, std=0.02)
+        if self.spec.cameras > 1:  # zero: a pretrained image pathway starts unperturbed, and it learns
+            nn.init.zeros_(self.camera_embed)
         if self.spec.pose_timestep:
             # Zero output at init: the model starts as the shared-timestep one (also when a shared-noise
             # checkpoint is fine-tuned with independent noise levels).
@@ -353,7 +365,7 @@ class JointDiT(nn.Module):
 
         Keys of a missing modality (or camera, `cameras` (B, N)) are blocked for every query; image
         queries may not attend to pose and extra keys unless `image_attends_to_other_modalities`. Every
-        query keeps the image keys of the cameras present and every image token itself, so no row is empty.
+        token keeps itself as a key, so no row is empty (a missing token's output is discarded).
         """
         s = self.spec
         b, device = pose_present.shape[0], pose_present.device
@@ -367,9 +379,8 @@ class JointDiT(nn.Module):
         mask = key_ok[:, None, :].expand(b, s.num_tokens, s.num_tokens).clone()
         if not s.image_attends_to_other_modalities:
             mask[:, :n_img, n_img:] = False
-        if cameras is not None:
-            diagonal = torch.arange(n_img, device=device)
-            mask[:, diagonal, diagonal] = True
+        diagonal = torch.arange(s.num_tokens, device=device)
+        mask[:, diagonal, diagonal] = True
         return mask[:, None]
 
     def _embed_image(self, image: Modality) -> Tensor:
@@ -396,9 +407,9 @@ class JointDiT(nn.Module):
 
     def conditioning(
         self, timesteps: Tensor, pose_timesteps: Tensor | None, text: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor | None]:
-        """(c of the image and extra tokens, c of the pose token, token groups or None when one c serves
-        every token), each c (B, D): timestep embedding + projected text embedding."""
+    ) -> tuple[Tensor, Tensor, Segments | None]:
+        """(c of the image and extra tokens, c of the pose token, the token groups (0: image and extra, 1:
+        pose) or None when one c serves every token), each c (B, D): timestep embedding + projected text."""
         s = self.spec
         text_c = self.text_proj(text)
         c = self.t_embed(timesteps) + text_c
@@ -411,9 +422,9 @@ class JointDiT(nn.Module):
         # The pose token at its own level; pose_t_embed, zero at init, is what it learns beyond the shared
         # embedding, so a shared-noise checkpoint fine-tuned with independent levels starts as itself.
         c_pose = self.t_embed(t_pose) + self.pose_t_embed(t_pose) + text_c
-        groups = torch.zeros(s.num_tokens, dtype=torch.long, device=c.device)
-        groups[s.image_tokens] = 1
-        return c, c_pose, groups
+        n_img = s.image_tokens
+        segments = ((0, n_img, 0), (n_img, n_img + 1, 1)) + (((n_img + 1, s.num_tokens, 0),) if s.extra_tokens else ())
+        return c, c_pose, segments
 
     def forward(
         self, x: dict[str, Modality], timesteps: Tensor, text: Tensor, pose_timesteps: Tensor | None = None
@@ -433,12 +444,12 @@ class JointDiT(nn.Module):
         if s.extra_channels:
             tokens.append(self.extra_embed(torch.cat([extra.noisy, extra.current], dim=1)))  # (B, T_E, D)
         h = torch.cat(tokens, dim=1)  # (B, L, D)
-        c, c_pose, groups = self.conditioning(timesteps, pose_timesteps, text)  # (B, D) each
+        c, c_pose, segments = self.conditioning(timesteps, pose_timesteps, text)  # (B, D) each
         mask = self.attention_mask(pose.present.bool(), extra.present.bool() if extra is not None else None,
                                    image.cameras)
-        per_group = c if groups is None else torch.stack([c, c_pose], dim=1)  # (B, D) or (B, 2, D)
+        per_group = c if segments is None else torch.stack([c, c_pose], dim=1)  # (B, D) or (B, 2, D)
         for block in self.blocks:
-            h = block(h, per_group, mask, groups)
+            h = block(h, per_group, mask, segments)
         n_img = s.image_tokens
         out = {
             IMAGE: self._image_out(h[:, :n_img], c),

@@ -2,12 +2,13 @@
 LeRobotDataset, rewrite its stats from the robot episodes; resumable.
 
 What the output holds, per frame:
-    - `observation.image`: the robot's (main) camera or a video source's camera, resized to S x S
-      (antialiased bilinear, aspect ratio not kept);
-    - the robot's other colour cameras, when it has several and `--robot_camera` names none (an SO-100's
-      wrist camera beside its front one), under their own keys, resized the same, with their
-      `<name>_is_pad` flags (`features.camera_is_pad`): False on robot frames; video frames, which have
-      one camera, get a black picture and True, so that PAD masks them;
+    - `observation.image`: the robot's camera or a video source's camera, resized to S x S (antialiased
+      bilinear, aspect ratio not kept);
+    - or, when the robot has several colour cameras and `--robot_camera` names none (an SO-100's front and
+      wrist cameras), each under its own key, so that the policy later finds them on the robot: the first
+      holds the video sources' frames, the others have `<name>_is_pad` flags (`features.camera_is_pad`),
+      False on robot frames; video frames, which have one camera, get a black picture and True for them,
+      so that PAD masks them;
     - `observation.state`, `action`: the robot's, with its sizes and names; zeros on video frames;
     - `pose_is_pad` (`features.POSE_IS_PAD`): False on robot frames, True on video frames;
     - when the robot dataset has a depth camera (`features.DEPTH`): that camera resized to S x S and
@@ -227,6 +228,12 @@ class Source:
         return [key for key in self.meta.features if key not in kept and key not in DEFAULT_FEATURES]
 
 
+def main_camera(robot: Source) -> str:
+    """The output key of the robot's main camera (and of every video frame): `observation.image` for a robot
+    with one camera, its own key for a robot whose cameras are all kept."""
+    return robot.camera if robot.other_cameras else OBS_IMAGE
+
+
 def _chosen_episodes(tasks: Sequence[Sequence[str]], per_task: int | None, skip_per_task: int) -> list[int]:
     """Indices of the episodes taken: per (first) task, in episode order, `skip_per_task` skipped, then up
     to `per_task` (None: all the others)."""
@@ -250,7 +257,7 @@ def mix_features(robot: Source, image_size: int) -> dict[str, dict[str, Any]]:
     robot's state and action, the modality flags."""
     square = {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]}
     features = {
-        OBS_IMAGE: dict(square),
+        main_camera(robot): dict(square),
         **{camera: dict(square) for camera in robot.other_cameras},
         OBS_STATE: dict(robot.meta.features[OBS_STATE]),
         ACTION: dict(robot.meta.features[ACTION]),
@@ -580,7 +587,7 @@ class MixJob:
         black = Image.new("RGB", (size, size))  # the robot's other cameras on a video frame (flagged)
         for source_frame in self.sources[entry.source].frames(entry.episode):
             frame = {
-                OBS_IMAGE: _resize(source_frame[self.sources[entry.source].camera], size),
+                main_camera(self.robot): _resize(source_frame[self.sources[entry.source].camera], size),
                 POSE_IS_PAD: pad,
             }
             for camera in self.robot.other_cameras:
