@@ -74,6 +74,10 @@ def test_evaluate_dataset_scores_the_robot_checkpoint(so100_checkpoint, so100_ro
           "--max_frames=8", f"--json={figures}"], cwd=tmp_path)
     out = json.loads(figures.read_text())
     assert out["frames"] == 8 and len(out["image_mse"]) == 3 and np.isfinite(out["action_first_mae"])
+    for camera in CAMERAS:  # each camera's figures beside the two side by side
+        assert len(out[f"image_ratio/{camera}"]) == 3
+    both = np.mean([out[f"image_mse/{camera}"] for camera in CAMERAS], axis=0)
+    np.testing.assert_allclose(both, out["image_mse"], rtol=1e-5)
 
 
 def test_the_robot_inference_step_gives_joint_actions_at_the_robot_rate(so100_checkpoint, so100_root):

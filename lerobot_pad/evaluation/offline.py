@@ -203,6 +203,12 @@ def prediction_quality(
         add(prefix + "image_mse", ((predicted - true[:, 1:]) ** 2).mean((2, 3, 4)))
         if not prefix:
             add("copy_current_mse", ((true[:, :1] - true[:, 1:]) ** 2).mean((2, 3, 4)))
+        cameras = c.predicted_camera_keys
+        if len(cameras) > 1:  # each camera's own figures too ("image_mse/<camera>")
+            for key, mine, its in zip(cameras, predicted.chunk(len(cameras), -1), true.chunk(len(cameras), -1), strict=True):
+                add(f"{prefix}image_mse/{key}", ((mine - its[:, 1:]) ** 2).mean((2, 3, 4)))
+                if not prefix:
+                    add(f"copy_current_mse/{key}", ((its[:, :1] - its[:, 1:]) ** 2).mean((2, 3, 4)))
 
     n = 0
     for raw in tqdm(loader, desc="batches", unit="batch"):
@@ -222,6 +228,10 @@ def prediction_quality(
         out["state_first_ratio"] = out["state_first_cm"] / out["stay_first_cm"]
     for prefix in ("", "forward_dynamics_") if modes else ("",):
         out[prefix + "image_ratio"] = [p / q for p, q in zip(out[prefix + "image_mse"], out["copy_current_mse"], strict=True)]
+        for key in c.predicted_camera_keys if len(c.predicted_camera_keys) > 1 else ():
+            out[f"{prefix}image_ratio/{key}"] = [
+                p / q for p, q in zip(out[f"{prefix}image_mse/{key}"], out[f"copy_current_mse/{key}"], strict=True)
+            ]
     if modes and c.pose_target == "action":
         for part in ("first", "chunk"):
             out[f"inverse_dynamics_action_{part}_ratio"] = (
@@ -309,6 +319,8 @@ def report(result: dict) -> str:
         + ", ".join(f"{q:.4f}" for q in result["copy_current_mse"])
         + " (ratios " + ", ".join(f"{r:.2f}" for r in result["image_ratio"]) + ")"
     )
+    for key in sorted(k.split("/", 1)[1] for k in result if k.startswith("image_ratio/")):
+        lines.append(f"  {key}: ratios " + ", ".join(f"{r:.2f}" for r in result[f"image_ratio/{key}"]))
     if "forward_dynamics_image_mse" in result:
         lines.append(
             "forward dynamics (frames given the true poses) MSE "
