@@ -14,11 +14,9 @@ other does not, and the instruction names which mark is the target.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 SO100_REPO_ID = "local/so100_like"
 JOINTS = ("shoulder_pan", "shoulder_lift", "elbow_flex", "wrist_flex", "wrist_roll", "gripper")
@@ -94,30 +92,24 @@ def make_so100_like_dataset(
     overwrite: bool = False,
 ):
     """Writes the dataset at `root` (images of height x width; an SO-100 records 480 x 640) and returns it."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot_pad.datasets.writing import write_generated
 
-    root = Path(root)
-    if root.exists():
-        if not overwrite:
-            raise FileExistsError(f"{root} exists; pass overwrite=True (--overwrite) to replace it.")
-        shutil.rmtree(root)
-    dataset = LeRobotDataset.create(repo_id, fps, so100_features(height, width), root=root, robot_type="so100_follower",
-                                    use_videos=False)
     rng = np.random.default_rng(seed)
     tasks = list(TARGETS)
-    for episode in tqdm(range(episodes), desc="so100-like episodes", unit="episode"):
+
+    def frames(episode: int):
         task = tasks[episode % len(tasks)]
         pose, colour, mark = TARGETS[task]
         target = np.asarray(pose)
         states, actions = so100_episode(rng, target, length)
         for state, action in zip(states, actions, strict=True):
-            dataset.add_frame({
+            yield {
                 CAMERAS[0]: render_front(state, colour, mark, height, width),
                 CAMERAS[1]: render_wrist(state, target, colour, height, width),
                 "observation.state": state,
                 "action": action,
                 "task": task,
-            })
-        dataset.save_episode()
-    dataset.finalize()
-    return dataset
+            }
+
+    return write_generated(root, repo_id, fps, so100_features(height, width), episodes, frames, overwrite,
+                           "so100-like episodes", robot_type="so100_follower")

@@ -10,11 +10,9 @@ language matter, and the future frames are predictable from the current one and 
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 CORNERS = {"red": (-0.8, -0.8), "green": (0.8, -0.8), "blue": (-0.8, 0.8), "yellow": (0.8, 0.8)}
 COLOURS = {"red": (220, 40, 40), "green": (40, 200, 40), "blue": (40, 80, 230), "yellow": (230, 210, 40)}
@@ -71,28 +69,20 @@ def make_toy_dataset(
     overwrite: bool = False,
 ):
     """Writes the toy dataset at `root` and returns it (a LeRobotDataset)."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from lerobot_pad.datasets.writing import write_generated
 
-    root = Path(root)
-    if root.exists():
-        if not overwrite:
-            raise FileExistsError(f"{root} exists; pass overwrite=True (--overwrite) to replace it.")
-        shutil.rmtree(root)
-    dataset = LeRobotDataset.create(repo_id, fps, toy_features(image_size), root=root, use_videos=False)
     rng = np.random.default_rng(seed)
     goals = list(CORNERS)
-    for episode in tqdm(range(episodes), desc="toy episodes", unit="episode"):
+
+    def frames(episode: int):
         goal = goals[episode % len(goals)]
         states, actions = toy_episode(rng, goal, length)
         for state, action in zip(states, actions, strict=True):
-            frame = {
+            yield {
                 "observation.image": render(state, image_size),
                 "observation.state": state,
                 "action": action,
                 "task": f"reach the {goal} corner",
             }
-            dataset.add_frame(frame)
-        dataset.save_episode()
-    dataset.finalize()
-    return dataset
 
+    return write_generated(root, repo_id, fps, toy_features(image_size), episodes, frames, overwrite, "toy episodes")

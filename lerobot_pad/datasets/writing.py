@@ -1,15 +1,19 @@
-"""What the project's three dataset writers (Meta-World collector, Bridge converter, mixer) share: finding
-the dataset already at their output, its feature signature, opening it with the local cause of a failure
-(LeRobot falls back to the Hub when local files do not load, and its error then hides why), and saving
-one whole episode quietly. Appending and closing are `lerobot_pad.compat.resume_dataset` / `finish_dataset`."""
+"""What the project's dataset writers (Meta-World collector, Bridge converter, mixer, generated datasets)
+share: finding the dataset already at their output, its feature signature, opening it with the local cause
+of a failure (LeRobot falls back to the Hub when local files do not load, and its error then hides why),
+saving one whole episode quietly, and writing a generated dataset in one go. Appending and closing are
+`lerobot_pad.compat.resume_dataset` / `finish_dataset`."""
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 from lerobot.utils.utils import SuppressProgressBars
+from tqdm import tqdm
 
 from lerobot_pad.compat import DEFAULT_FEATURES, load_info
 
@@ -53,3 +57,30 @@ def save_episode(dataset: LeRobotDataset) -> None:
     """`dataset.save_episode()` without the per-episode "Map" bars of `datasets`, which garble ours."""
     with SuppressProgressBars():
         dataset.save_episode()
+
+
+def write_generated(
+    root: str | Path,
+    repo_id: str,
+    fps: int,
+    features: dict[str, dict[str, Any]],
+    episodes: int,
+    episode_frames: Callable[[int], Iterable[dict[str, Any]]],
+    overwrite: bool = False,
+    desc: str = "episodes",
+    **create: Any,
+) -> LeRobotDataset:
+    """A generated LeRobotDataset written at `root` (images stored as PNG frames): episode i holds the
+    frames `episode_frames(i)` yields. An existing `root` is replaced only with `overwrite`."""
+    root = Path(root)
+    if root.exists():
+        if not overwrite:
+            raise FileExistsError(f"{root} exists; pass overwrite=True (--overwrite) to replace it.")
+        shutil.rmtree(root)
+    dataset = LeRobotDataset.create(repo_id, fps, features, root=root, use_videos=False, **create)
+    for episode in tqdm(range(episodes), desc=desc, unit="episode"):
+        for frame in episode_frames(episode):
+            dataset.add_frame(frame)
+        dataset.save_episode()
+    dataset.finalize()
+    return dataset
