@@ -193,9 +193,11 @@ class PadDiffusion(nn.Module):
             x[n] = _modality(n, noisy, current, present)
         out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
         has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) for n in clean}
+        image_mask = image_loss_mask(self.spec, present.get(CAMERAS), out[IMAGE])  # (B, 1, 1, N*h) or None
+        if image_mask is not None:  # a sample whose predicted cameras are all missing has no image loss
+            has_loss[IMAGE] = has_loss[IMAGE] * (image_mask.flatten(1).sum(1) > 0)
         per_sample = {
-            n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n)),
-                    image_loss_mask(self.spec, present.get(CAMERAS), out[n]) if n == IMAGE else None)
+            n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n)), image_mask if n == IMAGE else None)
             * self._loss_weight(levels.of(n)) * has_loss[n]
             for n in clean
         }

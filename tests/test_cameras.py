@@ -181,3 +181,14 @@ def test_a_random_shift_moves_each_camera_within_its_own_picture():
     torch.manual_seed(0)
     moved = policy.inputs.randomly_shifted(policy.inputs.sample_latents(batch)).image[..., h:]
     assert not torch.equal(moved, policy.inputs.sample_latents(batch).image[..., h:])
+
+
+def test_a_sample_without_its_predicted_cameras_has_no_image_loss():
+    policy = two_camera_policy(predicted_cameras=[WRIST]).train()
+    batch = two_camera_batch(policy)
+    batch[camera_is_pad(WRIST)] = torch.tensor([[True], [True], [False], [False]])
+    current, present, text, clean = policy.inputs.training(batch, shift=False)
+    torch.manual_seed(0)
+    terms = policy.diffusion.compute_loss(clean, current, present, text)
+    assert terms.present["image"].tolist() == [0.0, 0.0, 1.0, 1.0]  # the image mean is over the last two
+    assert terms.per_sample["image"][:2].abs().sum() == 0 and (terms.per_sample["image"][2:] > 0).all()
