@@ -2,8 +2,8 @@
 
     evaluation : a checkpoint whose tensors do not fit the policy built for the env stops with the
                  features to blame (`check_checkpoint_shapes`)
-    0.1 files  : a checkpoint whose config.json predates position_layout keeps its rows-first position
-                 table (`keep_legacy_position_layout`)
+    old files  : a checkpoint whose config.json predates position_layout keeps its rows-first position
+                 table, one that predates timestep_conditioning its summed conditioning (`keep_legacy_settings`)
     fine-tuning: `lerobot-train --policy.path=<ckpt>` on a dataset; the tensors whose shapes match are
                  loaded, the others (a new state or action size: pose layers) keep their fresh
                  initialisation (zero-initialised pose layers, as the paper), and one log line says which
@@ -122,34 +122,33 @@ def model_card_text(config) -> str:
     )
 
 
-def keep_legacy_position_layout(policy, model_file: str) -> None:
-    """A checkpoint of lerobot-pad 0.1 (its config.json names no position_layout) learned the rows-first
-    sin-cos table: rebuild that one, so that its weights see the positions they were trained with."""
+def keep_legacy_settings(policy, model_file: str) -> None:
+    """Settings a checkpoint's config.json predates, so that its weights run as they were trained (the
+    file is read once):
+    - no position_layout (lerobot-pad 0.1): the rows-first sin-cos table it learned;
+    - noise_levels "independent" and no timestep_conditioning (before 0.5): the summed conditioning.
+    A shared-noise checkpoint fine-tuned with independent levels starts per modality."""
     config_file = Path(model_file).with_name("config.json")
-    if not config_file.is_file() or "position_layout" in json.loads(config_file.read_text()):
-        return
-    logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
-    policy.config.position_layout = "rows_first"
-    policy.model.use_position_layout("rows_first")
-    if policy.ema is not None:
-        policy.ema.module.use_position_layout("rows_first")
-    policy.spec = policy.diffusion.spec = policy.model.spec
-
-
-def keep_legacy_timestep_conditioning(policy, model_file: str) -> None:
-    """A checkpoint trained with independent noise levels before per-modality conditioning (its config.json
-    names no timestep_conditioning) learned one conditioning vector of both levels for every token: keep it."""
-    config_file = Path(model_file).with_name("config.json")
-    if policy.config.noise_levels != "independent" or not config_file.is_file():
+    if not config_file.is_file():
         return
     written = json.loads(config_file.read_text())
-    if "timestep_conditioning" in written or written.get("noise_levels") != "independent":
-        return  # a shared-noise checkpoint fine-tuned with independent levels starts per modality
-    logging.warning("PAD: %s predates timestep_conditioning: its tokens keep the summed conditioning.", config_file)
-    policy.config.timestep_conditioning = "summed"
-    for model in (policy.model, *([policy.ema.module] if policy.ema is not None else [])):
-        model.spec = replace(model.spec, timestep_conditioning="summed")
+    if "position_layout" not in written:
+        logging.warning("PAD: %s predates position_layout: using its rows-first position table.", config_file)
+        policy.config.position_layout = "rows_first"
+        for model in _denoisers(policy):
+            model.use_position_layout("rows_first")
+    independent = policy.config.noise_levels == written.get("noise_levels") == "independent"
+    if independent and "timestep_conditioning" not in written:
+        logging.warning("PAD: %s predates timestep_conditioning: its tokens keep the summed conditioning.", config_file)
+        policy.config.timestep_conditioning = "summed"
+        for model in _denoisers(policy):
+            model.spec = replace(model.spec, timestep_conditioning="summed")
     policy.spec = policy.diffusion.spec = policy.model.spec
+
+
+def _denoisers(policy) -> list:
+    """The policy's denoiser and its weights' average, if it keeps one."""
+    return [policy.model, *([policy.ema.module] if policy.ema is not None else [])]
 
 
 def feature_shapes(config) -> dict[str, tuple]:

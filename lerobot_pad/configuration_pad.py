@@ -421,9 +421,14 @@ class PadConfig(PreTrainedConfig):
 
     # --- Horizons in seconds --------------------------------------------------------------------------
     @property
+    def horizons_in_seconds(self) -> bool:
+        """Whether a horizon is given in seconds (frame_interval_s or action_horizon_s)."""
+        return self.frame_interval_s is not None or self.action_horizon_s is not None
+
+    @property
     def seconds_pending(self) -> bool:
         """Whether a horizon is given in seconds but the frame rate that turns it into frames is not known yet."""
-        return self.fps is None and (self.frame_interval_s is not None or self.action_horizon_s is not None)
+        return self.fps is None and self.horizons_in_seconds
 
     def use_fps(self, fps: float) -> None:
         """The frame counts for data recorded at `fps` (the dataset's; PadPolicy calls it with the dataset it
@@ -435,7 +440,7 @@ class PadConfig(PreTrainedConfig):
         already loaded the frames at the old spacing, so the mismatch is refused."""
         fps, previous = float(fps), self.fps
         if previous is not None and abs(previous - fps) > 1e-6:
-            if self.frame_interval_s is None and self.action_horizon_s is None:
+            if not self.horizons_in_seconds:
                 logging.warning("PAD: the dataset runs at %g fps; the frame counts, meant for %g fps, are kept "
                                 "(give the horizons in seconds to keep their duration instead).", fps, previous)
             elif cache_root(self) is None:
@@ -463,7 +468,7 @@ class PadConfig(PreTrainedConfig):
     def _check_horizon(self) -> None:
         self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
         if self.pose_target == "action" and self.n_action_steps > self.action_horizon:
-            if self.frame_interval_s is None and self.action_horizon_s is None:
+            if not self.horizons_in_seconds:
                 raise ValueError(
                     f"n_action_steps ({self.n_action_steps}) cannot exceed action_horizon ({self.action_horizon})."
                 )
@@ -471,7 +476,8 @@ class PadConfig(PreTrainedConfig):
                             self.fps, self.action_horizon, self.n_action_steps, self.action_horizon)
             self.n_action_steps = self.action_horizon
 
-    def _frames_known(self) -> None:
+    def require_frames(self) -> None:
+        """Raises, naming the fix, while the horizons in seconds cannot be counted in frames yet."""
         if self.seconds_pending:
             raise ValueError(
                 f"frame_interval_s={self.frame_interval_s} / action_horizon_s={self.action_horizon_s} need the "
@@ -497,7 +503,7 @@ class PadConfig(PreTrainedConfig):
     def frame_delta_indices(self) -> list[int]:
         """The frames a training sample is made of: the current one and the k future ones, `frame_interval`
         apart. What the offline tools load from a dataset, whether the latent cache is on or not."""
-        self._frames_known()
+        self.require_frames()
         return [i * self.frame_interval for i in range(self.n_future_frames + 1)]
 
     @property
@@ -512,7 +518,7 @@ class PadConfig(PreTrainedConfig):
         """The action rows a training sample's chunk is made of (pose_target="action"): now and the next
         action_horizon - 1. What the offline tools load, whether the latent cache is on or not; None for
         state targets, which need no action sequence."""
-        self._frames_known()
+        self.require_frames()
         return list(range(self.action_horizon)) if self.pose_target == "action" else None
 
     @property

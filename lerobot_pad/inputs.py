@@ -25,7 +25,7 @@ from torch import Tensor
 from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
 from lerobot_pad.model.augment import draw_shifts, shift_frames
-from lerobot_pad.model.dit import CAMERAS, EXTRA, IMAGE, POSE, JointDiTSpec
+from lerobot_pad.model.dit import CAMERAS, EXTRA, IMAGE, POSE, JointDiTSpec, camera_columns
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.text_encoders import TextEncoder
 from lerobot_pad.training_latents import SampleLatents, TrainingLatents
@@ -175,7 +175,7 @@ class PadInputs:
         cameras = self.camera_presence(batch, b, device)
         if cameras is not None:  # a missing camera's filler pixels condition nothing
             present[CAMERAS] = cameras
-            image_now = image_now * cameras.repeat_interleave(image_now.shape[-1] // len(c.camera_keys), 1)[:, None, None]
+            image_now = image_now * camera_columns(cameras, image_now.shape[-1])
         current = {
             IMAGE: image_now.to(dtype),
             POSE: self.current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros

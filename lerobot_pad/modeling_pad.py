@@ -27,8 +27,7 @@ from lerobot_pad.checkpoints import (
     check_checkpoint_shapes,
     dataset_fingerprint,
     feature_shapes,
-    keep_legacy_position_layout,
-    keep_legacy_timestep_conditioning,
+    keep_legacy_settings,
     load_matching_tensors,
     model_card_text,
     summarize,
@@ -57,7 +56,7 @@ class PadPolicy(PreTrainedPolicy):
         if dataset_meta is not None:
             take_dataset_features(config, dataset_meta)
             config.use_fps(dataset_meta.fps)
-        config._frames_known()
+        config.require_frames()
         config.validate_features()
         self.config = config
         image = load_image_encoder(config.image_encoder, config.vae, config.image_size)
@@ -316,8 +315,7 @@ class PadPolicy(PreTrainedPolicy):
     # --- checkpoints ---------------------------------------------------------------------------------
     @classmethod
     def _load_as_safetensor(cls, model, model_file: str, map_location: str, strict: bool):
-        keep_legacy_position_layout(model, model_file)
-        keep_legacy_timestep_conditioning(model, model_file)
+        keep_legacy_settings(model, model_file)
         if not model._adapting:  # evaluation: the checkpoint must fit as it is
             check_checkpoint_shapes(model, model_file, feature_shapes(model.config))
             model = super()._load_as_safetensor(model, model_file, map_location, strict)

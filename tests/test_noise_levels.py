@@ -326,13 +326,14 @@ def _at(present, step: int):
 def test_only_an_old_independent_checkpoint_keeps_the_summed_conditioning(make_policy, tmp_path):
     import json
 
-    from lerobot_pad.checkpoints import keep_legacy_timestep_conditioning
+    from lerobot_pad.checkpoints import keep_legacy_settings
 
     for written_levels, expected in (("shared", "per_modality"), ("independent", "summed")):
         policy = make_policy(noise_levels="independent")  # fine-tuning with independent levels
         folder = tmp_path / written_levels
         folder.mkdir()
-        (folder / "config.json").write_text(json.dumps({"type": "pad", "noise_levels": written_levels}))
-        keep_legacy_timestep_conditioning(policy, str(folder / "model.safetensors"))
+        written = {"type": "pad", "noise_levels": written_levels, "position_layout": "dit"}
+        (folder / "config.json").write_text(json.dumps(written))
+        keep_legacy_settings(policy, str(folder / "model.safetensors"))
         assert policy.config.timestep_conditioning == expected and policy.model.spec.timestep_conditioning == expected
         assert policy.diffusion.spec is policy.model.spec

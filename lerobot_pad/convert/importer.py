@@ -179,7 +179,7 @@ def provisional_spec(config: PadConfig) -> JointDiTSpec:
     """The JointDiT shapes a config gives, without loading the encoders (sd-vae: 4 x image_size/8)."""
     vae = config.image_encoder == "sd-vae"
     config.validate_features()
-    config._frames_known()
+    config.require_frames()
     n, d = ((config.action_horizon, config.action_dim) if config.pose_target == "action"
             else (config.n_future_frames, config.state_dim))
     return JointDiTSpec(

@@ -269,6 +269,12 @@ def unpatchify(x: Tensor, channels: int, patch: int) -> Tensor:
     return torch.einsum("bhwpqc->bchpwq", x).reshape(b, channels, g * patch, g * patch)
 
 
+def camera_columns(per_camera: Tensor, width: int) -> Tensor:
+    """(B, N) values per camera -> (B, 1, 1, width): each camera's value over its columns of the image
+    modality, whose N cameras sit side by side along the width."""
+    return per_camera.repeat_interleave(width // per_camera.shape[1], dim=1)[:, None, None, :]
+
+
 def image_loss_mask(spec: JointDiTSpec, cameras: Tensor | None, like: Tensor) -> Tensor | None:
     """Which elements of an image estimate `like` (B, k*C, h, N*h) have a loss: those of the predicted
     cameras a sample has (`cameras` (B, N), None: all), as (B, 1, 1, N*h) float; None when every one has."""
@@ -277,8 +283,7 @@ def image_loss_mask(spec: JointDiTSpec, cameras: Tensor | None, like: Tensor) ->
     keep = torch.zeros(spec.cameras, device=like.device, dtype=like.dtype)
     keep[list(spec.predicted)] = 1
     per_camera = keep[None] if cameras is None else cameras.to(like.dtype) * keep[None]  # (B or 1, N)
-    per_camera = per_camera.expand(like.shape[0], -1)
-    return per_camera.repeat_interleave(like.shape[-1] // spec.cameras, dim=1)[:, None, None, :]
+    return camera_columns(per_camera.expand(like.shape[0], -1), like.shape[-1])
 
 
 class JointDiT(nn.Module):
