@@ -381,3 +381,47 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
     written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
     assert "Paired" in (tmp_path / "results.md").read_text()
+
+
+def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path):
+    """A new machine has none of the benchmark's folders: the rows committed in the results folder say which
+    runs are done (kept as they are, not trained again); an incomplete committed run is redone."""
+    from lerobot_pad.evaluation.fair_results import gather, is_complete, read_results
+
+    budget = Budget()
+    layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
+    done, cut = TrainingRun(TUNING, "pad", "pad", 1000), TrainingRun(TUNING, "act", "act_chunk20", 1000)
+
+    def checkpoint_rows(config, marks):
+        method = "pad" if config == "pad" else "act"
+        return [{"split": "tuning", "method": method, "config": config, "seed": 1000, "mark_minutes": m, "step": 10,
+                 "cpu_s": 60.0 * m, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0} for m in marks]
+
+    episodes = [_episode("tuning", "pad", 1000, budget.tuning_eval_minutes, t, e, 1) for t in TUNING.tasks
+                for e in range(budget.tuning_eval_episodes)]
+    training = checkpoint_rows("pad", budget.tuning_cpu_minutes) + checkpoint_rows("act_chunk20", [10.0])
+    write_results(tmp_path / "results", episodes, training, budget, TUNING.tasks, HELDOUT.tasks)
+    committed = read_results(tmp_path / "results")
+    assert is_complete(layout, done, *committed)
+    assert not is_complete(layout, cut, *committed)  # trained to 10 of 20 CPU-minutes, never evaluated
+    assert not is_complete(layout, done, committed[0][:-1], committed[1])  # one episode short
+
+    rows, ledger = gather(layout, [done, cut], committed)
+    assert len(rows) == len(episodes) and {r["config"] for r in ledger} == {"pad"}  # act is being redone
+    out = layout.train_dir(cut)  # ... and its new run's checkpoint takes the place of the committed one
+    write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"))])
+    _, ledger = gather(layout, [done, cut], committed)
+    assert [r["step"] for r in ledger if r["config"] == "act_chunk20"] == [44]
+
+    from lerobot_pad.cli import benchmark as cli
+
+    started = []
+    monkey = pytest.MonkeyPatch()
+    monkey.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
+    with monkey.context():
+        cli.main(["--stages", "tune", "--output_dir", str(tmp_path / "out"), "--results_dir",
+                  str(tmp_path / "results"), "--bin_dir", str(BIN)])
+    monkey.undo()
+    assert not any(name.startswith(f"train/{done.name}") or name.startswith(f"eval/{done.name}") for name in started)
+    assert f"train/{cut.name}" in started
+    assert len(read_results(tmp_path / "results")[0]) == len(episodes)  # the committed rows survived the rewrite

@@ -26,7 +26,7 @@ import sys
 from pathlib import Path
 
 from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, collect_job, eval_jobs, run_jobs, train_job
-from lerobot_pad.evaluation.fair_results import gather, write_results
+from lerobot_pad.evaluation.fair_results import gather, is_complete, read_results, write_results
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, heldout_runs, sweeps, tuning_runs
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR
@@ -84,9 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
 
+    committed = read_results(args.results_dir)  # what earlier machines finished and committed
+
     def results(winning: dict[str, str] | None) -> None:
         runs = tuning_runs(budget) + (heldout_runs(winning) if winning else [])
-        episodes, training = gather(layout, runs)
+        episodes, training = gather(layout, runs, committed)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
                                   winning):
             print(f"wrote {path}")
@@ -97,26 +99,30 @@ def main(argv: list[str] | None = None) -> int:
         path = args.results_dir / "winners.json"
         return {m: w["config"] for m, w in json.loads(path.read_text()).items()} if path.exists() else None
 
+    def jobs_of(runs: list) -> list:
+        """Each run's training and evaluations, but for runs whose rows are complete in the results folder."""
+        jobs = []
+        for run in runs:
+            if is_complete(layout, run, *committed):
+                print(f"done already (rows in {args.results_dir}): {run.name}", flush=True)
+            else:
+                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+        return jobs
+
     try:
         if "collect" in stages:
             codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
             failed += [n for n, c in codes.items() if c]
         if "tune" in stages:
-            jobs = []
-            for run in tuning_runs(budget):
-                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
-            codes = run_jobs(jobs, cores)
+            codes = run_jobs(jobs_of(tuning_runs(budget)), cores, finished=lambda name, ok: results(chosen()))
             failed += [n for n, c in codes.items() if c]
-            results(None)
+            results(chosen())
         if "heldout" in stages:
             winning = chosen()
             if winning is None or set(winning) != set(METHODS):
                 raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
                                      "tune stage to the end first, or name them with --winners")
-            jobs = []
-            for run in heldout_runs(winning):
-                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
-            codes = run_jobs(jobs, cores)
+            codes = run_jobs(jobs_of(heldout_runs(winning)), cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
         if "table" in stages or "heldout" in stages:
             results(chosen())

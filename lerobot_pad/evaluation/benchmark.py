@@ -4,7 +4,8 @@ checkpoint with lerobot-pad-eval on each task of the run's split (one lerobot-ev
 task's episodes start from the split's seed whatever else runs), and gather the rows.
 
 Every job is resumable: a training run that was cut off resumes from its last checkpoint (its CPU count
-continues from that checkpoint's), an evaluation is redone only if its episode log is incomplete. Each
+continues from that checkpoint's), an evaluation is redone only if its episode log is incomplete. The
+committed rows carry the work across machines: a run whose rows are complete there is not run again. Each
 job runs on one core of its own, one thread (OMP_NUM_THREADS=1), its data workers on the same core."""
 
 from __future__ import annotations
@@ -147,9 +148,11 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
 
 def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_process,
              sleep: Callable[[float], None] = time.sleep, poll_seconds: float = 2.0,
-             grace_seconds: float = 60.0) -> dict[str, int]:
+             grace_seconds: float = 60.0,
+             finished: Callable[[str, bool], None] | None = None) -> dict[str, int]:
     """Runs the jobs not yet done, one per core, each pinned to its core, in list order once the jobs it
-    comes `after` succeeded (a job after a failed one is skipped). Returns {name: exit code} of those run."""
+    comes `after` succeeded (a job after a failed one is skipped); `finished(name, ok)` is called as each
+    ends. Returns {name: exit code} of those run."""
     state = {job.name: ("done" if job.done() else "todo") for job in jobs}
     for name, status in state.items():
         if status == "done":
@@ -185,6 +188,8 @@ def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_
                     ok = code == 0 and next(j for j in jobs if j.name == name).done()
                     state[name] = "done" if ok else "failed"
                     print(f"{'finished' if ok else 'FAILED'}: {name} (exit {code})", flush=True)
+                    if finished is not None:
+                        finished(name, ok)
                     started = True  # a core is free: look again before deciding nothing is left
             if not live and not started:
                 break  # nothing running, nothing startable: all done, failed or skipped

@@ -24,10 +24,45 @@ TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", 
                    "update_s")
 
 
-def gather(layout: Any, runs: Iterable[TrainingRun]) -> tuple[list[dict], list[dict]]:
-    """(episode rows, training rows) of every run's completed evaluations and checkpoints."""
+def _run_of(row: dict) -> tuple[str, str, int]:
+    return row["split"], row["config"], int(row["seed"])
+
+
+def _run_key(run: TrainingRun) -> tuple[str, str, int]:
+    return run.split.name, run.config, run.seed
+
+
+def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], training: Iterable[dict]) -> bool:
+    """Whether the rows hold all of `run`: a checkpoint at each of its CPU marks and, at each evaluated mark,
+    every episode of every task of its split."""
+    key = _run_key(run)
+    marks = {float(r["mark_minutes"]) for r in training if _run_of(r) == key}
+    if not set(layout.marks(run)) <= marks:
+        return False
+    ended = defaultdict(set)
+    for r in episodes:
+        if _run_of(r) == key:
+            ended[float(r["mark_minutes"]), r["task"]].add(int(r["episode"]))
+    return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
+
+
+def read_results(results_dir: Path) -> tuple[list[dict], list[dict]]:
+    """(episode rows, training rows) committed in `results_dir` (none if it holds no CSV yet)."""
+    files = [Path(results_dir) / "episodes.csv", Path(results_dir) / "training.csv"]
+    return tuple(read_csv(f) if f.exists() else [] for f in files)  # type: ignore[return-value]
+
+
+def gather(layout: Any, runs: Iterable[TrainingRun],
+           committed: tuple[Sequence[dict], Sequence[dict]] = ((), ())) -> tuple[list[dict], list[dict]]:
+    """(episode rows, training rows) of every run: a run complete in the `committed` rows (an earlier
+    machine's, read back from the results folder) keeps them; any other run gives the completed evaluations
+    and checkpoints found under the layout's folders (an incomplete committed run is being redone there)."""
     episodes, training = [], []
     for run in runs:
+        if is_complete(layout, run, *committed):
+            episodes += [r for r in committed[0] if _run_of(r) == _run_key(run)]
+            training += [r for r in committed[1] if _run_of(r) == _run_key(run)]
+            continue
         key = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed}
         for row in read_ledger(layout.train_dir(run)):
             checkpoint = asdict(row)
