@@ -33,6 +33,17 @@ from lerobot_pad.training_latents import SampleLatents, TrainingLatents
 Bundle = dict[str, Tensor]  # {modality: tensor}
 
 
+@dataclass(frozen=True)
+class Rows:
+    """What a batch holds per sample, decided once at the door (`PadInputs.rows`): `frames`, the k+1 rows
+    of every observation key (cameras, state, extra: (B, k+1, ...), LeRobot's delta frames) or only the
+    current one ((B, ...): execution, or training with the latent cache); `chunk`, the action chunk
+    (B, horizon, A) or no chunk."""
+
+    frames: bool
+    chunk: bool
+
+
 @dataclass
 class FrozenEncoders:
     """Frozen pretrained encoders. Kept outside the module tree so that they are not saved into
@@ -56,11 +67,12 @@ class PadInputs:
     # --- the doors -----------------------------------------------------------------------------------
     def training(self, batch: dict[str, Tensor], shift: bool) -> tuple[Bundle, Bundle, Tensor, Bundle]:
         """(current, present, text, clean) of a training batch; `shift`: apply config.random_shift."""
-        sample = self.sample_latents(batch)  # the k+1 latents, encoded now or from the cache
+        rows = self.rows(batch)
+        sample = self.sample_latents(batch, rows=rows)  # the k+1 latents, encoded now or from the cache
         if shift and self.config.random_shift > 0:
             sample = self.randomly_shifted(sample)
-        current, present, text = self.conditioning(batch, sample)
-        return current, present, text, self.targets(batch, present, sample=sample)
+        current, present, text = self.conditioning(batch, sample, rows=rows)
+        return current, present, text, self.targets(batch, present, sample=sample, rows=rows)
 
     def observation(self, batch: dict[str, Tensor]) -> tuple[Bundle, Bundle, Tensor]:
         """(current, present, text) of an observation: the current frame encoded, no cache involved."""
@@ -69,23 +81,40 @@ class PadInputs:
     def analysis(self, batch: dict[str, Tensor], mode: str) -> tuple[Bundle, Bundle, Tensor, Bundle]:
         """(current, present, text, given) for "forward_dynamics" (the batch's pose targets given),
         "inverse_dynamics" (its future frames given) or "video" (nothing given)."""
+        rows = self.rows(batch)
         # Inverse dynamics is given the future frames: their latents and the current one in one pass.
-        sample = self.sample_latents(batch) if mode == "inverse_dynamics" else None
-        current, present, text = self.conditioning(batch, sample)
+        sample = self.sample_latents(batch, rows=rows) if mode == "inverse_dynamics" else None
+        current, present, text = self.conditioning(batch, sample, rows=rows)
         given = {}
         if mode in ("forward_dynamics", "inverse_dynamics"):
             only = (POSE,) if mode == "forward_dynamics" else (IMAGE, EXTRA)
-            given = self.targets(batch, present, only, sample=sample)
+            given = self.targets(batch, present, only, sample=sample, rows=rows)
         return current, present, text, given
 
-    # --- the pieces ----------------------------------------------------------------------------------
-    def current_pose(self, batch: dict[str, Tensor]) -> Tensor:
-        """The current observation.state, (B, S): the first of the delta frames in training (the only one
-        with the latent cache), the only one at execution. The one place that decides which state row is "now"."""
+    def rows(self, batch: dict[str, Tensor]) -> Rows:
+        """Whether the batch holds each sample's k+1 observation rows and its action chunk (see `Rows`),
+        checked against every key that must agree."""
+        c = self.config
+        self.check_cameras(batch)
         if OBS_STATE not in batch:
             raise KeyError(f"PAD needs {OBS_STATE!r} in the batch; got keys {sorted(batch)}.")
-        state = batch[OBS_STATE]
-        state = state[:, 0] if state.ndim == 3 else state
+        shapes = {key: tuple(batch[key].shape) for key in c.camera_keys}
+        if any(len(shape) not in (4, 5) for shape in shapes.values()) or len({len(v) for v in shapes.values()}) > 1:
+            raise ValueError(f"PAD's cameras should each be (B, 3, H, W), or (B, k+1, 3, H, W) with the policy's "
+                             f"delta frames, all alike; got {shapes}.")
+        frames = len(shapes[c.camera_key]) == 5
+        if batch[OBS_STATE].ndim != (3 if frames else 2):
+            raise ValueError(f"{OBS_STATE} is {tuple(batch[OBS_STATE].shape)} beside cameras {shapes}: a batch holds "
+                             "the k+1 rows of every observation key (LeRobot's delta frames) or only the current one.")
+        action = batch.get(ACTION)
+        return Rows(frames=frames, chunk=action is not None and action.ndim == 3)
+
+    # --- the pieces ----------------------------------------------------------------------------------
+    def current_pose(self, batch: dict[str, Tensor], rows: Rows | None = None) -> Tensor:
+        """The current observation.state, (B, S): the first of the delta frames in training (the only one
+        with the latent cache), the only one at execution. The one place that decides which state row is "now"."""
+        rows = rows or self.rows(batch)
+        state = batch[OBS_STATE][:, 0] if rows.frames else batch[OBS_STATE]
         if state.shape[-1] != self.config.state_dim:
             raise ValueError(
                 f"observation.state has size {state.shape[-1]} but this policy was built for {self.config.state_dim}: "
@@ -93,19 +122,18 @@ class PadInputs:
             )
         return state
 
-    def sample_latents(self, batch: dict[str, Tensor]) -> SampleLatents:
+    def sample_latents(self, batch: dict[str, Tensor], rows: Rows | None = None) -> SampleLatents:
         """The latents of a training batch's k+1 frames: encoded now (or taken from the latent cache,
         checked) when the batch holds the k+1 decoded frames; from the latent cache, with the pose targets
         (future states or action chunk), when it holds only the current one (LeRobot loads that when the
         cache is on)."""
-        c = self.config
-        self.check_cameras(batch)
-        if batch[c.camera_key].ndim == 4:  # (B, 3, H, W): only the current frame
+        c, rows = self.config, rows or self.rows(batch)
+        if not rows.frames:  # (B, 3, H, W): only the current frame
             return self.cached_sample(batch)
         latents = []
         for key in c.camera_keys:
             frames = batch[key]  # (B, k+1, 3, H, W)
-            if frames.ndim != 5 or frames.shape[1] != c.n_future_frames + 1:
+            if frames.shape[1] != c.n_future_frames + 1:
                 raise ValueError(
                     f"{key} should hold k+1={c.n_future_frames + 1} frames per sample (or only the current "
                     f"one, with the latent cache), got {tuple(frames.shape)}: load the dataset with the policy's "
@@ -116,10 +144,9 @@ class PadInputs:
         image = torch.cat(latents, dim=-1)  # (B, k+1, Cl, h, N*h)
         frames = batch[c.camera_key]
         extra = self.extra_frames(batch)  # (B, k+1, Ce, H, W)
-        if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):
+        if extra is not None and (extra.ndim != 5 or extra.shape[1] != frames.shape[1]):  # (B, k+1, Ce, H, W)
             raise ValueError(f"{c.extra_feature} should hold the k+1 frames of {c.camera_key}, got {tuple(extra.shape)}.")
-        states = batch.get(OBS_STATE)
-        future_states = states[:, 1:] if c.pose_target == "state" and states is not None and states.ndim == 3 else None
+        future_states = batch[OBS_STATE][:, 1:] if c.pose_target == "state" else None  # (B, k, S)
         return SampleLatents(image, None if extra is None else _encode(self.encoders.extra, extra), future_states)
 
     def randomly_shifted(self, sample: SampleLatents) -> SampleLatents:
@@ -154,15 +181,14 @@ class PadInputs:
         return replace(cached, future_states=states, actions=actions)
 
     def conditioning(
-        self, batch: dict[str, Tensor], sample: SampleLatents | None = None
+        self, batch: dict[str, Tensor], sample: SampleLatents | None = None, rows: Rows | None = None
     ) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor]:
         """(current, present, text): the clean current value and the presence (B,) of each modality,
         and the instruction embedding (B, text_dim). sample: the batch's latents when the caller has them
         (training), else the current frames are encoded."""
-        c = self.config
-        self.check_cameras(batch)
+        c, rows = self.config, rows or self.rows(batch)
         if sample is None:
-            now = [batch[key][:, 0] if batch[key].ndim == 5 else batch[key] for key in c.camera_keys]  # (B, 3, H, W)
+            now = [batch[key][:, 0] if rows.frames else batch[key] for key in c.camera_keys]  # (B, 3, H, W)
             for key, image in zip(c.camera_keys, now, strict=True):
                 if image.shape[1] != 3:
                     raise ValueError(f"{key} has {image.shape[1]} channels; PAD expects RGB (B, 3, H, W).")
@@ -178,7 +204,7 @@ class PadInputs:
             image_now = image_now * camera_columns(cameras, image_now.shape[-1])
         current = {
             IMAGE: image_now.to(dtype),
-            POSE: self.current_pose(batch).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
+            POSE: self.current_pose(batch, rows).to(dtype) * pose_present[:, None],  # (B, S); video-only: zeros
         }
         if c.extra_feature:
             # A batch without the key (e.g. LeRobot's Meta-World env gives no depth) has no extra modality.
@@ -186,7 +212,7 @@ class PadInputs:
                 extra_now = None if sample.extra is None else sample.extra[:, 0]
             else:
                 extra = self.extra_frames(batch)
-                extra = None if extra is None else extra[:, :1] if extra.ndim == 5 else extra[:, None]
+                extra = None if extra is None else extra[:, :1] if rows.frames else extra[:, None]
                 extra_now = None if extra is None else _encode(self.encoders.extra, extra)[:, 0]
             if extra_now is None:
                 present[EXTRA] = torch.zeros(b, device=device)
@@ -205,12 +231,12 @@ class PadInputs:
         present: dict[str, Tensor],
         only: tuple[str, ...] = (IMAGE, POSE, EXTRA),
         sample: SampleLatents | None = None,
+        rows: Rows | None = None,
     ) -> dict[str, Tensor]:
         """The clean future values the denoiser learns, of the modalities in `only`: image (B, k*C, h, w)
         from the k future frames, pose (B, n*d) from the action chunk or the future states, extra
         (B, k*Ce, he, we). sample: the batch's latents when the caller has them (else made here if needed)."""
-        c = self.config
-        out = {}
+        c, rows, out = self.config, rows or self.rows(batch), {}
         dtype = batch[c.camera_key].dtype
         # Pose targets a batch holds itself (the action chunk, or the k+1 delta states) need no latents:
         # forward dynamics asks for the poses only, and should not encode the k+1 frames to get them.
@@ -218,12 +244,13 @@ class PadInputs:
         if POSE in only:
             if key not in batch:
                 raise KeyError(f"PAD needs {key!r} in the batch for its pose targets; got keys {sorted(batch)}.")
-            in_batch = batch[key] if batch[key].ndim == 3 else None  # (B, horizon, A) or (B, k+1, S)
+            held = rows.chunk if c.pose_target == "action" else rows.frames
+            in_batch = batch[key] if held else None  # (B, horizon, A) or (B, k+1, S)
             if in_batch is not None and c.pose_target == "state":
                 in_batch = in_batch[:, 1:]  # (B, k, S)
         needs_sample = IMAGE in only or (EXTRA in only and c.extra_feature) or (POSE in only and in_batch is None)
         if sample is None and needs_sample:
-            sample = self.sample_latents(batch)
+            sample = self.sample_latents(batch, rows=rows)
         if IMAGE in only:
             out[IMAGE] = sample.image[:, 1:].flatten(1, 2).to(dtype)
         if POSE in only:

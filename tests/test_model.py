@@ -342,6 +342,20 @@ def test_select_action_queue_replans_every_n_action_steps(make_policy):
     assert len(calls) == 4  # reset clears the queue
 
 
+def test_the_door_decides_once_whether_a_batch_holds_the_k_plus_1_rows(make_policy):
+    from lerobot_pad.inputs import Rows
+
+    policy = make_policy()
+    batch, obs = train_batch(policy.config), observation(policy.config)
+    assert policy.inputs.rows(batch) == Rows(frames=True, chunk=True)
+    assert policy.inputs.rows(obs) == Rows(frames=False, chunk=False)
+    torch.testing.assert_close(policy.inputs.current_pose(batch), batch["observation.state"][:, 0])
+    with pytest.raises(ValueError, match="k\\+1 rows of every observation key"):  # the state disagrees
+        policy.inputs.rows(dict(batch, **{"observation.state": batch["observation.state"][:, 0]}))
+    with pytest.raises(ValueError, match="should each be"):
+        policy.inputs.rows(dict(batch, **{"observation.image": batch["observation.image"][:, :, None]}))
+
+
 def test_any_camera_resolution(make_policy):
     policy = make_policy()
     action = policy.select_action(observation(policy.config, image_hw=(60, 80)))
