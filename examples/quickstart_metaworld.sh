@@ -16,8 +16,8 @@ BIN=${LEROBOT_PAD_VENV:-.venv}/bin
 start=$(date +%s)
 
 echo "== 1/4 collect $EPISODES expert demos of $TASK (resumes if $OUT/data exists)"
-$BIN/lerobot-pad-collect-metaworld --tasks "$TASK" --episodes_per_task "$EPISODES" --root "$OUT/data" \
-    --repo_id local/quickstart_metaworld --image_size 64 --workers 2
+$BIN/lerobot-pad-collect-metaworld --tasks "$TASK" --episodes_per_task "$EPISODES" --dataset.root="$OUT/data" \
+    --dataset.repo_id=local/quickstart_metaworld --image_size 64 --workers 2
 
 echo "== 2/4 train PAD (compact preset, $STEPS steps) with LeRobot's own train loop"
 rm -rf "$OUT/train"

@@ -12,7 +12,7 @@ STEPS=${STEPS:-600}
 BIN=${LEROBOT_PAD_VENV:-.venv}/bin
 
 echo "== 1/4 dataset: 16 episodes of a point robot reaching the corner its instruction names"
-$BIN/lerobot-pad-make-toy-dataset --root "$OUT/data" --episodes 16 --overwrite
+$BIN/lerobot-pad-make-toy-dataset --dataset.root="$OUT/data" --dataset.num_episodes=16 --overwrite
 
 echo "== 2/4 train PAD (tiny preset, $STEPS steps) with LeRobot's own train loop on episodes 0-13"
 rm -rf "$OUT/train"
@@ -24,12 +24,12 @@ $BIN/lerobot-train --policy.type=pad --policy.model_size=tiny --policy.device=cp
 CKPT="$OUT/train/checkpoints/last/pretrained_model"
 
 echo "== 3/4 predicted actions and frames vs the demonstrations on held-out episodes 14, 15"
-$BIN/lerobot-pad-evaluate-dataset --policy.path="$CKPT" --dataset.root="$OUT/data" --episodes 14 15 \
-    --num_inference_steps 20 --max_frames 24 | tee "$OUT/prediction_quality.txt"
+$BIN/lerobot-pad-evaluate-dataset --policy.path="$CKPT" --dataset.root="$OUT/data" --dataset.episodes="[14,15]" \
+    --policy.num_inference_steps=20 --max_frames 24 | tee "$OUT/prediction_quality.txt"
 
 echo "== 4/4 what the model imagines on held-out episode 14"
 $BIN/lerobot-pad-imagine --policy.path="$CKPT" --dataset.root="$OUT/data" --episode 14 --every 6 \
-    --num_inference_steps 20 --output_dir "$OUT/imagined"
+    --policy.num_inference_steps=20 --output_dir "$OUT/imagined"
 
 echo
 echo "checkpoint:        $CKPT"

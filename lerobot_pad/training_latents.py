@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,6 +68,60 @@ def cache_key(config: PadConfig, meta, encoder: PixelEncoder | VaeEncoder, camer
     return json.loads(json.dumps(key, sort_keys=True))
 
 
+def open_latent_caches(
+    config: PadConfig,
+    meta,
+    encoders: dict[str, PixelEncoder | VaeEncoder],
+    root: Path | None = None,
+    batch_size: int = 32,
+    num_workers: int = 0,
+) -> dict[str, LatentStore]:
+    """The caches of the dataset of `meta`, one per camera of `encoders` ({camera: its encoder}), those
+    missing built now in one pass over the dataset. An encoder sees the frames' first `latent_channels`
+    channels (the extra modality's depth is stored as 3 equal channels and encoded as one)."""
+    root = root or cache_root(config)
+    if root is None:
+        raise ValueError("The latent cache is off (latent_cache=off): pass a folder or 'auto' to use one.")
+    keys = list(encoders)
+
+    def encoding(encoder: PixelEncoder | VaeEncoder) -> Callable[[Tensor], Tensor]:
+        parameter = next(encoder.parameters(), None)
+        device = parameter.device if parameter is not None else torch.device("cpu")
+
+        @torch.no_grad()
+        def encode(frames: Tensor) -> Tensor:
+            with torch.autocast(device.type, enabled=False):  # the latents do not depend on the caller's autocast
+                return encoder.encode(frames[:, : encoder.latent_channels].to(device)).float()
+
+        return encode
+
+    def open_from(i: int, writers: dict) -> dict[str, LatentStore]:
+        """Stores keys[i:], each built store's writer waiting (its lock held) until the one pass that
+        the innermost level makes for every writer gathered."""
+        if i == len(keys):
+            if writers:
+                sinks = {k: (encoding(encoders[k]), w.add) for k, w in writers.items()}
+                with torch.random.fork_rng(devices=[]):  # a build on first use keeps the training's random stream
+                    encode_dataset_frames(meta, sinks, batch_size, num_workers)
+            return {}
+        key, encoder, inner = keys[i], encoders[keys[i]], None
+
+        def fill(writer) -> None:
+            nonlocal inner
+            inner = open_from(i + 1, {**writers, key: writer})
+
+        shape = (encoder.latent_channels, encoder.latent_size, encoder.latent_size)
+        store = open_or_build(root, cache_key(config, meta, encoder, key), f"{meta.repo_id}-{key}",
+                              int(meta.total_frames), shape, config.latent_cache_dtype, fill, logging.info,
+                              int(config.input_features[key].shape[0]))
+        if inner is None:  # built before: the others go on without it
+            inner = open_from(i + 1, writers)
+        logging.info("PAD latent cache: %s (%d frames, %.1f MB)", store.folder, len(store), store.nbytes / 1e6)
+        return {key: store, **inner}
+
+    return open_from(0, {})
+
+
 def open_latent_cache(
     config: PadConfig,
     meta,
@@ -76,35 +131,9 @@ def open_latent_cache(
     num_workers: int = 0,
     camera_key: str | None = None,
 ) -> LatentStore:
-    """The cache of `camera_key`'s frames (default: the policy's camera) encoded by `encoder`, for the
-    dataset of `meta`, built now if missing. The encoder sees the frames' first `latent_channels`
-    channels (the extra modality's depth is stored as 3 equal channels and encoded as one)."""
-    root = root or cache_root(config)
-    if root is None:
-        raise ValueError("The latent cache is off (latent_cache=off): pass a folder or 'auto' to use one.")
-    camera_key = camera_key or config.camera_key
-    key = cache_key(config, meta, encoder, camera_key)
-    parameter = next(encoder.parameters(), None)
-    device = parameter.device if parameter is not None else torch.device("cpu")
-    channels = encoder.latent_channels
-    frame_channels = int(config.input_features[camera_key].shape[0])  # (C, H, W)
-
-    @torch.no_grad()
-    def encode(frames: Tensor) -> Tensor:
-        with torch.autocast(device.type, enabled=False):  # the latents do not depend on the caller's autocast
-            return encoder.encode(frames[:, :channels].to(device)).float()
-
-    def fill(writer) -> None:
-        with torch.random.fork_rng(devices=[]):  # a build on first use leaves the training's random stream as it was
-            encode_dataset_frames(meta, camera_key, encode, writer.add, batch_size, num_workers)
-
-    shape = (encoder.latent_channels, encoder.latent_size, encoder.latent_size)
-    label = f"{meta.repo_id}-{camera_key}"
-    store = open_or_build(
-        root, key, label, int(meta.total_frames), shape, config.latent_cache_dtype, fill, logging.info, frame_channels
-    )
-    logging.info("PAD latent cache: %s (%d frames, %.1f MB)", store.folder, len(store), store.nbytes / 1e6)
-    return store
+    """The cache of `camera_key`'s frames (default: the policy's main camera) encoded by `encoder`."""
+    key = camera_key or config.camera_key
+    return open_latent_caches(config, meta, {key: encoder}, root, batch_size, num_workers)[key]
 
 
 @dataclass
@@ -148,16 +177,27 @@ class TrainingLatents:
         """Whether `batch` is a dataset sample the cache can complete (it carries its frame indices)."""
         return "index" in batch and "episode_index" in batch
 
+    def _open(self) -> None:
+        """Opens every camera's store and the extra modality's (when the dataset has it), building those
+        missing in one pass over the dataset."""
+        c = self.config
+        encoders = dict.fromkeys(c.camera_keys, self.encoder)
+        if c.extra_feature and self.extra_encoder is not None and c.extra_feature in self.meta.features:
+            encoders[c.extra_feature] = self.extra_encoder
+        stores = open_latent_caches(c, self.meta, encoders)
+        self.extra_store = stores.pop(c.extra_feature, None) if c.extra_feature else None
+        self.stores = stores
+
     def _image_store(self, camera: str | None = None) -> LatentStore:
-        camera = camera or self.config.camera_key
-        if camera not in self.stores:
-            self.stores[camera] = open_latent_cache(self.config, self.meta, self.encoder, camera_key=camera)
-        return self.stores[camera]
+        if not self.stores:
+            self._open()
+        return self.stores[camera or self.config.camera_key]
 
     def _extra_store(self) -> LatentStore:
+        if not self.stores:
+            self._open()
         if self.extra_store is None:
-            key = self.config.extra_feature
-            self.extra_store = open_latent_cache(self.config, self.meta, self.extra_encoder, camera_key=key)
+            raise KeyError(f"{self.config.extra_feature!r} is not a feature of the dataset {self.meta.repo_id}.")
         return self.extra_store
 
     def _frame_indices(self, batch: dict[str, Tensor], deltas: list[int] | None = None) -> Tensor:

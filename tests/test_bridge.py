@@ -341,8 +341,8 @@ def test_dataset_loads_with_pad_delta_timestamps(converted):
 
 def test_cli_with_workers_matches_in_process_reading(raw_tree, converted, tmp_path, capsys):
     root = tmp_path / "cli"
-    code = main(["--raw_dir", str(raw_tree["raw"]), "--root", str(root), "--repo_id", "local/bridge_test",
-                 "--workers", "2", "--no_progress"])  # fmt: skip
+    code = main(["--raw_dir", str(raw_tree["raw"]), "--dataset.root", str(root),
+                 "--dataset.repo_id", "local/bridge_test", "--workers", "2", "--no_progress"])  # fmt: skip
     assert code == 0
     assert "Done: 4 episodes" in capsys.readouterr().out
     _assert_same(_content(root), _content(converted[0]))
@@ -356,11 +356,11 @@ def test_max_trajectories_then_more(raw_tree, converted, tmp_path):
 
 
 def test_cli_errors_name_the_fix(raw_tree, tmp_path, capsys):
-    assert main(["--raw_dir", str(tmp_path / "nowhere"), "--root", str(tmp_path / "x")]) == 2
+    assert main(["--raw_dir", str(tmp_path / "nowhere"), "--dataset.root", str(tmp_path / "x")]) == 2
     assert "is not a folder" in capsys.readouterr().err
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "notes.txt").write_text("mine")
-    assert main(["--raw_dir", str(raw_tree["raw"]), "--root", str(tmp_path / "other"), "--no_progress"]) == 2
+    assert main(["--raw_dir", str(raw_tree["raw"]), "--dataset.root", str(tmp_path / "other"), "--no_progress"]) == 2
     assert "not a LeRobot dataset" in capsys.readouterr().err
     assert main(["--raw_dir", str(raw_tree["raw"]), "--camera", "depth_images0"]) == 2
 

@@ -46,12 +46,58 @@ def test_the_wrappers_list_their_own_flags():
 
 
 def test_the_offline_tools_take_lerobots_flag_names():
-    """--policy.path / --dataset.root / --dataset.repo_id, as lerobot-train and lerobot-eval name them,
-    and the older --checkpoint / --dataset_root / --repo_id."""
+    """--policy.path / --dataset.root / --dataset.repo_id, as lerobot-train and lerobot-eval name them."""
     from lerobot_pad.cli import evaluate_dataset, imagine
 
     for parser in (imagine._parser(), evaluate_dataset._parser()):
-        lerobot = parser.parse_args(["--policy.path=ckpt", "--dataset.root=data", "--dataset.repo_id=me/d"])
-        ours = parser.parse_args(["--checkpoint=ckpt", "--dataset_root=data", "--repo_id=me/d"])
-        for args in (lerobot, ours):
-            assert (str(args.checkpoint), str(args.dataset_root), args.repo_id) == ("ckpt", "data", "me/d")
+        args = parser.parse_args(["--policy.path=ckpt", "--dataset.root=data", "--dataset.repo_id=me/d",
+                                  "--policy.num_inference_steps=3"])
+        assert (str(args.checkpoint), str(args.dataset_root), args.repo_id) == ("ckpt", "data", "me/d")
+        assert args.num_inference_steps == 3
+
+
+def test_episodes_are_given_as_lerobot_takes_them(capsys):
+    """--dataset.episodes="[0,3,5]", lerobot-train's format; anything else: an error showing it."""
+    from lerobot_pad.cli import evaluate_dataset
+
+    parser = evaluate_dataset._parser()
+    required = ["--policy.path=ckpt", "--dataset.root=data"]
+    assert parser.parse_args([*required, "--dataset.episodes=[0,3,5]"]).episodes == [0, 3, 5]
+    assert parser.parse_args([*required, "--dataset.episodes", "[ 1, 2 ]"]).episodes == [1, 2]
+    assert parser.parse_args(required).episodes is None
+    for bad in ("1", "0 3", "[]", "[0,-1]", "[0.5]", "[true]", '["a"]'):
+        with pytest.raises(SystemExit) as end:
+            parser.parse_args([*required, f"--dataset.episodes={bad}"])
+        assert end.value.code == 2
+        assert '--dataset.episodes="[0,3,5]"' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("module", "argv", "new"), [
+    ("collect_metaworld", ["--root", "x", "--tasks", "easy"], "--dataset.root"),
+    ("collect_metaworld", ["--tasks", "easy", "--repo_id=me/d"], "--dataset.repo_id"),
+    ("convert_bridge", ["--raw_dir", "raw", "--root", "x"], "--dataset.root"),
+    ("mix_datasets", ["--robot", "r", "--video", "v", "--root", "x", "--repo_id", "me/d"], "--dataset.root"),
+    ("make_toy_dataset", ["--dataset.root", "x", "--episodes", "3"], "--dataset.num_episodes"),
+    ("imagine", ["--checkpoint", "ckpt", "--env.task=reach-v3"], "--policy.path"),
+    ("imagine", ["--policy.path=ckpt", "--env.task=reach-v3", "--n_episodes", "2"], "--eval.n_episodes"),
+    ("imagine", ["--policy.path=ckpt", "--env.task=reach-v3", "--device=cuda"], "--policy.device"),
+    ("evaluate_dataset", ["--policy.path=ckpt", "--dataset_root", "data"], "--dataset.root"),
+    ("evaluate_dataset", ["--policy.path=ckpt", "--dataset.root=d", "--episodes", "1", "2"], "--dataset.episodes"),
+    ("evaluate_dataset", ["--policy.path=ckpt", "--dataset.root=d", "--solver=ddim"], "--policy.solver"),
+    ("eval_suite", ["run", "--policy.path=ckpt", "--tasks=easy", "--n_episodes", "3"], "--eval.n_episodes"),
+    ("eval_suite", ["run", "--policy.path=ckpt", "--tasks=easy", "--batch_size=2"], "--eval.batch_size"),
+    ("controller_oracle", ["--episodes", "3"], "--eval.n_episodes"),
+    ("recipe", ["--eval_episodes", "10"], "--eval.n_episodes"),
+    ("recipe", ["--dataset_root", "data"], "--dataset.root"),
+    ("import_checkpoint", ["--format", "dit", "--checkpoint", "c.pt", "--output", "out"], "--output_dir"),
+])
+def test_an_old_flag_name_is_refused_with_the_new_one(module, argv, new, capsys):
+    """Every lerobot-pad command spells a concept as LeRobot does; the old spelling says which one that is."""
+    import importlib
+
+    main = importlib.import_module(f"lerobot_pad.cli.{module}").main
+    with pytest.raises(SystemExit) as end:
+        main(argv)
+    assert end.value.code == 2
+    error = capsys.readouterr().err
+    assert f"is now {new} " in error, error

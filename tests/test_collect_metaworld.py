@@ -84,7 +84,7 @@ def collected_depth(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("collect") / "depth"
     command = f"--tasks {TASK} --episodes_per_task 1 --image_size {IMAGE_SIZE} --max_episode_steps 5"
     command += " --keep_failures --workers 0 --no_progress --depth"
-    assert main([*command.split(), "--root", str(root)]) == 0
+    assert main([*command.split(), "--dataset.root", str(root)]) == 0
     return root
 
 
@@ -311,7 +311,7 @@ def test_error_while_writing_leaves_only_complete_episodes(tmp_path, monkeypatch
 def test_interrupt_keeps_the_complete_episodes(tmp_path, interrupt):
     """The command, recording with two workers, interrupted after some episodes were saved."""
     root = tmp_path / "interrupted"
-    command = [str(SCRIPT), "--tasks", TASK, "--episodes_per_task", "50", "--root", str(root)]
+    command = [str(SCRIPT), "--tasks", TASK, "--episodes_per_task", "50", "--dataset.root", str(root)]
     command += ["--image_size", str(IMAGE_SIZE), "--max_episode_steps", "10", "--keep_failures"]
     command += ["--workers", "2", "--no_progress"]
     process = subprocess.Popen(
@@ -345,7 +345,7 @@ def saved_episodes(root: Path) -> int:
 
 
 def test_cli_rejects_an_unknown_task(tmp_path, capsys):
-    assert main(["--tasks", "easy,pick-v3", "--root", str(tmp_path / "never")]) == 2
+    assert main(["--tasks", "easy,pick-v3", "--dataset.root", str(tmp_path / "never")]) == 2
     error = capsys.readouterr().err
     assert "Unknown Meta-World task or group 'pick-v3'" in error and "pick-place-v3" in error
     assert not (tmp_path / "never").exists()

@@ -412,13 +412,13 @@ def test_imported_authors_folder_loads_and_predicts(tmp_path):
 def test_cli_end_to_end(tmp_path):
     out = tmp_path / "folder"
     cmd = [sys.executable, "-m", "lerobot_pad.cli.import_checkpoint", "--format", "pad-authors",
-           "--checkpoint", str(_tiny_authors_file(tmp_path)), "--output", str(out), "--policy.num_heads=2"]
+           "--checkpoint", str(_tiny_authors_file(tmp_path)), "--output_dir", str(out), "--policy.num_heads=2"]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "PAD tensor" in done.stdout and "learned variance dropped" in done.stdout
     assert {"config.json", "model.safetensors", "policy_preprocessor.json"} <= {p.name for p in out.iterdir()}
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)  # refuses to overwrite
-    assert again.returncode == 2 and "--overwrite" in again.stderr
+    assert again.returncode == 2 and "--overwrite" in again.stderr and "--output_dir" in again.stderr
 
 
 def test_pose_embedding_is_a_checked_choice():

@@ -240,14 +240,14 @@ def test_load_policy_and_open_dataset_read_the_training_run(trained_run, toy_dat
 
 def test_evaluate_dataset_console_script(trained_run, toy_dataset_root, tmp_path):
     """lerobot-pad-evaluate-dataset: the figures printed and written as JSON, the dataset's repo id taken
-    from the checkpoint when --repo_id is not given."""
+    from the checkpoint when --dataset.repo_id is not given."""
     import json
 
     pretrained = trained_run[0] / "checkpoints" / "last" / "pretrained_model"
     figures = tmp_path / "figures" / "quality.json"
-    result = _run([str(BIN / "lerobot-pad-evaluate-dataset"), "--checkpoint", str(pretrained), "--dataset_root",
-                   str(toy_dataset_root), "--episodes", "1", "--max_frames", "4", "--batch_size", "4",
-                   "--num_inference_steps", "1", "--json", str(figures)], cwd=tmp_path)
+    result = _run([str(BIN / "lerobot-pad-evaluate-dataset"), "--policy.path", str(pretrained), "--dataset.root",
+                   str(toy_dataset_root), "--dataset.episodes=[1]", "--max_frames", "4", "--batch_size", "4",
+                   "--policy.num_inference_steps", "1", "--json", str(figures)], cwd=tmp_path)
     assert "over 4 frames" in result.stdout and "future frames MSE" in result.stdout
     written = json.loads(figures.read_text())
     assert written["frames"] == 4 and len(written["image_mse"]) == PadPolicy.from_pretrained(pretrained).config.n_future_frames
@@ -260,7 +260,7 @@ def test_evaluate_dataset_refuses_other_policy_types(toy_dataset_root, tmp_path)
 
     ACTConfig(device="cpu", push_to_hub=False).save_pretrained(tmp_path / "act")
     with pytest.raises(SystemExit, match="'act' checkpoint: these figures measure 'pad' and 'diffusion'"):
-        main(["--checkpoint", str(tmp_path / "act"), "--dataset_root", str(toy_dataset_root)])
+        main(["--policy.path", str(tmp_path / "act"), "--dataset.root", str(toy_dataset_root)])
 
 
 @pytest.mark.parametrize(("length", "count"), [(114, 64), (16, 100), (96, 96), (97, 96), (5, 1)])

@@ -299,9 +299,9 @@ def test_cli_prints_the_plan_and_the_achieved_fraction(sources, tmp_path, capsys
         f"{robot}=local/robot",
         "--video",
         str(video),
-        "--root",
+        "--dataset.root",
         str(out),
-        "--repo_id",
+        "--dataset.repo_id",
         "local/mix",
         "--image_size",
         "16",
@@ -327,9 +327,9 @@ def test_cli_prints_the_plan_and_the_achieved_fraction(sources, tmp_path, capsys
                 str(tmp_path / "nothing"),
                 "--video",
                 str(video),
-                "--root",
+                "--dataset.root",
                 str(tmp_path / "o"),
-                "--repo_id",
+                "--dataset.repo_id",
                 "x/y",
             ]
         )
@@ -430,7 +430,7 @@ def test_pose_is_pad_reaches_the_policy_through_the_preprocessor(mixed):
 
 
 def test_a_dataset_without_episodes_it_did_not_write_is_kept(sources, tmp_path):
-    """A LeRobot dataset at --root that holds no episodes yet, written by someone else: refused, not deleted."""
+    """A LeRobot dataset at --dataset.root that holds no episodes yet, written by someone else: refused, not deleted."""
     from lerobot_pad.compat import finish_dataset
 
     robot, video = sources
@@ -517,7 +517,7 @@ def test_a_few_demos_per_task_and_the_other_episodes_as_video(tmp_path):
                       videos=(SourceSpec(collection, "local/c", skip_per_task=1),)))
     root = tmp_path / "few"
     assert main(["--robot", f"{collection}=local/c", "--robot_episodes_per_task", "2", "--video", f"{collection}=local/c",
-                 "--video_skip_episodes_per_task", "2", "--root", str(root), "--repo_id", "local/few",
+                 "--video_skip_episodes_per_task", "2", "--dataset.root", str(root), "--dataset.repo_id", "local/few",
                  "--robot_fraction", "0.4", "--no_progress"]) == 0
     record = json.loads((root / "meta" / "pad_mix.json").read_text())
     assert record["request"]["robot"]["episodes_taken"] == [0, 1, 2, 3]  # 2 per task (tasks alternate)

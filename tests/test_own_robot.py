@@ -58,8 +58,9 @@ def test_lerobot_train_sees_both_cameras_and_counts_seconds_at_30_fps(so100_chec
 
 def test_imagined_frames_show_each_camera(so100_checkpoint, so100_root, tmp_path):
     out = tmp_path / "imagined"
-    _run([str(BIN / "lerobot-pad-imagine"), f"--checkpoint={so100_checkpoint}", f"--dataset_root={so100_root}",
-          f"--repo_id={SO100_REPO_ID}", "--episode=1", f"--output_dir={out}", "--num_inference_steps=2"], cwd=tmp_path)
+    _run([str(BIN / "lerobot-pad-imagine"), f"--policy.path={so100_checkpoint}", f"--dataset.root={so100_root}",
+          f"--dataset.repo_id={SO100_REPO_ID}", "--episode=1", f"--output_dir={out}", "--policy.num_inference_steps=2"],
+         cwd=tmp_path)
     pictures = sorted(out.glob("*.png"))
     assert pictures, list(out.iterdir())
     height, width = np.asarray(Image.open(pictures[0])).shape[:2]
@@ -69,8 +70,8 @@ def test_imagined_frames_show_each_camera(so100_checkpoint, so100_root, tmp_path
 
 def test_evaluate_dataset_scores_the_robot_checkpoint(so100_checkpoint, so100_root, tmp_path):
     figures = tmp_path / "figures.json"
-    _run([str(BIN / "lerobot-pad-evaluate-dataset"), f"--checkpoint={so100_checkpoint}",
-          f"--dataset_root={so100_root}", f"--repo_id={SO100_REPO_ID}", "--num_inference_steps=2",
+    _run([str(BIN / "lerobot-pad-evaluate-dataset"), f"--policy.path={so100_checkpoint}",
+          f"--dataset.root={so100_root}", f"--dataset.repo_id={SO100_REPO_ID}", "--policy.num_inference_steps=2",
           "--max_frames=8", f"--json={figures}"], cwd=tmp_path)
     out = json.loads(figures.read_text())
     assert out["frames"] == 8 and len(out["image_mse"]) == 3 and np.isfinite(out["action_first_mae"])
@@ -121,20 +122,44 @@ def test_the_robot_inference_step_gives_joint_actions_at_the_robot_rate(so100_ch
     assert len(plans) == 4 and policy.count_queued_actions() == 2
 
 
-def test_cache_latents_encodes_every_camera(so100_root, tmp_path):
+def test_cache_latents_encodes_every_camera_in_one_pass(so100_root, tmp_path, monkeypatch):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
+    from lerobot_pad import training_latents
     from lerobot_pad.cli.cache_latents import cache_latents, parse
-    from lerobot_pad.training_latents import TrainingLatents
+    from lerobot_pad.training_latents import TrainingLatents, open_latent_caches
 
+    passes = []
+    one_pass = training_latents.encode_dataset_frames
+
+    def counted(meta, sinks, *args):
+        passes.append(sorted(sinks))
+        return one_pass(meta, sinks, *args)
+
+    monkeypatch.setattr(training_latents, "encode_dataset_frames", counted)
     cache = tmp_path / "cache"
-    cfg = parse([f"--dataset.repo_id={SO100_REPO_ID}", f"--dataset.root={so100_root}", "--policy.type=pad",
-                 "--policy.image_size=16", f"--policy.latent_cache={cache}", "--policy.device=cpu",
-                 "--policy.push_to_hub=false"])
+    flags = [f"--dataset.repo_id={SO100_REPO_ID}", f"--dataset.root={so100_root}", "--policy.type=pad",
+             "--policy.image_size=16", "--policy.device=cpu", "--policy.push_to_hub=false"]
+    meta = LeRobotDatasetMetadata(SO100_REPO_ID, root=so100_root)
+    first = parse([*flags, f"--policy.latent_cache={cache}", f"--policy.cameras=[\"{CAMERAS[1]}\"]"])
+    assert len(cache_latents(first)) == 1 and passes == [[CAMERAS[1]]]
+    cfg = parse([*flags, f"--policy.latent_cache={cache}"])
     folders = cache_latents(cfg)
     assert len(folders) == 2 and all(folder.parent == cache for folder in folders)
+    assert passes == [[CAMERAS[1]], [CAMERAS[0]]]  # each stored row decoded once per build, the built one kept
+    fresh = parse([*flags, f"--policy.latent_cache={tmp_path / 'fresh'}"])
+    cache_latents(fresh)
+    assert passes[-1] == sorted(CAMERAS)  # both cameras, one pass
+    assert [s.folder for s in open_latent_caches(cfg.policy, meta, dict.fromkeys(CAMERAS, _encoder(cfg)))
+            .values()] == folders and len(passes) == 3  # all built: nothing decoded
     meta = LeRobotDatasetMetadata(SO100_REPO_ID, root=so100_root)
     policy = PadPolicy(cfg.policy, dataset_stats=meta.stats, dataset_meta=meta)
     latents = policy.inputs.latent_cache
     assert isinstance(latents, TrainingLatents)
     assert [latents._image_store(camera).folder for camera in CAMERAS] == folders  # training finds both
+
+
+def _encoder(cfg):
+    from lerobot_pad.model.image_encoders import load_image_encoder
+
+    return load_image_encoder(cfg.policy.image_encoder, cfg.policy.vae, cfg.policy.image_size)

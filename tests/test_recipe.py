@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 
+from lerobot_pad.cli import collect_metaworld, evaluate_dataset
 from lerobot_pad.cli.recipe import parse_args
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR, Recipe, Run, Settings, last_logged_step, merge_args
 
@@ -120,7 +121,7 @@ class FakeEval(FakeChild):
         out = Path(_flag(self.cmd, "--output_dir"))
         out.mkdir(parents=True)
         ok = 0.0 if _flag(self.cmd, "--name") == "diffusion" else 1.0
-        n = int(_flag(self.cmd, "--n_episodes"))
+        n = int(_flag(self.cmd, "--eval.n_episodes"))
         per_task = [{"task_group": t, "task_id": 0, "metrics": {"successes": [ok] * n}}
                     for t in _flag(self.cmd, "--tasks").split(",")]
         (out / "eval_info.json").write_text(json.dumps({"per_task": per_task}))
@@ -216,11 +217,13 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
     out = tmp_path / "out"
 
     demos, heldout = (c.cmd for c in launcher.of("lerobot-pad-collect-metaworld"))
-    assert demos[1:] == ["--tasks", TASKS, "--episodes_per_task", "20", "--root", str(out / "data"),
-                         "--repo_id", "local/metaworld_cpu", "--image_size", "64", "--workers", "2"]
-    assert heldout[1:] == ["--tasks", TASKS, "--episodes_per_task", "2", "--root", str(out / "heldout"),
-                           "--repo_id", "local/metaworld_cpu_heldout", "--image_size", "64", "--workers", "2",
+    assert demos[1:] == ["--tasks", TASKS, "--episodes_per_task", "20", "--dataset.root", str(out / "data"),
+                         "--dataset.repo_id", "local/metaworld_cpu", "--image_size", "64", "--workers", "2"]
+    assert heldout[1:] == ["--tasks", TASKS, "--episodes_per_task", "2", "--dataset.root", str(out / "heldout"),
+                           "--dataset.repo_id", "local/metaworld_cpu_heldout", "--image_size", "64", "--workers", "2",
                            "--seed", "100000"]
+    for cmd in (demos, heldout):  # flags the command takes
+        collect_metaworld._parser().parse_args(cmd[1:])
 
     train = {Path(_flag(c.cmd, "--output_dir")).name: c.cmd for c in launcher.of("lerobot-train")}
     assert list(train) == ["pad_action", "pad_pose", "diffusion"]
@@ -245,15 +248,16 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
         name = _flag(c.cmd, "--name")
         ckpt = out / "train" / name / "checkpoints" / f"{recipe.record['runs'][name]['checkpoint_step']:06d}"
         assert c.cmd[2:] == [f"--policy.path={ckpt / 'pretrained_model'}", "--tasks", TASKS,
-                             "--n_episodes", "5", "--batch_size", "1", "--name", name,
+                             "--eval.n_episodes", "5", "--eval.batch_size", "1", "--name", name,
                              "--output_dir", str(out / "eval" / name), "--policy.device=cpu"]
         assert c.log == out / f"eval_{name}.log" and c.env["OMP_NUM_THREADS"] == "1"
     for c in launcher.of("lerobot-pad-evaluate-dataset"):
-        assert c.cmd[1:3] == ["--checkpoint", recipe.record["runs"][Path(c.cmd[2]).parts[-4]]["checkpoint"]]
-        assert c.cmd[3:] == ["--dataset_root", str(out / "heldout"), "--repo_id",
+        assert c.cmd[1:3] == ["--policy.path", recipe.record["runs"][Path(c.cmd[2]).parts[-4]]["checkpoint"]]
+        assert c.cmd[3:] == ["--dataset.root", str(out / "heldout"), "--dataset.repo_id",
                              "local/metaworld_cpu_heldout",  # the checkpoint's own solver and steps
                              "--max_frames", "96", "--json",
                              str(out / f"diagnose_{Path(c.cmd[2]).parts[-4]}.json")]
+        evaluate_dataset._parser().parse_args(c.cmd[1:])
     (table,) = launcher.of("lerobot-pad-eval-suite", "table")
     results = [f"{n}={out / 'eval' / n}" for n in train]
     assert table.cmd[2:] == ["--results", *results, "--output_dir", str(out)]

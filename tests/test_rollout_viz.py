@@ -95,7 +95,7 @@ def test_rollout_is_the_episode_lerobot_eval_runs(checkpoint, tmp_path):
 
 
 def test_cli_rollout_mode(checkpoint, tmp_path, capsys):
-    main(["--checkpoint", str(checkpoint), "--env.type=metaworld", "--env.task=reach-v3", "--n_episodes", "2",
+    main(["--policy.path", str(checkpoint), "--env.type=metaworld", "--env.task=reach-v3", "--eval.n_episodes", "2",
           "--max_steps", "2", "--tile", "64", "--output_dir", str(tmp_path)])
     printed = capsys.readouterr().out
     assert "reach-v3 episode 0 (seed 1000): success=False, steps=2" in printed
@@ -109,17 +109,19 @@ def test_cli_rollout_mode(checkpoint, tmp_path, capsys):
     ("args", "message"),
     [
         ([], "give exactly one of --dataset.root"),
-        (["--dataset_root", "data", "--env.task=reach-v3"], "not both"),
+        (["--dataset.root", "data", "--env.task=reach-v3"], "not both"),
         (["--env.task=reach-v3", "--episode", "3"], "--episode cannot be used with --env.task"),
-        (["--dataset_root", "data", "--max_steps", "5"], "--max_steps cannot be used with --dataset.root"),
+        (["--dataset.root", "data", "--max_steps", "5"], "--max_steps cannot be used with --dataset.root"),
+        (["--dataset.root", "data", "--eval.n_episodes", "2"], "--eval.n_episodes cannot be used with --dataset.root"),
         (["--env.task=reach-v2"], "use 'reach-v3'"),
         (["--env.task=reach-v3", "--max_steps", "0"], "max_steps must be at least 1"),
     ],
-    ids=["neither", "both", "dataset-flag-in-rollout", "rollout-flag-in-dataset", "unknown-task", "bad-max-steps"],
+    ids=["neither", "both", "dataset-flag-in-rollout", "rollout-flag-in-dataset", "rollout-episodes-in-dataset",
+         "unknown-task", "bad-max-steps"],
 )
 def test_cli_rejects_a_wrong_mode_with_a_clear_message(args, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
-        main(["--checkpoint", str(tmp_path), *args])
+        main(["--policy.path", str(tmp_path), *args])
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
 
@@ -147,12 +149,12 @@ def _toy_checkpoint(tmp_path, **overrides):
 
 
 def test_cli_dataset_mode(toy_dataset_root, tmp_path, capsys):
-    """--dataset_root still gives the dataset pictures: current | imagined, true futures below; an MP4."""
+    """--dataset.root still gives the dataset pictures: current | imagined, true futures below; an MP4."""
     checkpoint, _ = _toy_checkpoint(tmp_path)  # k=2, interval 2
 
     out = tmp_path / "imagined"
-    main(["--checkpoint", str(checkpoint), "--dataset_root", str(toy_dataset_root), "--repo_id", TOY_REPO_ID,
-          "--episode", "1", "--num_inference_steps", "2", "--output_dir", str(out)])
+    main(["--policy.path", str(checkpoint), "--dataset.root", str(toy_dataset_root), "--dataset.repo_id", TOY_REPO_ID,
+          "--episode", "1", "--policy.num_inference_steps", "2", "--output_dir", str(out)])
     assert "imagined futures: 4 PNG grids" in capsys.readouterr().out  # 16 frames, one picture every k*interval
     pngs = sorted(out.glob("episode_0001_frame_*.png"))
     assert [p.name for p in pngs] == [f"episode_0001_frame_{i:05d}.png" for i in (0, 4, 8, 12)]
@@ -173,11 +175,12 @@ def test_cli_dataset_mode_imagines_the_episodes_own_actions(toy_dataset_root, tm
 
     monkeypatch.setattr(PadPolicy, "predict", recording)
     out = tmp_path / "imagined"
-    main(["--checkpoint", str(checkpoint), "--dataset_root", str(toy_dataset_root), "--repo_id", TOY_REPO_ID,
-          "--episode", "1", "--num_inference_steps", "2", "--output_dir", str(out), "--mode", "forward_dynamics"])
+    main(["--policy.path", str(checkpoint), "--dataset.root", str(toy_dataset_root), "--dataset.repo_id", TOY_REPO_ID,
+          "--episode", "1", "--policy.num_inference_steps", "2", "--output_dir", str(out),
+          "--mode", "forward_dynamics"])
     assert "imagined futures: 4 PNG grids" in capsys.readouterr().out
     assert [mode for mode, _, _ in calls] == ["forward_dynamics"] * 4
     for _, actions, poses in calls:  # the episode's actions were given, and kept
         assert actions.shape == (1, config.action_horizon, 2) and torch.equal(poses, actions)
     with pytest.raises(SystemExit):
-        main(["--checkpoint", str(checkpoint), "--env.task=reach-v3", "--mode", "forward_dynamics"])
+        main(["--policy.path", str(checkpoint), "--env.task=reach-v3", "--mode", "forward_dynamics"])

@@ -55,7 +55,7 @@ def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
 
     from lerobot_pad.compat import dataset_to_policy_features
     from lerobot_pad.model.image_encoders import PixelEncoder, load_image_encoder
-    from lerobot_pad.training_latents import cache_root, open_latent_cache
+    from lerobot_pad.training_latents import cache_root, open_latent_caches
 
     config = cfg.policy
     meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision)
@@ -73,13 +73,10 @@ def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
     encoders = dict.fromkeys(config.camera_keys, image)  # every camera the policy sees, one encoder
     if config.extra_feature:
         encoders[config.extra_feature] = PixelEncoder(config.extra_channels, config.extra_size)
-    folders = []
-    for key, encoder in encoders.items():
+    for encoder in encoders.values():
         encoder.to(cfg.device or config.device or "cpu")
-        store = open_latent_cache(config, meta, encoder, batch_size=cfg.batch_size, num_workers=cfg.num_workers,
-                                  camera_key=key)
-        folders.append(store.folder)
-    return folders
+    stores = open_latent_caches(config, meta, encoders, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+    return [store.folder for store in stores.values()]
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -3,11 +3,11 @@
 Each episode steps LeRobot's own Meta-World env with the task's scripted expert, so the dataset holds
 what lerobot-eval --env.type=metaworld later shows a policy (see lerobot_pad.datasets.metaworld).
 
-    lerobot-pad-collect-metaworld --tasks easy --root data/metaworld_easy
+    lerobot-pad-collect-metaworld --tasks easy --dataset.root data/metaworld_easy
     lerobot-pad-collect-metaworld --tasks reach-v3,push-v3 --episodes_per_task 5 --image_size 256 \\
-        --instruction paper --depth --root data/metaworld_two
+        --instruction paper --depth --dataset.root data/metaworld_two
 
-Rerunning a command with the same --root continues it: each task gets only its missing episodes. Ctrl-C
+Rerunning a command with the same --dataset.root continues it: each task gets only its missing episodes. Ctrl-C
 or SIGTERM stops after the episode being written and leaves a dataset that loads.
 """
 
@@ -18,6 +18,7 @@ import os
 import sys
 import warnings
 
+from lerobot_pad.cli.flags import refuse_renamed
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID, DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE, INSTRUCTION_SOURCES
 
@@ -28,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
         description=(
             "Record Meta-World expert demonstrations through LeRobot's Meta-World env (the pixels, state "
             "and actions lerobot-eval --env.type=metaworld shows a policy) into a LeRobotDataset. "
-            "Rerunning with the same --root resumes. MUJOCO_GL defaults to egl."
+            "Rerunning with the same --dataset.root resumes. MUJOCO_GL defaults to egl."
         ),
     )
     parser.add_argument(
@@ -40,8 +41,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--episodes_per_task", type=int, default=50, help="Episodes each task should have (the paper's 50)."
     )
-    parser.add_argument("--root", default=None, help="Dataset folder (default: $HF_LEROBOT_HOME/<repo_id>).")
-    parser.add_argument("--repo_id", default=DEFAULT_REPO_ID, help="Repository id recorded in the dataset.")
+    parser.add_argument("--dataset.root", dest="root", default=None,
+                        help="Dataset folder (default: $HF_LEROBOT_HOME/<repo_id>).")
+    parser.add_argument("--dataset.repo_id", dest="repo_id", default=DEFAULT_REPO_ID,
+                        help="Repository id recorded in the dataset.")
     parser.add_argument(
         "--seed", type=int, default=0, help="Base seed of the episodes' initial configurations."
     )
@@ -103,6 +106,7 @@ def _parser() -> argparse.ArgumentParser:
         help="Threads writing PNG frames (LeRobot's image writer).",
     )
     parser.add_argument("--no_progress", action="store_true", help="Hide the progress bars.")
+    refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 
 

@@ -1,7 +1,7 @@
 """`lerobot-pad-convert-bridge`: the BridgeData-v2 raw release -> a LeRobotDataset (v3) for PAD.
 
-    lerobot-pad-convert-bridge --raw_dir data/bridge_raw --root data/bridge --image_size 256
-    lerobot-pad-convert-bridge --raw_dir data/bridge_raw --root data/bridge_video --image_size 256 --video_only
+    lerobot-pad-convert-bridge --raw_dir data/bridge_raw --dataset.root data/bridge --image_size 256
+    lerobot-pad-convert-bridge --raw_dir data/bridge_raw --dataset.root data/bridge_video --image_size 256 --video_only
 
 What is read, aligned, skipped and written: `lerobot_pad.datasets.bridge`. Rerunning a command resumes it.
 """
@@ -12,6 +12,7 @@ import argparse
 import sys
 import warnings
 
+from lerobot_pad.cli.flags import refuse_renamed
 from lerobot_pad.datasets.bridge.raw import DEFAULT_CAMERA, DEFAULT_REPO_ID
 
 
@@ -23,7 +24,7 @@ def _parser() -> argparse.ArgumentParser:
             "into a LeRobotDataset: one episode per trajectory, fps 5, observation.image, observation.state "
             "(7-d full_state), action (7-d), the lang.txt instruction as task, pose_is_pad. Aligned as the "
             "official scripts align (one step of camera latency before 2021-07-23). Bad trajectories are "
-            "skipped and listed in <root>/meta/bridge_skipped.jsonl. Rerunning with the same --root resumes."
+            "skipped and listed in <root>/meta/bridge_skipped.jsonl. Rerunning with the same --dataset.root resumes."
         ),
     )
     parser.add_argument(
@@ -31,8 +32,10 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help="The raw release folder (above its 4 levels), or any folder under it.",
     )
-    parser.add_argument("--root", default=None, help="Dataset folder (default: $HF_LEROBOT_HOME/<repo_id>).")
-    parser.add_argument("--repo_id", default=DEFAULT_REPO_ID, help="Repository id recorded in the dataset.")
+    parser.add_argument("--dataset.root", dest="root", default=None,
+                        help="Dataset folder (default: $HF_LEROBOT_HOME/<repo_id>).")
+    parser.add_argument("--dataset.repo_id", dest="repo_id", default=DEFAULT_REPO_ID,
+                        help="Repository id recorded in the dataset.")
     parser.add_argument(
         "--camera",
         default=DEFAULT_CAMERA,
@@ -70,6 +73,7 @@ def _parser() -> argparse.ArgumentParser:
         help="Convert only the first N trajectories in path order (for quick tries; rerun with a larger N to extend).",
     )
     parser.add_argument("--no_progress", action="store_true", help="Hide the progress bar.")
+    refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 
 

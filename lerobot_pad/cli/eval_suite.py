@@ -6,7 +6,7 @@ lerobot-pad-eval: LeRobot's lerobot-eval, the same episodes and rewards, without
 10 episodes that cost as much as the env steps (`--max_episodes_rendered=N` renders N):
 
     lerobot-pad-eval-suite run --policy.path=outputs/train/pad/checkpoints/last/pretrained_model \\
-        --tasks button-press-topdown-v3,drawer-close-v3 --n_episodes 10 --output_dir outputs/eval/pad
+        --tasks button-press-topdown-v3,drawer-close-v3 --eval.n_episodes 10 --output_dir outputs/eval/pad
 
 Put several evaluations side by side (each a lerobot-eval output folder holding eval_info.json):
 
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from lerobot_pad.cli.flags import refuse_renamed
 from lerobot_pad.evaluation.suite import per_task_success, run_lerobot_eval, write_table
 
 
@@ -30,10 +31,13 @@ def main(argv: list[str] | None = None) -> None:
     run = sub.add_parser("run", help="run lerobot-eval on a checkpoint, then tabulate it")
     run.add_argument("--policy.path", dest="policy_path", required=True)
     run.add_argument("--tasks", required=True, help="comma-separated Meta-World tasks or a group (easy, ...)")
-    run.add_argument("--n_episodes", type=int, default=10, help="episodes per task")
-    run.add_argument("--batch_size", type=int, default=1, help="envs stepped together (lerobot-eval's eval.batch_size)")
+    run.add_argument("--eval.n_episodes", dest="n_episodes", type=int, default=10,
+                     help="episodes per task (lerobot-eval's)")
+    run.add_argument("--eval.batch_size", dest="batch_size", type=int, default=1,
+                     help="envs stepped together (lerobot-eval's)")
     run.add_argument("--name", default="policy", help="column name in the table")
     run.add_argument("--output_dir", type=Path, required=True)
+    refuse_renamed(run, {"--n_episodes": "--eval.n_episodes", "--batch_size": "--eval.batch_size"})
     table = sub.add_parser("table", help="tabulate lerobot-eval outputs side by side")
     table.add_argument("--results", nargs="+", required=True, metavar="NAME=DIR")
     table.add_argument("--output_dir", type=Path, required=True)

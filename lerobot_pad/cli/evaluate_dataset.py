@@ -1,8 +1,9 @@
 """Offline check of a PAD checkpoint on LeRobotDataset frames (e.g. held-out demos): how good are its
 predictions, each against the baseline that needs no model?
 
-    lerobot-pad-evaluate-dataset --checkpoint outputs/.../pretrained_model \\
-        --dataset_root outputs/metaworld_cpu/heldout --repo_id local/metaworld_cpu_heldout --num_inference_steps 20
+    lerobot-pad-evaluate-dataset --policy.path=outputs/.../pretrained_model \\
+        --dataset.root=outputs/metaworld_cpu/heldout --dataset.repo_id=local/metaworld_cpu_heldout \\
+        --policy.num_inference_steps=20 [--dataset.episodes="[0,3,5]"]
 
 Prints, over up to --max_frames frames spread evenly over the dataset:
   - poses, with action targets: mean absolute error of the first predicted action and of the whole
@@ -27,23 +28,33 @@ import argparse
 import json
 from pathlib import Path
 
+from lerobot_pad.cli.flags import episode_list, refuse_renamed
+
+RENAMED = {"--checkpoint": "--policy.path", "--dataset_root": "--dataset.root", "--repo_id": "--dataset.repo_id",
+           "--episodes": "--dataset.episodes", "--num_inference_steps": "--policy.num_inference_steps",
+           "--solver": "--policy.solver"}
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="lerobot-pad-evaluate-dataset", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policy.path", "--checkpoint", dest="checkpoint", type=Path, required=True,
-                        help="a PAD or diffusion-policy pretrained_model folder (--checkpoint is the same)")
-    parser.add_argument("--dataset.root", "--dataset_root", dest="dataset_root", type=Path, required=True)
-    parser.add_argument("--dataset.repo_id", "--repo_id", dest="repo_id", default=None,
+    parser.add_argument("--policy.path", dest="checkpoint", type=Path, required=True,
+                        help="a PAD or diffusion-policy pretrained_model folder")
+    parser.add_argument("--dataset.root", dest="dataset_root", type=Path, required=True)
+    parser.add_argument("--dataset.repo_id", dest="repo_id", default=None,
                         help="default: the checkpoint's training dataset")
-    parser.add_argument("--episodes", type=int, nargs="*", default=None, help="e.g. held-out episodes")
-    parser.add_argument("--num_inference_steps", type=int, default=None)
-    parser.add_argument("--solver", default=None, choices=["ddim", "dpmsolver++", "unipc"],
+    parser.add_argument("--dataset.episodes", dest="episodes", type=episode_list, default=None,
+                        help='only these episodes (e.g. held-out ones), as LeRobot takes them: "[0,3,5]" '
+                        "(default: all)")
+    parser.add_argument("--policy.num_inference_steps", dest="num_inference_steps", type=int, default=None,
+                        help="solver steps per prediction (default: the checkpoint's)")
+    parser.add_argument("--policy.solver", dest="solver", default=None, choices=["ddim", "dpmsolver++", "unipc"],
                         help="PAD: the sampler (default: the checkpoint's)")
     parser.add_argument("--max_frames", type=int, default=64)
     parser.add_argument("--batch_size", type=int, default=16)
     parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    refuse_renamed(parser, RENAMED)
     return parser
 
 

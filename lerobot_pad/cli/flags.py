@@ -1,8 +1,12 @@
-"""Flags this project's wrappers of LeRobot's CLIs (lerobot-pad-eval, lerobot-pad-train) take out of the
-argument list before LeRobot's draccus parser, which refuses flags it does not know, reads the rest."""
+"""Flag helpers of the console scripts: the flags this project's wrappers of LeRobot's CLIs (lerobot-pad-eval,
+lerobot-pad-train) take out of the argument list before LeRobot's draccus parser, which refuses flags it does
+not know, reads the rest; and, for the argparse-based scripts, LeRobot's value formats and the refusal of
+renamed flags (every command spells a concept as LeRobot does: --dataset.root, --eval.n_episodes, ...)."""
 
 from __future__ import annotations
 
+import argparse
+import json
 from collections.abc import Sequence
 
 
@@ -31,3 +35,31 @@ def answer_help(argv: Sequence[str], doc: str, wrapped: str) -> None:
     if "-h" in argv or "--help" in argv:
         print(doc.strip() + f"\n\nEvery other flag is {wrapped}'s: `{wrapped} --help` lists them.")
         raise SystemExit(0)
+
+
+def episode_list(text: str) -> list[int]:
+    """argparse type of --dataset.episodes, in LeRobot's format: a JSON list of episode indices, e.g.
+    `--dataset.episodes="[0,3,5]"` (lerobot-train's --dataset.episodes)."""
+    try:
+        value = json.loads(text)
+    except ValueError:
+        value = None
+    if (not isinstance(value, list) or not value
+            or not all(isinstance(i, int) and not isinstance(i, bool) and i >= 0 for i in value)):
+        raise argparse.ArgumentTypeError(
+            f"expected a list of episode indices as LeRobot takes it, e.g. --dataset.episodes=\"[0,3,5]\", "
+            f"got {text!r}")
+    return value
+
+
+def refuse_renamed(parser: argparse.ArgumentParser, renamed: dict[str, str]) -> None:
+    """Makes each old flag of `renamed` ({old: new}) an error that names its new spelling (LeRobot's, shared
+    by every lerobot-pad command), instead of argparse's "unrecognized arguments"."""
+
+    class Renamed(argparse.Action):
+        def __call__(self, parser, namespace, values, option_string=None):
+            parser.error(f"{option_string} is now {renamed[option_string]} (the name every lerobot-pad command "
+                         "and LeRobot use)")
+
+    for old in renamed:
+        parser.add_argument(old, action=Renamed, nargs="?", help=argparse.SUPPRESS)

@@ -3,8 +3,8 @@ ones where known), as PNG grids and MP4 videos.
 
 Dataset mode, for the frames of a dataset episode (true future frames in the second row):
 
-    lerobot-pad-imagine --checkpoint outputs/train/pad/checkpoints/last/pretrained_model \\
-        --dataset_root data/pad_toy --episode 0 --output_dir outputs/imagined [--mode forward_dynamics]
+    lerobot-pad-imagine --policy.path=outputs/train/pad/checkpoints/last/pretrained_model \\
+        --dataset.root=data/pad_toy --episode 0 --output_dir outputs/imagined [--mode forward_dynamics]
 
 --mode forward_dynamics imagines the frames from the episode's own actions (what the model thinks those
 actions do, above what they did); a policy trained with --policy.noise_levels=independent learned it.
@@ -12,28 +12,34 @@ actions do, above what they did); a policy trained with --policy.noise_levels=in
 Rollout mode, while the policy acts in LeRobot's Meta-World env (lerobot-eval's own rollout; one MP4 per
 episode with the env frame beside the imagined ones, a PNG grid per replan; see lerobot_pad.viz.rollout):
 
-    lerobot-pad-imagine --checkpoint <pretrained_model> --env.task=reach-v3 [--n_episodes 1] [--max_steps N]
+    lerobot-pad-imagine --policy.path=<pretrained_model> --env.task=reach-v3 [--eval.n_episodes=1] [--max_steps N]
 """
 
 from __future__ import annotations
 
 import argparse
 
+from lerobot_pad.cli.flags import refuse_renamed
+
 DATASET_ONLY = ("repo_id", "episode", "every", "mode")
 ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps")
+FLAGS = {"repo_id": "dataset.repo_id", "env_type": "env.type", "n_episodes": "eval.n_episodes"}  # dest -> flag
+RENAMED = {"--checkpoint": "--policy.path", "--dataset_root": "--dataset.root", "--repo_id": "--dataset.repo_id",
+           "--n_episodes": "--eval.n_episodes", "--num_inference_steps": "--policy.num_inference_steps",
+           "--device": "--policy.device"}
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--policy.path", "--checkpoint", dest="checkpoint", required=True,
-                        help="a PAD pretrained_model folder (LeRobot's --policy.path; --checkpoint is the same)")
+    parser.add_argument("--policy.path", dest="checkpoint", required=True,
+                        help="a PAD pretrained_model folder (as lerobot-eval's --policy.path)")
     mode = parser.add_argument_group("what to imagine on (exactly one)")
-    mode.add_argument("--dataset.root", "--dataset_root", dest="dataset_root", default=None,
+    mode.add_argument("--dataset.root", dest="dataset_root", default=None,
                       help="dataset mode: a LeRobotDataset folder")
     mode.add_argument("--env.task", dest="env_task", default=None,
                       help="rollout mode: Meta-World task(s) as lerobot-eval takes them, e.g. reach-v3")
     dataset = parser.add_argument_group("dataset mode")
-    dataset.add_argument("--dataset.repo_id", "--repo_id", dest="repo_id", default=None,
+    dataset.add_argument("--dataset.repo_id", dest="repo_id", default=None,
                          help="dataset repo id (default: read from the checkpoint's train config)")
     dataset.add_argument("--episode", type=int, default=None, help="dataset episode (default 0)")
     dataset.add_argument("--every", type=int, default=None, help="frames between two pictures (default k * interval)")
@@ -44,15 +50,18 @@ def _parser() -> argparse.ArgumentParser:
     rollout = parser.add_argument_group("rollout mode")
     rollout.add_argument("--env.type", dest="env_type", default=None, choices=["metaworld"],
                          help="LeRobot's env (Meta-World, the default and only one)")
-    rollout.add_argument("--n_episodes", type=int, default=None, help="episodes per task (default 1)")
+    rollout.add_argument("--eval.n_episodes", dest="n_episodes", type=int, default=None,
+                         help="episodes per task (default 1)")
     rollout.add_argument("--max_steps", type=int, default=None, help="cut episodes after N steps (default: the env's 500)")
     rollout.add_argument("--tile", type=int, default=None, help="side of each picture in pixels (default 128)")
     rollout.add_argument("--fps", type=int, default=None, help="video frame rate (default 20; lerobot-eval uses 80)")
-    parser.add_argument("--num_inference_steps", type=int, default=None)
+    parser.add_argument("--policy.num_inference_steps", dest="num_inference_steps", type=int, default=None,
+                        help="denoising steps (default: the checkpoint's)")
     parser.add_argument("--output_dir", default="outputs/imagined")
     parser.add_argument("--seed", type=int, default=None,
                         help="default 0 (dataset mode), 1000 as lerobot-eval (rollout mode: episode i gets seed + i)")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--policy.device", dest="device", default="cpu")
+    refuse_renamed(parser, RENAMED)
     return parser
 
 
@@ -66,8 +75,7 @@ def main(argv: list[str] | None = None) -> None:
             + (", not both." if args.dataset_root is not None else ".")
         )
     wrong = ROLLOUT_ONLY if args.dataset_root is not None else DATASET_ONLY
-    flag = {"repo_id": "dataset.repo_id", "env_type": "env.type"}
-    given = [f"--{flag.get(name, name)}" for name in wrong if getattr(args, name) is not None]
+    given = [f"--{FLAGS.get(name, name)}" for name in wrong if getattr(args, name) is not None]
     if given:
         this = "--dataset.root" if args.dataset_root is not None else "--env.task"
         parser.error(f"{', '.join(given)} cannot be used with {this}.")

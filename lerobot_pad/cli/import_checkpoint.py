@@ -2,8 +2,8 @@
 LeRobot processors) that `PadPolicy.from_pretrained`, `lerobot-eval --policy.path` and `lerobot-train
 --policy.path` (fine-tuning) load:
 
-    lerobot-pad-import-checkpoint --format dit --checkpoint DiT-XL-2-256x256.pt --output pad_xl2
-    lerobot-pad-import-checkpoint --format pad-authors --checkpoint bridge-pre.pt --output pad_bridge \\
+    lerobot-pad-import-checkpoint --format dit --checkpoint DiT-XL-2-256x256.pt --output_dir pad_xl2
+    lerobot-pad-import-checkpoint --format pad-authors --checkpoint bridge-pre.pt --output_dir pad_bridge \\
         --dataset.repo_id=lerobot/metaworld_mt50
 
 Formats:
@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from lerobot_pad.cli.flags import refuse_renamed
 from lerobot_pad.convert.common import ConversionError
 from lerobot_pad.convert.dit import PATCH_INITS
 from lerobot_pad.convert.importer import FORMATS, FeatureDefaults, import_checkpoint
@@ -49,15 +50,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--format", required=True, choices=FORMATS)
     parser.add_argument("--checkpoint", required=True, help="the foreign .pt file")
-    parser.add_argument("--output", required=True, help="the pretrained_model folder to write")
+    parser.add_argument("--output_dir", required=True, help="the pretrained_model folder to write")
     parser.add_argument("--patch_init", choices=PATCH_INITS, default="replicate", help="dit: see above")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --output")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --output_dir")
     parser.add_argument("--dataset.repo_id", dest="dataset_repo_id", default=None)
     parser.add_argument("--dataset.root", dest="dataset_root", default=None)
     parser.add_argument("--image_key", default="observation.image")
     parser.add_argument("--image_shape", type=_shape, default=(3, 480, 480), help="C,H,W of the camera")
     parser.add_argument("--state_dim", type=int, default=None, help="default: the file's pose size, else 4")
     parser.add_argument("--action_dim", type=int, default=4)
+    refuse_renamed(parser, {"--output": "--output_dir"})
     args, policy_args = parser.parse_known_args(argv)
     unknown = [a for a in policy_args if not a.startswith("--policy.")]
     if unknown:
@@ -65,14 +67,14 @@ def main(argv: list[str] | None = None) -> int:
     features = FeatureDefaults(args.state_dim, args.action_dim, args.image_key, args.image_shape)
     try:
         report = import_checkpoint(
-            args.format, args.checkpoint, args.output, policy_args, args.patch_init, features,
+            args.format, args.checkpoint, args.output_dir, policy_args, args.patch_init, features,
             args.dataset_repo_id, args.dataset_root, args.overwrite,
         )
     except ConversionError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(report.table())
-    print(f"wrote {args.output}")
+    print(f"wrote {args.output_dir}")
     return 0
 
 

@@ -1,12 +1,13 @@
 """`lerobot-pad-mix-datasets`: one co-training LeRobotDataset from robot demos and action-free video.
 
     lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
-        --root data/mix --repo_id local/mix --robot_fraction 0.7 --image_size 64
+        --dataset.root data/mix --dataset.repo_id local/mix --robot_fraction 0.7 --image_size 64
 
 A few-demo run, 3 robot demos per task and the collection's other episodes of those tasks as video:
 
     lerobot-pad-mix-datasets --robot data/mw=local/mw --robot_episodes_per_task 3 \\
-        --video data/mw=local/mw --video_skip_episodes_per_task 3 --root data/mw_3demos --repo_id local/mw_3demos
+        --video data/mw=local/mw --video_skip_episodes_per_task 3 \\
+        --dataset.root data/mw_3demos --dataset.repo_id local/mw_3demos
 
 See `lerobot_pad.datasets.mixing` for what the output holds and why.
 """
@@ -16,6 +17,8 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+
+from lerobot_pad.cli.flags import refuse_renamed
 
 
 def _per_video(values: list | None, count: int, flag: str, default: object) -> list:
@@ -54,8 +57,9 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help="Video dataset, taken video-only: <root>[=<repo_id>]. Repeatable.",
     )
-    parser.add_argument("--root", required=True, type=Path, help="Output dataset folder.")
-    parser.add_argument("--repo_id", required=True, help="Repository id recorded in the output.")
+    parser.add_argument("--dataset.root", dest="root", required=True, type=Path, help="Output dataset folder.")
+    parser.add_argument("--dataset.repo_id", dest="repo_id", required=True,
+                        help="Repository id recorded in the output.")
     parser.add_argument(
         "--robot_fraction",
         type=float,
@@ -116,6 +120,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--image_writer_threads", type=int, default=4, help="Threads writing PNG frames.")
     parser.add_argument("--no_progress", action="store_true", help="Hide the progress bar.")
+    refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 
 

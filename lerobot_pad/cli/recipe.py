@@ -5,7 +5,7 @@ the same cadence -> lerobot-eval of the last checkpoint each reached by then, on
 figures on held-out demos -> one success table (Markdown, CSV, bar chart) and <output_dir>/recipe.json.
 
     lerobot-pad-recipe   # all stages; 2 cores: collect ~7 min, train 40, eval+diagnose 23 at 2 episodes/task
-    lerobot-pad-recipe --stages eval,table --eval_episodes 10
+    lerobot-pad-recipe --stages eval,table --eval.n_episodes 10
     lerobot-pad-recipe --extra_run "cotrain=--config_path=configs/pad_metaworld_cpu.json \\
         --dataset.root=data/mixed --dataset.repo_id=local/mixed"
     lerobot-pad-recipe --extra_run "adapted=--config_path=configs/pad_metaworld_cpu.json \\
@@ -28,6 +28,7 @@ import signal
 import sys
 from pathlib import Path
 
+from lerobot_pad.cli.flags import refuse_renamed
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
 from lerobot_pad.evaluation.recipe import (
     CONFIGS_DIR,
@@ -53,10 +54,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", default="compact", choices=CPU_PRESETS,
                    help="PAD's size (--policy.model_size on configs/pad_metaworld_cpu.json): compact (the "
                    "config's, 65 tokens), tiny (257 tokens, 2.1x the cost of a step) or small")
-    p.add_argument("--eval_episodes", type=int, default=5, help="lerobot-eval episodes per task (at least 5)")
+    p.add_argument("--eval.n_episodes", dest="eval_episodes", type=int, default=5,
+                   help="lerobot-eval episodes per task (at least 5)")
     p.add_argument("--eval_jobs", type=int, default=3,
                    help="evaluations at once (lerobot-eval's sync envs render on one core each)")
-    p.add_argument("--eval_batch_size", type=int, default=1,
+    p.add_argument("--eval.batch_size", dest="eval_batch_size", type=int, default=1,
                    help="envs stepped together per evaluation (lerobot-eval's --eval.batch_size); 1 runs the "
                    "episodes one after another, so an episode that succeeds ends early instead of stepping "
                    "on until the batch's slowest episode is done")
@@ -78,12 +80,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="share of --minutes the first stage of an --adapt_run gets")
     p.add_argument("--save_freq", type=int, default=100,
                    help="checkpoint cadence in steps, the same for every run")
-    p.add_argument("--dataset_root", type=Path, default=None, help="the demos (default: <output_dir>/data)")
-    p.add_argument("--repo_id", default="local/metaworld_cpu",
+    p.add_argument("--dataset.root", dest="dataset_root", type=Path, default=None,
+                   help="the demos (default: <output_dir>/data)")
+    p.add_argument("--dataset.repo_id", dest="repo_id", default="local/metaworld_cpu",
                    help="the demos' repo id (the held-out demos: <repo_id>_heldout in <output_dir>/heldout)")
     p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
     p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
                    help="where lerobot-train and this project's console scripts are")
+    refuse_renamed(p, {"--dataset_root": "--dataset.root", "--repo_id": "--dataset.repo_id",
+                       "--eval_episodes": "--eval.n_episodes", "--eval_batch_size": "--eval.batch_size"})
     return p
 
 
@@ -95,12 +100,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[Settings, list[Run], list
     if unknown := [s for s in stages if s not in STAGES]:
         parser.error(f"--stages: unknown {unknown}; choose among {','.join(STAGES)}")
     if args.eval_episodes < 5:
-        print(f"note: --eval_episodes {args.eval_episodes} is below the fair protocol's 5 per task",
+        print(f"note: --eval.n_episodes {args.eval_episodes} is below the fair protocol's 5 per task",
               file=sys.stderr)
     batch_ok = 1 <= args.eval_batch_size <= args.eval_episodes
     if args.eval_jobs < 1 or args.minutes <= 0 or args.save_freq < 1 or not batch_ok:
-        parser.error("--eval_jobs and --save_freq must be >= 1, --minutes > 0, and --eval_batch_size between 1 "
-                     "and --eval_episodes")
+        parser.error("--eval_jobs and --save_freq must be >= 1, --minutes > 0, and --eval.batch_size between 1 "
+                     "and --eval.n_episodes")
     settings = Settings(
         tasks=args.tasks, episodes_per_task=args.episodes_per_task, minutes=args.minutes, preset=args.preset,
         eval_episodes=args.eval_episodes, eval_jobs=args.eval_jobs, eval_batch_size=args.eval_batch_size,

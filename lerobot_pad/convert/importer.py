@@ -238,7 +238,7 @@ def import_checkpoint(
 
 def refuse_existing(output: Path, overwrite: bool) -> None:
     if output.exists() and (not output.is_dir() or any(output.iterdir())) and not overwrite:
-        raise ConversionError(f"{output} exists and is not empty: choose another --output or pass --overwrite.")
+        raise ConversionError(f"{output} exists and is not empty: choose another --output_dir or pass --overwrite.")
 
 
 def write_atomically(output: Path, write: Callable[[Path], None], overwrite: bool = False) -> None:

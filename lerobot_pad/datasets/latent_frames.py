@@ -68,27 +68,27 @@ class EpisodeBounds:
 
 def encode_dataset_frames(
     meta,
-    camera_key: str,
-    encode: Callable[[Tensor], Tensor],
-    add: Callable[[Tensor, Tensor], None],
+    sinks: dict[str, tuple[Callable[[Tensor], Tensor], Callable[[Tensor, Tensor], None]]],
     batch_size: int = 32,
     num_workers: int = 0,
 ) -> None:
-    """Every stored frame of `camera_key`, in global index order: `add(frames, encode(frames))` with frames
-    (n, 3, H, W) in [0, 1] as LeRobotDataset decodes them (no transforms) and their latents."""
+    """Every stored frame of each camera of `sinks` ({camera: (encode, add)}), in global index order, in
+    one pass over the dataset (each stored row decoded once, whatever the number of cameras):
+    `add(frames, encode(frames))` with frames (n, 3, H, W) in [0, 1] as LeRobotDataset decodes them (no
+    transforms) and their latents."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     dataset = LeRobotDataset(meta.repo_id, root=meta.root, revision=getattr(meta, "revision", None))
-    if camera_key not in dataset.meta.camera_keys:
-        raise KeyError(f"{camera_key!r} is not a camera of the dataset {dataset.meta.camera_keys}.")
+    if missing := [key for key in sinks if key not in dataset.meta.camera_keys]:
+        raise KeyError(f"{missing} are not cameras of the dataset {dataset.meta.camera_keys}.")
     if dataset.num_frames != meta.total_frames:
         raise ValueError(f"the dataset has {dataset.num_frames} frames, its metadata {meta.total_frames}")
     loader = torch.utils.data.DataLoader(
         dataset, batch_size=batch_size, shuffle=False, num_workers=num_workers, generator=torch.Generator()
     )
-    expected = 0
-    logging.info("PAD latent cache: encoding %d frames of %s (%s)", dataset.num_frames, camera_key, meta.repo_id)
-    with tqdm(total=dataset.num_frames, desc=f"encoding {camera_key}", unit="frame") as bar:
+    expected, names = 0, ", ".join(sinks)
+    logging.info("PAD latent cache: encoding %d frames of %s (%s)", dataset.num_frames, names, meta.repo_id)
+    with tqdm(total=dataset.num_frames, desc=f"encoding {names}", unit="frame") as bar:
         for item in loader:
             index = item["index"].reshape(-1)
             if not torch.equal(index, torch.arange(expected, expected + len(index))):
@@ -96,8 +96,8 @@ def encode_dataset_frames(
                     f"the dataset's frames are not stored in global index order from 0 (frame {expected} has "
                     f"index {int(index[0])}): a latent cache cannot index them."
                 )
-            frames = item[camera_key]
-            add(frames, encode(frames))
+            for key, (encode, add) in sinks.items():
+                add(item[key], encode(item[key]))
             expected += len(index)
             bar.update(len(index))
 

@@ -9,7 +9,7 @@ being the next commanded joint positions (as a leader arm gives them). The front
 grow as the gripper closes in, and the gripper's opening as a bar. So each camera tells something the
 other does not, and the instruction names which mark is the target.
 
-    lerobot-pad-make-toy-dataset --robot so100 --root /tmp/so100_like --episodes 6
+    lerobot-pad-make-toy-dataset --robot so100 --dataset.root /tmp/so100_like --dataset.num_episodes 6
 """
 
 from __future__ import annotations

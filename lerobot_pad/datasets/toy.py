@@ -5,7 +5,9 @@ The camera sees the robot (a white disc) on a grey table with four coloured corn
 the robot's (x, y) in [-1, 1], action the clipped velocity it is commanded, so both the image and the
 language matter, and the future frames are predictable from the current one and the instruction.
 
-    lerobot-pad-make-toy-dataset --root /tmp/pad_toy --episodes 8   (lerobot_pad.cli.make_toy_dataset)
+Written by lerobot_pad.cli.make_toy_dataset:
+
+    lerobot-pad-make-toy-dataset --dataset.root /tmp/pad_toy --dataset.num_episodes 8
 """
 
 from __future__ import annotations

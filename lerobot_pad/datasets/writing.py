@@ -49,7 +49,8 @@ def existing_info(root: Path, error: type[Exception]) -> dict[str, Any] | None:
     if not root.exists() or (root.is_dir() and not any(root.iterdir())):
         return None
     if not (root / "meta" / "info.json").is_file():
-        raise error(f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new or empty --root.")
+        raise error(f"{root} exists and is not a LeRobot dataset; nothing was written. Pick a new or empty "
+                    "--dataset.root.")
     return load_info(root)
 
 

@@ -82,8 +82,9 @@ class Layout:
 def collect_job(layout: Layout, split: Split) -> Job:
     root = layout.data_root / split.name
     cmd = [layout.script("lerobot-pad-collect-metaworld"), "--tasks", ",".join(split.tasks), "--episodes_per_task",
-           str(layout.budget.demos_per_task), "--root", str(root), "--repo_id", split.repo_id, "--image_size",
-           str(layout.budget.image_size), "--seed", str(split.demo_seed), "--workers", "0", "--no_progress"]
+           str(layout.budget.demos_per_task), "--dataset.root", str(root), "--dataset.repo_id", split.repo_id,
+           "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed), "--workers", "0",
+           "--no_progress"]
 
     def done() -> bool:
         info = root / "meta" / "info.json"

@@ -259,16 +259,16 @@ class Recipe:
         collect, s = self.script("lerobot-pad-collect-metaworld"), self.s
         common = ["--image_size", str(s.image_size), "--workers", "2"]
         jobs = [
-            ("demos", [collect, "--tasks", s.tasks, "--episodes_per_task", str(s.episodes_per_task), "--root",
-                       str(s.data_root), "--repo_id", s.repo_id, *common], None),
-            ("heldout", [collect, "--tasks", s.tasks, "--episodes_per_task", str(HELDOUT_EPISODES), "--root",
-                         str(s.heldout_root), "--repo_id", f"{s.repo_id}_heldout", *common,
+            ("demos", [collect, "--tasks", s.tasks, "--episodes_per_task", str(s.episodes_per_task),
+                       "--dataset.root", str(s.data_root), "--dataset.repo_id", s.repo_id, *common], None),
+            ("heldout", [collect, "--tasks", s.tasks, "--episodes_per_task", str(HELDOUT_EPISODES),
+                         "--dataset.root", str(s.heldout_root), "--dataset.repo_id", f"{s.repo_id}_heldout", *common,
                          "--seed", str(HELDOUT_SEED)], None),
         ]
         for job in jobs:  # one after the other: each renders on every core
             if self.run_all([job], 1, one_thread=False)[job[0]] != 0:
                 raise RecipeError(f"collecting the {job[0]} failed (its output is above); fix it and rerun: "
-                                   "collection resumes in the same --root")
+                                   "collection resumes in the same --dataset.root")
 
     def train_command(self, run: Run, output: str | None = None, pretrained: Path | None = None) -> list[str]:
         """lerobot-train for `run` into train/<output or run.name>, fine-tuning `pretrained` if given."""
@@ -378,7 +378,7 @@ class Recipe:
                 record.pop(key, None)
             record.update(checkpoint_evaluated=str(ckpt), eval_log=str(log))
             jobs.append((run.name, [suite, "run", f"--policy.path={ckpt}", "--tasks", self.s.tasks,
-                                    "--n_episodes", n, "--batch_size", str(self.s.eval_batch_size),
+                                    "--eval.n_episodes", n, "--eval.batch_size", str(self.s.eval_batch_size),
                                     "--name", run.name,
                                     "--output_dir", str(eval_dir), "--policy.device=cpu"], log))
         codes = self.run_all(jobs, self.s.eval_jobs, one_thread=True)
@@ -405,9 +405,8 @@ class Recipe:
                 continue
             figures, report = self.out / f"diagnose_{run.name}.json", self.out / f"diagnose_{run.name}.txt"
             figures.unlink(missing_ok=True)
-            cmd = [tool, "--checkpoint", str(ckpt), "--dataset_root", str(self.s.heldout_root), "--repo_id",
-                   f"{self.s.repo_id}_heldout", "--max_frames", "96", "--json",
-                   str(figures)]
+            cmd = [tool, "--policy.path", str(ckpt), "--dataset.root", str(self.s.heldout_root),
+                   "--dataset.repo_id", f"{self.s.repo_id}_heldout", "--max_frames", "96", "--json", str(figures)]
             code = self.run_all([(run.name, cmd, report)], 1, one_thread=False)[run.name]
             print(report.read_text(errors="replace") if report.exists() else "", end="")
             self.run_record(run.name).update(diagnose_json=str(figures) if code == 0 else None,

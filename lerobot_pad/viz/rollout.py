@@ -1,7 +1,7 @@
 """What PAD imagines while it acts: rollouts in LeRobot's Meta-World env with the imagined futures.
 
-    lerobot-pad-imagine --checkpoint outputs/train/pad/checkpoints/last/pretrained_model \\
-        --env.task=reach-v3 --n_episodes 1 --max_steps 200 --output_dir outputs/imagined
+    lerobot-pad-imagine --policy.path=outputs/train/pad/checkpoints/last/pretrained_model \\
+        --env.task=reach-v3 --eval.n_episodes=1 --max_steps 200 --output_dir outputs/imagined
 
 Each episode is run by lerobot-eval's own `rollout()` (lerobot.scripts.lerobot_eval), with the env, policy
 and processors built the way `lerobot-eval` builds them (make_env, make_policy, the checkpoint's saved

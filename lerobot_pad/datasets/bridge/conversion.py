@@ -219,12 +219,12 @@ class _BridgeWriter:
         if found_settings is None:
             raise DatasetMismatchError(
                 f"{root} holds a LeRobot dataset this converter did not write (no {SETTINGS_FILE}); nothing was "
-                "written. Pick another --root."
+                "written. Pick another --dataset.root."
             )
         if found_settings != self.config.settings:
             raise DatasetMismatchError(
                 f"{root} was converted with {found_settings}, this run asks for {self.config.settings}; nothing "
-                "was written. Rerun with the options it was converted with, or pick another --root."
+                "was written. Rerun with the options it was converted with, or pick another --dataset.root."
             )
         shape = tuple(info["features"].get(OBS_IMAGE, {}).get("shape", ()))
         expected = feature_signature(bridge_features(shape, self.config.encode_videos))  # type: ignore[arg-type]
@@ -232,19 +232,19 @@ class _BridgeWriter:
         if expected != found or info["fps"] != FPS:
             raise DatasetMismatchError(
                 f"{root} holds a dataset with other features or fps ({found}, fps {info['fps']}); nothing was "
-                "written. Pick another --root."
+                "written. Pick another --dataset.root."
             )
         dataset = open_local(
             self.config.repo_id, root, DatasetMismatchError,
             "probably left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or "
-            "pick another --root.",
+            "pick another --dataset.root.",
         )
         sources = _read_jsonl(root / SOURCES_FILE)
         if len(sources) < dataset.num_episodes:
             raise DatasetMismatchError(
                 f"{root / SOURCES_FILE} lists {len(sources)} trajectories but the dataset holds "
                 f"{dataset.num_episodes} episodes, so this run cannot tell which are converted; nothing was "
-                "written. Pick another --root."
+                "written. Pick another --dataset.root."
             )
         if len(sources) > dataset.num_episodes:  # episodes lost by a killed run: convert them again
             sources = sources[: dataset.num_episodes]

@@ -96,7 +96,7 @@ def open_existing_dataset(
     return open_local(
         repo_id, root, DatasetMismatchError,
         "probably left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or pick "
-        "another --root.",
+        "another --dataset.root.",
     )
 
 
@@ -121,7 +121,7 @@ def _existing_dataset_info(root: Path, features: dict[str, dict[str, Any]]) -> d
         raise DatasetMismatchError(
             f"{root} holds a dataset with other features, so this run will not append to it and wrote "
             f"nothing ({'; '.join(differences)}). Rerun with the --image_size / --video / --depth it was "
-            "collected with, or pick another --root."
+            "collected with, or pick another --dataset.root."
         )
     return info
 
@@ -150,7 +150,7 @@ def saved_episodes_per_task(dataset: LeRobotDataset, instructions: dict[str, str
             raise DatasetMismatchError(
                 f"The {task} episodes in {dataset.root} are labelled {list(labels)}, this run would label "
                 f"them {instructions[task]!r}; nothing was written. Rerun with the --instruction the dataset "
-                "was collected with, or pick another --root."
+                "was collected with, or pick another --dataset.root."
             )
     return counts
 

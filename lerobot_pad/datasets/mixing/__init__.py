@@ -6,7 +6,7 @@ samples its frames uniformly and has no weighted sampler, and LeRobot's `merge_d
 features all inputs share, so this module writes the mixture as one dataset:
 
     lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
-        --root data/mix --repo_id local/mix --robot_fraction 0.7 --image_size 64
+        --dataset.root data/mix --dataset.repo_id local/mix --robot_fraction 0.7 --image_size 64
 
 `plan` holds the request and the plan (pure Python), `job` writes the dataset. Every public name of
 both is importable from here; `job`'s load on first use, so that the CLI answers --help without LeRobot.

@@ -444,7 +444,7 @@ class MixJob:
         if not (root / MIX_INFO).is_file():  # even without episodes: not ours to delete
             raise PlanMismatchError(
                 f"{root} holds a LeRobot dataset that lerobot-pad-mix-datasets did not write (no {MIX_INFO}); "
-                "nothing was written. Pick another --root."
+                "nothing was written. Pick another --dataset.root."
             )
         if info["total_episodes"] == 0:
             return 0  # left by a run of ours killed before its first episode: written anew
@@ -459,14 +459,14 @@ class MixJob:
             raise PlanMismatchError(
                 f"{root} holds a mixture of another request, so this run will not continue it and wrote nothing "
                 f"({'; '.join(differences)}). Rerun with the sources and settings recorded in {root / MIX_INFO}, "
-                "or pick another --root."
+                "or pick another --dataset.root."
             )
         done = int(info["total_episodes"])
         lengths = list(LeRobotDatasetMetadata(self.config.repo_id, root=root).episodes["length"])
         if lengths != [e.frames for e in self.plan.episodes[:done]]:
             raise PlanMismatchError(
                 f"The episodes in {root} do not have the planned lengths; the dataset was changed after "
-                "mixing. Pick another --root."
+                "mixing. Pick another --dataset.root."
             )
         return done
 

@@ -104,7 +104,7 @@ class MixConfig:
         out = self.root.resolve()
         for spec in (self.robot, *self.videos):
             if spec.root.resolve() == out:
-                raise MixingError(f"--root {self.root} is also a source; write the mixture elsewhere.")
+                raise MixingError(f"--dataset.root {self.root} is also a source; write the mixture elsewhere.")
 
 
 # ---- the plan -------------------------------------------------------------------------------------
