@@ -11,8 +11,6 @@ from pathlib import Path
 import pytest
 
 SCRIPTS = {e.name: e.value for e in distribution("lerobot_policy_pad").entry_points if e.group == "console_scripts"}
-# draccus CLIs over LeRobot's config classes: their --help is built from those classes
-NEEDS_LEROBOT = {"lerobot-pad-cache-latents", "lerobot-pad-import-checkpoint"}
 
 PROBE = """
 import sys
@@ -27,7 +25,7 @@ print("HEAVY=" + ",".join(heavy))
 """
 
 
-@pytest.mark.parametrize("name", sorted(set(SCRIPTS) - NEEDS_LEROBOT))
+@pytest.mark.parametrize("name", sorted(SCRIPTS))
 def test_help_needs_neither_lerobot_nor_torch(name):
     module, function = SCRIPTS[name].split(":")
     result = subprocess.run([sys.executable, "-c", PROBE.format(name=name, module=module, function=function)],
@@ -39,7 +37,7 @@ def test_help_needs_neither_lerobot_nor_torch(name):
 
 def test_the_wrappers_list_their_own_flags():
     for name, flag in (("lerobot-pad-eval", "--episode_log"), ("lerobot-pad-eval", "--max_episodes_rendered"),
-                       ("lerobot-pad-train", "--checkpoint_cpu_minutes")):
+                       ("lerobot-pad-train", "--checkpoint_cpu_minutes"), ("lerobot-pad-cache-latents", "--batch_size")):
         out = subprocess.run([str(Path(sys.executable).with_name(name)), "--help"], capture_output=True, text=True,
                              timeout=120).stdout
         assert flag in out and "--help` lists them" in out, (name, out[-500:])

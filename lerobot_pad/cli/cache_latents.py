@@ -10,37 +10,58 @@ named as lerobot-train names it:
 Only the frozen encoders are built (not the DiT). Prints the cache folder(s).
 """
 
-from __future__ import annotations
 
+import functools
 import logging
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import draccus
-from lerobot.configs import parser
-from lerobot.configs.default import DatasetConfig
-from lerobot.configs.policies import PreTrainedConfig
+from lerobot_pad.cli.flags import answer_help
 
-import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
+HELP = """
+Flags: --dataset.repo_id, --dataset.root, --dataset.revision (LeRobot's dataset flags); --policy.path or
+--policy.type=pad with --policy.<field>=... (lerobot-train's policy flags); --batch_size=32 (frames per
+encoder call); --num_workers=0 (DataLoader workers decoding the frames); --device (where the encoder runs,
+default: the policy's)."""
 
-
-@dataclass
-class CacheLatentsConfig:
-    dataset: DatasetConfig
-    policy: PreTrainedConfig | None = None
-    batch_size: int = 32  # frames per encoder call
-    num_workers: int = 0  # DataLoader workers decoding the frames
-    device: str | None = None  # where the encoder runs (default: the policy's device)
-
-    @classmethod
-    def __get_path_fields__(cls) -> list[str]:
-        return ["policy"]
+# No `from __future__ import annotations`: the config class is made in a function (so that --help answers
+# before LeRobot is imported), and draccus reads its field types as objects.
 
 
-def parse(argv: list[str]) -> CacheLatentsConfig:
+@functools.cache
+def config_class() -> type:
+    """The CLI's config: `--dataset.*` (LeRobot's DatasetConfig), `--policy.*` (a PAD config, by type or
+    path), `--batch_size` (frames per encoder call), `--num_workers` (DataLoader workers decoding frames),
+    `--device` (where the encoder runs; default: the policy's)."""
+    from lerobot.configs.default import DatasetConfig
+    from lerobot.configs.policies import PreTrainedConfig
+
+    import lerobot_pad.configuration_pad  # noqa: F401  (registers --policy.type=pad)
+
+    @dataclass
+    class CacheLatentsConfig:
+        dataset: DatasetConfig
+        policy: PreTrainedConfig | None = None
+        batch_size: int = 32
+        num_workers: int = 0
+        device: str | None = None
+
+        @classmethod
+        def __get_path_fields__(cls) -> list[str]:
+            return ["policy"]
+
+    return CacheLatentsConfig
+
+
+def parse(argv: list[str]):
+    """The CLI's config (`config_class()`) from `argv`."""
+    import draccus
+    from lerobot.configs import parser
+    from lerobot.configs.policies import PreTrainedConfig
+
     path = parser.get_path_arg("policy", argv)
-    cfg = draccus.parse(config_class=CacheLatentsConfig, args=parser.filter_path_args(["policy"], argv))
+    cfg = draccus.parse(config_class=config_class(), args=parser.filter_path_args(["policy"], argv))
     if path:
         cfg.policy = PreTrainedConfig.from_pretrained(path, cli_overrides=parser.get_cli_overrides("policy", argv))
     if cfg.policy is None:
@@ -50,7 +71,8 @@ def parse(argv: list[str]) -> CacheLatentsConfig:
     return cfg
 
 
-def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
+def cache_latents(cfg) -> list[Path]:
+    """Builds (or finds) the latent caches of `cfg` (from `parse`); returns their folders."""
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from lerobot_pad.compat import dataset_to_policy_features
@@ -80,9 +102,11 @@ def cache_latents(cfg: CacheLatentsConfig) -> list[Path]:
 
 
 def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    answer_help(argv, __doc__ + HELP, "lerobot-train")
     # force: an import (LeRobot's import_utils logs at import time) may have configured the root logger already.
     logging.basicConfig(level=logging.INFO, format="%(message)s", force=True)
-    cfg = parse(list(sys.argv[1:] if argv is None else argv))
+    cfg = parse(argv)
     for folder in cache_latents(cfg):
         print(f"latent cache: {folder}")
 

@@ -34,9 +34,7 @@ import argparse
 import sys
 
 from lerobot_pad.cli.flags import refuse_renamed
-from lerobot_pad.convert.common import ConversionError
-from lerobot_pad.convert.dit import PATCH_INITS
-from lerobot_pad.convert.importer import FORMATS, FeatureDefaults, import_checkpoint
+from lerobot_pad.convert import FORMATS, PATCH_INITS
 
 
 def _shape(text: str) -> tuple[int, int, int]:
@@ -64,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [a for a in policy_args if not a.startswith("--policy.")]
     if unknown:
         parser.error(f"unrecognised arguments {unknown} (config fields: --policy.<field>=<value>)")
+    from lerobot_pad.convert.common import ConversionError  # after parsing: --help answers without torch
+    from lerobot_pad.convert.importer import FeatureDefaults, import_checkpoint
+
     features = FeatureDefaults(args.state_dim, args.action_dim, args.image_key, args.image_shape)
     try:
         report = import_checkpoint(

@@ -7,3 +7,6 @@
 
 model/ knows nothing of this package; this package builds on model/ and the policy.
 """
+
+FORMATS = ("dit", "pad-authors")  # the foreign checkpoints lerobot-pad-import-checkpoint reads
+PATCH_INITS = ("replicate", "noisy_only")  # how DiT's patch embedding is widened to the k+1 latents

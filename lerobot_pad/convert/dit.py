@@ -35,10 +35,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from lerobot_pad.convert import PATCH_INITS
 from lerobot_pad.convert.common import ConversionError, Report, TensorMap, check_fits
 from lerobot_pad.model.dit import JointDiT, JointDiTSpec
 
-PATCH_INITS = ("replicate", "noisy_only")
 BLOCK_RENAMES = {  # DiT / PAD-authors name inside blocks.i -> PAD's
     "attn.qkv": "attn.qkv",
     "attn.proj": "attn.proj",

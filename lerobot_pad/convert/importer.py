@@ -32,13 +32,12 @@ from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.utils.constants import ACTION, OBS_STATE
 
 from lerobot_pad.configuration_pad import CPU_PRESETS, DEFAULT_CLIP, MODEL_SIZES, PAPER_SETTINGS, PadConfig
+from lerobot_pad.convert import FORMATS, pad_authors
 from lerobot_pad.convert import dit as dit_format
-from lerobot_pad.convert import pad_authors
 from lerobot_pad.convert.common import ConversionError, Report, load_checkpoint
 from lerobot_pad.features import DEPTH
 from lerobot_pad.model.dit import JointDiTSpec
 
-FORMATS = ("dit", "pad-authors")
 SIZE_FIELDS = ("depth", "hidden_size", "num_heads", "patch_size")
 
 

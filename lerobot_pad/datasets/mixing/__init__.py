@@ -8,8 +8,10 @@ features all inputs share, so this module writes the mixture as one dataset:
     lerobot-pad-mix-datasets --robot data/metaworld_easy --video data/bridge=local/bridge \\
         --dataset.root data/mix --dataset.repo_id local/mix --robot_fraction 0.7 --image_size 64
 
-`plan` holds the request and the plan (pure Python), `job` writes the dataset. Every public name of
-both is importable from here; `job`'s load on first use, so that the CLI answers --help without LeRobot.
+`plan` holds the request and the plan (pure Python), `sources` reads the input datasets, `output` says
+what the mixture holds (its features and statistics) and `job` writes it. Every public name is importable
+from here; those of the modules that need LeRobot load on first use, so that the CLI answers --help
+without it.
 """
 
 from __future__ import annotations
@@ -28,10 +30,14 @@ from lerobot_pad.datasets.mixing.plan import (  # noqa: F401 (the package's name
     plan_mix,
 )
 
-_JOB = ("MIX_INFO", "STATS", "READ_CHUNK", "PLAN_COLUMNS", "Source", "mix_features", "write_robot_only_stats", "MixSummary", "MixJob", "mix_datasets")
+_LAZY = {
+    "READ_CHUNK": "sources", "Source": "sources", "main_camera": "sources",
+    "STATS": "output", "mix_features": "output", "write_robot_only_stats": "output",
+    "MIX_INFO": "job", "PLAN_COLUMNS": "job", "MixSummary": "job", "MixJob": "job", "mix_datasets": "job",
+}
 
 
 def __getattr__(name: str):
-    if name in _JOB:
-        return getattr(importlib.import_module("lerobot_pad.datasets.mixing.job"), name)
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"lerobot_pad.datasets.mixing.{_LAZY[name]}"), name)
     raise AttributeError(f"module 'lerobot_pad.datasets.mixing' has no attribute {name!r}")

@@ -43,29 +43,23 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import shutil
 import time
 import warnings
-from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-import pyarrow.parquet as pq
-import torch
-from lerobot.datasets.compute_stats import aggregate_stats
 from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
-from lerobot.datasets.utils import serialize_dict
-from lerobot.datasets.video_utils import decode_video_frames
-from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_STATE
 from PIL import Image
 from tqdm import tqdm
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.compat import DEFAULT_FEATURES, finish_dataset, resume_dataset
+from lerobot_pad.compat import finish_dataset, resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
+from lerobot_pad.datasets.mixing.output import mix_features, write_robot_only_stats
 from lerobot_pad.datasets.mixing.plan import (
     FRACTION_TOLERANCE,
     ROBOT,
@@ -74,224 +68,19 @@ from lerobot_pad.datasets.mixing.plan import (
     MixPlan,
     PlanMismatchError,
     PlannedEpisode,
-    SourceSpec,
     plan_mix,
 )
-from lerobot_pad.datasets.writing import existing_info, feature_signature, open_local, save_episode
+from lerobot_pad.datasets.mixing.sources import Source, main_camera
+from lerobot_pad.datasets.writing import existing_info, feature_signature, save_episode
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
 
 MIX_INFO = Path("meta") / "pad_mix.json"
-STATS = Path("meta") / "stats.json"
-READ_CHUNK = 64  # frames decoded at a time: bounds memory on long 480x480 episodes
 PLAN_COLUMNS = ["source", "source_episode", "repeat", "frames"]
 
 logger = logging.getLogger(__name__)
 
 
-# ---- sources --------------------------------------------------------------------------------------
-
-
-def _open_dataset(spec: SourceSpec, video_backend: str) -> LeRobotDataset:
-    if not (spec.root / "meta" / "info.json").is_file():
-        raise MixingError(f"{spec.root} is not a LeRobot dataset (no meta/info.json); check the path.")
-    return open_local(spec.repo_id, spec.root, MixingError, "repair or re-create it.", video_backend=video_backend)
-
-
-def _pick_cameras(meta: Any, spec: SourceSpec, role: str, flag: str) -> list[str]:
-    """The source's cameras, the main one first: the one `flag` names; else its only colour camera, or
-    (the robot) all of its colour cameras."""
-    cameras = list(meta.camera_keys)
-    if spec.camera is not None:
-        if spec.camera not in cameras:
-            raise MixingError(f"{role} source {spec.root} has no camera {spec.camera!r}; it has {cameras}.")
-        return [spec.camera]
-    colour = [key for key in cameras if "depth" not in key]
-    if not colour or (len(colour) > 1 and role != "robot"):
-        raise MixingError(
-            f"{role} source {spec.root} has {len(colour) or 'no'} colour cameras {colour}; "
-            + (f"pick one with {flag}." if colour else "a source needs one.")
-        )
-    return colour
-
-
-class Source:
-    """An input dataset read episode by episode: the camera (and, for the robot, state, action, depth)."""
-
-    def __init__(self, spec: SourceSpec, role: Literal["robot", "video"], video_backend: str,
-                 resample_to: float | None = None):
-        self.spec, self.role, self.video_backend = spec, role, video_backend
-        self.resample_to = resample_to  # an output fps this source is resampled to (None: frame by frame)
-        self.dataset = _open_dataset(spec, video_backend)
-        meta = self.meta = self.dataset.meta
-        flag = "--robot_camera" if role == "robot" else "--video_camera"
-        self.camera, *self.other_cameras = _pick_cameras(meta, spec, role, flag)
-        self.image_keys = [self.camera, *self.other_cameras]
-        self.vector_keys: list[str] = []
-        if role == "robot":
-            missing = [key for key in (OBS_STATE, ACTION) if key not in meta.features]
-            if missing:
-                raise MixingError(f"The robot source {spec.root} has no {missing}: it must hold robot demos.")
-            if POSE_IS_PAD in meta.features:
-                raise MixingError(
-                    f"The robot source {spec.root} is already a co-training mixture (it has {POSE_IS_PAD}); "
-                    "mix from the original robot dataset."
-                )
-            self.vector_keys = [OBS_STATE, ACTION] + [k for k in (EXTRA_IS_PAD,) if k in meta.features]
-            if DEPTH in meta.features and self.camera != DEPTH:
-                self.image_keys.append(DEPTH)
-        self.tasks = {
-            int(i): str(task) for task, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
-        }
-        episodes = meta.episodes
-        self.episode_ids = _chosen_episodes(episodes["tasks"], spec.per_task, spec.skip_per_task)
-        if not self.episode_ids:
-            raise MixingError(f"{role} source {spec.root}: no episode is left after skipping {spec.skip_per_task} per task.")
-        every = list(zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True))
-        self.ranges = [every[i] for i in self.episode_ids]  # the taken episodes, by position
-        columns = ["index", "timestamp", "task_index", *self.vector_keys]
-        columns += [key for key in self.image_keys if meta.features[key]["dtype"] == "image"]
-        self._table = self.dataset.hf_dataset.with_format(None).select_columns(columns)
-
-    @property
-    def fps(self) -> int:
-        return self.meta.fps
-
-    @property
-    def seconds_per_step(self) -> float:
-        return 1 / self.resample_to if self.resample_to else self.spec.stride / self.fps
-
-    def indices(self, episode: int) -> list[int]:
-        """The stored frames (global indices) episode `episode` contributes, one per output step: every
-        stride-th, or resampled to `resample_to` fps (the frame at or before each output step's time)."""
-        start, end = self.ranges[episode]
-        if not self.resample_to:
-            return list(range(start, end, self.spec.stride))
-        steps = max(1, math.floor((end - start) * self.resample_to / self.fps + 1e-9))
-        return [start + min(end - start - 1, math.floor(j * self.fps / self.resample_to + 1e-9)) for j in range(steps)]
-
-    def lengths(self) -> list[int]:
-        """Frames each episode contributes (after the stride or the resampling)."""
-        return [len(self.indices(episode)) for episode in range(len(self.ranges))]
-
-    def fingerprint(self) -> dict[str, Any]:
-        """What identifies this source in `meta/pad_mix.json`."""
-        found = {
-            "root": str(self.spec.root.resolve()),
-            "repo_id": self.spec.repo_id,
-            "camera": self.camera,
-            "stride": self.spec.stride,
-            "fps": self.fps,
-            "episodes": len(self.ranges),
-            "frames": int(self.meta.total_frames),
-        }
-        found |= {"other_cameras": self.other_cameras} if self.other_cameras else {}
-        if self.spec.per_task is not None or self.spec.skip_per_task:
-            found |= {"episodes_taken": self.episode_ids}
-        return found | ({"resampled_to_fps": self.resample_to} if self.resample_to else {})
-
-    def frames(self, episode: int) -> Iterator[dict[str, Any]]:
-        """The frames of `episode` (every stride-th): PIL images, numpy vectors and the task string."""
-        indices = self.indices(episode)
-        video_keys = [key for key in self.image_keys if self.meta.features[key]["dtype"] == "video"]
-        for offset in range(0, len(indices), READ_CHUNK):
-            chunk = indices[offset : offset + READ_CHUNK]
-            rows = self._table[chunk]
-            if rows["index"] != chunk:
-                raise MixingError(
-                    f"{self.spec.root}: its frames are not stored in index order; re-create it."
-                )
-            images = {key: rows[key] for key in self.image_keys if key not in video_keys}
-            for key in video_keys:
-                images[key] = self._decode(key, self.episode_ids[episode], rows["timestamp"])
-            for t in range(len(chunk)):
-                frame = {key: images[key][t] for key in self.image_keys}
-                frame.update({key: self._vector(key, rows[key][t]) for key in self.vector_keys})
-                frame["task"] = self.tasks[int(rows["task_index"][t])]
-                yield frame
-
-    def _vector(self, key: str, value: Any) -> np.ndarray:
-        feature = self.meta.features[key]  # (1,) features are stored as scalars
-        return np.asarray(value, dtype=feature["dtype"]).reshape(feature["shape"])
-
-    def _decode(self, key: str, episode: int, timestamps: list[float]) -> list[Image.Image]:
-        start = self.meta.episodes[episode][f"videos/{key}/from_timestamp"]
-        path = self.dataset.root / self.meta.get_video_file_path(episode, key)
-        frames = decode_video_frames(
-            path, [start + ts for ts in timestamps], self.dataset.tolerance_s, self.video_backend
-        )
-        pixels = (frames.clamp(0, 1) * 255).round().to(torch.uint8)
-        return [Image.fromarray(image.permute(1, 2, 0).numpy()) for image in pixels]
-
-    def dropped_features(self) -> list[str]:
-        """Features of this source the mixture does not carry."""
-        kept = {*self.image_keys, *(self.vector_keys if self.role == "robot" else ())}
-        return [key for key in self.meta.features if key not in kept and key not in DEFAULT_FEATURES]
-
-
-def main_camera(robot: Source) -> str:
-    """The output key of the robot's main camera (and of every video frame): `observation.image` for a robot
-    with one camera, its own key for a robot whose cameras are all kept."""
-    return robot.camera if robot.other_cameras else OBS_IMAGE
-
-
-def _chosen_episodes(tasks: Sequence[Sequence[str]], per_task: int | None, skip_per_task: int) -> list[int]:
-    """Indices of the episodes taken: per (first) task, in episode order, `skip_per_task` skipped, then up
-    to `per_task` (None: all the others)."""
-    seen: dict[str, int] = {}
-    chosen = []
-    for index, episode_tasks in enumerate(tasks):
-        task = episode_tasks[0] if len(episode_tasks) else ""
-        rank = seen[task] = seen.get(task, -1) + 1
-        if rank >= skip_per_task and (per_task is None or rank < skip_per_task + per_task):
-            chosen.append(index)
-    return chosen
-
-
-def _square(shape: Sequence[int], size: int) -> tuple[int, int, int]:
-    channels = shape[2] if len(shape) == 3 else 3
-    return (size, size, channels)
-
-
-def mix_features(robot: Source, image_size: int) -> dict[str, dict[str, Any]]:
-    """The features of the mixture: the square main camera (and the robot's other ones, flagged), the
-    robot's state and action, the modality flags."""
-    square = {"dtype": "image", "shape": (image_size, image_size, 3), "names": ["height", "width", "channels"]}
-    features = {
-        main_camera(robot): dict(square),
-        **{camera: dict(square) for camera in robot.other_cameras},
-        OBS_STATE: dict(robot.meta.features[OBS_STATE]),
-        ACTION: dict(robot.meta.features[ACTION]),
-        POSE_IS_PAD: {"dtype": "bool", "shape": (1,), "names": None},
-        **{camera_is_pad(camera): {"dtype": "bool", "shape": (1,), "names": None} for camera in robot.other_cameras},
-    }
-    if DEPTH in robot.image_keys:
-        depth = robot.meta.features[DEPTH]
-        features[DEPTH] = {
-            "dtype": "image",
-            "shape": _square(depth["shape"], image_size),
-            "names": depth["names"],
-        }
-        features[EXTRA_IS_PAD] = {"dtype": "bool", "shape": (1,), "names": None}
-    for key in (OBS_STATE, ACTION):
-        features[key]["shape"] = tuple(features[key]["shape"])
-        features[key].pop("info", None)
-    return features
-
-
-def _episode_stats(root: Path) -> list[dict[str, dict[str, np.ndarray]]]:
-    """LeRobot's per-episode stats of the dataset at `root`, in episode order (from meta/episodes)."""
-    table = pq.read_table(sorted(str(p) for p in (root / "meta" / "episodes").glob("*/*.parquet")))
-    columns = [name for name in table.column_names if name.startswith("stats/")]
-    rows = table.select(["episode_index", *columns]).to_pylist()
-    rows.sort(key=lambda row: row["episode_index"])
-    stats = []
-    for row in rows:
-        episode: dict[str, dict[str, np.ndarray]] = {}
-        for name in columns:
-            _, feature, stat = name.split("/")
-            episode.setdefault(feature, {})[stat] = np.asarray(row[name])
-        stats.append(episode)
-    return stats
+# ---- the run --------------------------------------------------------------------------------------
 
 
 def _record_json(record: dict[str, Any]) -> str:
@@ -303,22 +92,6 @@ def _record_json(record: dict[str, Any]) -> str:
         rows = ",\n      ".join(json.dumps(row) for row in episodes)
         text = text.replace(indented, f"[\n      {rows}\n    ]")
     return text
-
-
-def write_robot_only_stats(root: Path, keys: Sequence[str] = (OBS_STATE, ACTION, DEPTH)) -> dict[str, Any]:
-    """Rewrites `root`/meta/stats.json: `keys` aggregated over the robot episodes (`pose_is_pad` never
-    True), every other feature over all episodes, with LeRobot's `aggregate_stats`. Returns the stats."""
-    per_episode = _episode_stats(root)
-    stats = aggregate_stats(per_episode)
-    robot = [ep for ep in per_episode if float(np.max(ep[POSE_IS_PAD]["max"])) == 0.0]
-    if robot:
-        robot_stats = aggregate_stats(robot)
-        stats.update({key: robot_stats[key] for key in keys if key in robot_stats})
-    write_text(root / STATS, json.dumps(serialize_dict(stats), indent=4, ensure_ascii=False))
-    return stats
-
-
-# ---- the run --------------------------------------------------------------------------------------
 
 
 @dataclass
