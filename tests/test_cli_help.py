@@ -99,3 +99,18 @@ def test_an_old_flag_name_is_refused_with_the_new_one(module, argv, new, capsys)
     assert end.value.code == 2
     error = capsys.readouterr().err
     assert f"is now {new} " in error, error
+
+
+def test_a_switch_is_written_either_way(capsys):
+    """`--depth` or `--depth=true` / `--depth=false`, as LeRobot's draccus flags take a bool."""
+    from lerobot_pad.cli.collect_metaworld import _parser
+
+    parse = _parser().parse_args
+    assert parse(["--tasks", "easy"]).depth is False
+    assert parse(["--tasks", "easy", "--depth"]).depth is True
+    assert parse(["--tasks", "easy", "--depth=true", "--no_progress=false"]).depth is True
+    assert parse(["--tasks", "easy", "--depth=False"]).depth is False
+    assert parse(["--tasks", "easy", "--depth", "--dataset.root", "x"]).root == "x"
+    with pytest.raises(SystemExit) as end:
+        parse(["--tasks", "easy", "--depth=maybe"])
+    assert end.value.code == 2 and "takes true or false" in capsys.readouterr().err

@@ -18,7 +18,7 @@ import os
 import sys
 import warnings
 
-from lerobot_pad.cli.flags import refuse_renamed
+from lerobot_pad.cli.flags import Switch, refuse_renamed
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID, DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE, INSTRUCTION_SOURCES
 
@@ -56,7 +56,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--depth",
-        action="store_true",
+        action=Switch,
         help=f"Also record {DEPTH}: the same camera's depth, pixel for pixel, from the same render (no "
         f"extra cost), at --image_size; distance along the camera axis, {DEPTH_NEAR}-{DEPTH_FAR} m mapped "
         "linearly to [0, 1] (clipped), 8 bits, as PNG frames (also with --video) repeated in 3 channels.",
@@ -71,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--keep_failures",
-        action="store_true",
+        action=Switch,
         help="Keep episodes the expert fails (one attempt each). Default: keep successes only, retrying.",
     )
     parser.add_argument(
@@ -94,7 +94,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--video",
-        action="store_true",
+        action=Switch,
         help="Store observation.image as AV1 video (libsvtav1, lossy) instead of PNG frames. Encoding works "
         "here; decoding needs video_backend='pyav' (e.g. lerobot-train --dataset.video_backend=pyav) because "
         "torchcodec, LeRobot's default decoder, cannot load FFmpeg's libraries on this machine.",
@@ -105,7 +105,7 @@ def _parser() -> argparse.ArgumentParser:
         default=4,
         help="Threads writing PNG frames (LeRobot's image writer).",
     )
-    parser.add_argument("--no_progress", action="store_true", help="Hide the progress bars.")
+    parser.add_argument("--no_progress", action=Switch, help="Hide the progress bars.")
     refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 

@@ -12,7 +12,7 @@ import argparse
 import sys
 import warnings
 
-from lerobot_pad.cli.flags import refuse_renamed
+from lerobot_pad.cli.flags import Switch, refuse_renamed
 from lerobot_pad.datasets.bridge.raw import DEFAULT_CAMERA, DEFAULT_REPO_ID
 
 
@@ -50,13 +50,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--video_only",
-        action="store_true",
+        action=Switch,
         help="Frames and instructions only: pose_is_pad True, observation.state and action zeros (PAD pads and "
         "masks the pose of such frames).",
     )
     parser.add_argument(
         "--encode_videos",
-        action="store_true",
+        action=Switch,
         help="Store observation.image as AV1 video instead of PNG frames (much smaller; lossy; decoding needs "
         "video_backend='pyav' on this machine). Not to be confused with --video_only.",
     )
@@ -72,7 +72,7 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="Convert only the first N trajectories in path order (for quick tries; rerun with a larger N to extend).",
     )
-    parser.add_argument("--no_progress", action="store_true", help="Hide the progress bar.")
+    parser.add_argument("--no_progress", action=Switch, help="Hide the progress bar.")
     refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 

@@ -28,7 +28,7 @@ import argparse
 import json
 from pathlib import Path
 
-from lerobot_pad.cli.flags import episode_list, refuse_renamed
+from lerobot_pad.cli.flags import Switch, episode_list, refuse_renamed
 
 RENAMED = {"--checkpoint": "--policy.path", "--dataset_root": "--dataset.root", "--repo_id": "--dataset.repo_id",
            "--episodes": "--dataset.episodes", "--num_inference_steps": "--policy.num_inference_steps",
@@ -52,7 +52,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="PAD: the sampler (default: the checkpoint's)")
     parser.add_argument("--max_frames", type=int, default=64)
     parser.add_argument("--batch_size", type=int, default=16)
-    parser.add_argument("--modes", action="store_true", help="PAD: also inverse- and forward-dynamics figures")
+    parser.add_argument("--modes", action=Switch, help="PAD: also inverse- and forward-dynamics figures")
     parser.add_argument("--json", type=Path, default=None, help="also write the figures here")
     refuse_renamed(parser, RENAMED)
     return parser

@@ -63,3 +63,20 @@ def refuse_renamed(parser: argparse.ArgumentParser, renamed: dict[str, str]) -> 
 
     for old in renamed:
         parser.add_argument(old, action=Renamed, nargs="?", help=argparse.SUPPRESS)
+
+
+class Switch(argparse.Action):
+    """A yes/no flag, written either way: `--flag` or, as LeRobot's draccus flags take it,
+    `--flag=true` / `--flag=false`."""
+
+    WORDS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+
+    def __init__(self, option_strings, dest, default=False, **kwargs):
+        super().__init__(option_strings, dest, nargs="?", const=True, default=default, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        if isinstance(values, str):
+            if values.lower() not in self.WORDS:
+                parser.error(f"{option_string} takes true or false (or no value: true), got {values!r}")
+            values = self.WORDS[values.lower()]
+        setattr(namespace, self.dest, values)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lerobot_pad.cli.flags import refuse_renamed
+from lerobot_pad.cli.flags import Switch, refuse_renamed
 from lerobot_pad.convert import FORMATS, PATCH_INITS
 
 
@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--checkpoint", required=True, help="the foreign .pt file")
     parser.add_argument("--output_dir", required=True, help="the pretrained_model folder to write")
     parser.add_argument("--patch_init", choices=PATCH_INITS, default="replicate", help="dit: see above")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --output_dir")
+    parser.add_argument("--overwrite", action=Switch, help="replace an existing non-empty --output_dir")
     parser.add_argument("--dataset.repo_id", dest="dataset_repo_id", default=None)
     parser.add_argument("--dataset.root", dest="dataset_root", default=None)
     parser.add_argument("--image_key", default="observation.image")

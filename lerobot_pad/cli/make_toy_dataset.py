@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from lerobot_pad.cli.flags import refuse_renamed
+from lerobot_pad.cli.flags import Switch, refuse_renamed
 from lerobot_pad.datasets.so100_like import SO100_REPO_ID, make_so100_like_dataset
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
 
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--height", type=int, default=48, help="so100: camera height (an SO-100 records 480)")
     parser.add_argument("--width", type=int, default=64, help="so100: camera width (an SO-100 records 640)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --dataset.root")
+    parser.add_argument("--overwrite", action=Switch, help="replace an existing dataset at --dataset.root")
     refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id",
                             "--episodes": "--dataset.num_episodes"})
     args = parser.parse_args(argv)

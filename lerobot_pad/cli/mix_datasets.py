@@ -18,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from lerobot_pad.cli.flags import refuse_renamed
+from lerobot_pad.cli.flags import Switch, refuse_renamed
 
 
 def _per_video(values: list | None, count: int, flag: str, default: object) -> list:
@@ -107,7 +107,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--match_fps",
-        action="store_true",
+        action=Switch,
         help="Resample every video to the robot's fps (frames repeated or skipped), so that horizons in seconds "
         "(--policy.frame_interval_s) are the same future in every source.",
     )
@@ -119,7 +119,7 @@ def _parser() -> argparse.ArgumentParser:
         "--video_backend", default="pyav", help="Decoder of video-stored sources (pyav or torchcodec)."
     )
     parser.add_argument("--image_writer_threads", type=int, default=4, help="Threads writing PNG frames.")
-    parser.add_argument("--no_progress", action="store_true", help="Hide the progress bar.")
+    parser.add_argument("--no_progress", action=Switch, help="Hide the progress bar.")
     refuse_renamed(parser, {"--root": "--dataset.root", "--repo_id": "--dataset.repo_id"})
     return parser
 
