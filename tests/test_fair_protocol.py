@@ -161,6 +161,40 @@ def test_the_cadence_saves_at_each_cpu_mark_and_stops_after_the_last(tmp_path):
     assert [r.mark_minutes for r in read_ledger(tmp_path)] == [0.5, 1.0, 1.5]
 
 
+def test_on_a_slower_machine_a_mark_takes_more_of_its_cpu_seconds(tmp_path):
+    """--cpu_speed 2 (the machine takes twice the reference's time): the 0.5-minute mark is cut after 60 of
+    its CPU seconds, recorded as 30 reference seconds, with the speed in the ledger."""
+    loop = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0)
+    clock = iter(range(0, 10**6, 2))
+    cadence = CpuCadence([0.5], clock=lambda: next(clock), cpu=lambda: loop.cpu_now, cpu_speed=2.0)
+    install(loop, loop.config_class, cadence)
+    with pytest.raises(BudgetSpent):
+        loop.train(steps=1000)
+    assert loop.saved == [9]  # 63 >= 60 machine seconds; at 1.0 it would have been step 5
+    (row,) = read_ledger(tmp_path)
+    assert (row.mark_minutes, row.cpu_s, row.cpu_speed) == (0.5, 31.5, 2.0)
+
+
+def test_the_benchmark_measures_the_machine_once_and_passes_its_speed(tmp_path, monkeypatch):
+    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad.evaluation import cpu_speed
+
+    calls = []
+    monkeypatch.setattr(cpu_speed, "measure_speed", lambda: calls.append(1) or
+                        {"cpu_speed": 1.7, "seconds": 2.2, "cpu": cpu_speed.cpu_name(), "workload_version":
+                         cpu_speed.WORKLOAD_VERSION})
+    assert cli.machine_speed(tmp_path, None) == 1.7 and cli.machine_speed(tmp_path, None) == 1.7
+    assert len(calls) == 1  # kept in machine.json for the same processor
+    assert cli.machine_speed(tmp_path, 0.9) == 0.9
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget(), cpu_speed=1.7)
+    job = train_job(layout, TrainingRun(TUNING, "pad", "pad", 1000))
+    job.prepare(job)
+    assert job.cmd[-2:] == ["--checkpoint_cpu_minutes=10,20", "--cpu_speed=1.7"]
+    monkeypatch.undo()
+    monkeypatch.setattr(cpu_speed, "workload_seconds", lambda repeats=5: 2 * cpu_speed.REFERENCE_SECONDS)
+    assert cpu_speed.measure_speed()["cpu_speed"] == 2.0  # twice the reference's time: speed 2
+
+
 def test_the_marks_flag_is_checked():
     assert take_marks(["--checkpoint_cpu_minutes=10,20,40", "--policy.type=act"]) == ([10, 20, 40],
                                                                                       ["--policy.type=act"])
@@ -244,11 +278,19 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     (out / "checkpoints" / "000040" / "pretrained_model").mkdir(parents=True)
     (out / "checkpoints" / "000040" / "pretrained_model" / "train_config.json").write_text("{}")
     (out / "checkpoints" / "last").symlink_to("000040")
-    row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"))
+    row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"), cpu_speed=1.0)
     write_ledger(out, [10, 20], [row])
     assert not job.done()  # the 20-minute mark is missing
     job.prepare(job)
-    assert "--resume=true" in job.cmd and job.cmd[-1] == "--checkpoint_cpu_minutes=10,20"
+    assert "--resume=true" in job.cmd and job.cmd[-2:] == ["--checkpoint_cpu_minutes=10,20", "--cpu_speed=1"]
+    write_ledger(out, [10, 20], [CpuCheckpoint(**{**row.__dict__, "cpu_speed": None})])
+    job.prepare(job)  # a checkpoint of a machine whose speed is unknown: the run starts again
+    assert "--resume=true" not in job.cmd and not out.exists()
+    (out / "checkpoints" / "000040" / "pretrained_model").mkdir(parents=True)
+    (out / "checkpoints" / "000040" / "pretrained_model" / "train_config.json").write_text("{}")
+    (out / "checkpoints" / "last").symlink_to("000040")
+    write_ledger(out, [10, 20], [row])
+    job.prepare(job)
     assert job.cmd[1] == f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}"
 
     jobs = eval_jobs(layout, run)
@@ -256,7 +298,7 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     first = jobs[0]
     with pytest.raises(BenchmarkError, match="no checkpoint at 20 CPU-min"):
         first.prepare(first)
-    row20 = CpuCheckpoint(20.0, 80, 1201.0, 1400.0, 0.01, 0.5, str(out / "checkpoints" / "000080"))
+    row20 = CpuCheckpoint(20.0, 80, 1201.0, 1400.0, 0.01, 0.5, str(out / "checkpoints" / "000080"), cpu_speed=1.0)
     write_ledger(out, [10, 20], [row, row20])
     first.prepare(first)
     assert first.cmd[1] == f"--policy.path={out / 'checkpoints' / '000080' / 'pretrained_model'}"
@@ -395,7 +437,8 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     def checkpoint_rows(config, marks):
         method = "pad" if config == "pad" else "act"
         return [{"split": "tuning", "method": method, "config": config, "seed": 1000, "mark_minutes": m, "step": 10,
-                 "cpu_s": 60.0 * m, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0} for m in marks]
+                 "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
+                for m in marks]
 
     episodes = [_episode("tuning", "pad", 1000, budget.tuning_eval_minutes, t, e, 1) for t in TUNING.tasks
                 for e in range(budget.tuning_eval_episodes)]
@@ -405,11 +448,14 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     assert is_complete(layout, done, *committed)
     assert not is_complete(layout, cut, *committed)  # trained to 10 of 20 CPU-minutes, never evaluated
     assert not is_complete(layout, done, committed[0][:-1], committed[1])  # one episode short
+    unmeasured = [dict(r, cpu_speed=None) for r in committed[1]]
+    assert not is_complete(layout, done, committed[0], unmeasured)  # a machine whose speed is unknown
 
     rows, ledger = gather(layout, [done, cut], committed)
     assert len(rows) == len(episodes) and {r["config"] for r in ledger} == {"pad"}  # act is being redone
     out = layout.train_dir(cut)  # ... and its new run's checkpoint takes the place of the committed one
-    write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"))])
+    write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"),
+                                               cpu_speed=1.0)])
     _, ledger = gather(layout, [done, cut], committed)
     assert [r["step"] for r in ledger if r["config"] == "act_chunk20"] == [44]
 

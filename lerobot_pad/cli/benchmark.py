@@ -13,7 +13,10 @@
     lerobot-pad-benchmark --stages tune,table     # the sweep only
     lerobot-pad-benchmark --stages table          # tables from what has finished so far
 
-Jobs run one per core, pinned to it (OMP_NUM_THREADS=1), so each run's CPU seconds are its own.
+Jobs run one per core, pinned to it (OMP_NUM_THREADS=1), so each run's CPU seconds are its own. They
+are counted in the reference machine's seconds (--cpu_speed, measured at the start), so that runs made on
+different machines got the same compute; the rows in --results_dir carry the work from one machine to
+the next (a run complete there is not run again).
 """
 
 from __future__ import annotations
@@ -47,6 +50,9 @@ def _parser() -> argparse.ArgumentParser:
                    "you report them)")
     p.add_argument("--cores", default=None,
                    help="comma-separated CPU cores, one job on each (default: every core this process may use)")
+    p.add_argument("--cpu_speed", type=float, default=None,
+                   help="this machine's CPU seconds per reference second (default: measured, kept in "
+                   "<output_dir>/machine.json; see lerobot_pad.evaluation.cpu_speed)")
     p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
     p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
                    help="where lerobot-pad-train, lerobot-pad-eval and lerobot-pad-collect-metaworld are")
@@ -68,6 +74,30 @@ def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
     return out
 
 
+def machine_speed(output_dir: Path, given: float | None) -> float:
+    """This machine's CPU speed against the reference: `given`, or the one measured before into
+    `output_dir`/machine.json on the same processor, or measured now (about 10 s) and kept there."""
+    from lerobot_pad.atomic import write_text
+    from lerobot_pad.evaluation.cpu_speed import WORKLOAD_VERSION, cpu_name, measure_speed
+
+    if given is not None:
+        if not given > 0:
+            raise SystemExit(f"--cpu_speed must be > 0, got {given}")
+        return given
+    path = output_dir / "machine.json"
+    if path.exists():
+        known = json.loads(path.read_text())
+        if known.get("cpu") == cpu_name() and known.get("workload_version") == WORKLOAD_VERSION:
+            return float(known["cpu_speed"])
+    print("measuring this machine's CPU speed (lerobot_pad.evaluation.cpu_speed) ...", flush=True)
+    measured = measure_speed()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    write_text(path, json.dumps(measured, indent=2) + "\n")
+    print(f"CPU speed {measured['cpu_speed']:g} ({measured['cpu']}): a reference CPU-minute is "
+          f"{measured['cpu_speed']:g} of this machine's", flush=True)
+    return float(measured["cpu_speed"])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -80,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
-    layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget)
+    speed = machine_speed(args.output_dir, args.cpu_speed) if {"tune", "heldout"} & set(stages) else 1.0
+    layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget, speed)
     previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
 

@@ -10,6 +10,10 @@ mark, and ends after the last one. <output_dir>/cpu_time.json lists them: mark, 
 seconds, and the mean seconds per step spent waiting for data (`data_s`) and updating (`update_s`).
 lerobot-train's own --save_freq is ignored; every other flag is lerobot-train's. A run resumed with
 `--resume=true` continues its CPU count from its last checkpoint's.
+
+--cpu_speed=F counts the CPU time in the reference machine's seconds: this machine's seconds / F, where
+F is what `python -m lerobot_pad.evaluation.cpu_speed` measures (lerobot-pad-benchmark passes it), so
+that a mark buys the same compute on a faster or slower machine. Default 1: this machine's seconds.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from lerobot_pad.cli.flags import answer_help, take_flag
 from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, tree_cpu_seconds, write_ledger
 
 FLAG = "--checkpoint_cpu_minutes"
+SPEED_FLAG = "--cpu_speed"
 NEVER = 2**62  # a save_freq no step reaches
 CHECK_SECONDS = 1.0  # how often (wall clock) the CPU time is read
 
@@ -52,12 +57,13 @@ class CpuCadence:
     """Hooks on LeRobot's training loop: after each update it reads the process tree's CPU time and,
     past the next mark, makes the loop's next save check true (save_freq 1) for one step."""
 
-    def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds) -> None:
-        self.marks, self.clock, self.cpu = list(marks), clock, cpu
+    def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds,
+                 cpu_speed: float = 1.0) -> None:
+        self.marks, self.clock, self.cpu, self.cpu_speed = list(marks), clock, cpu, cpu_speed
         self.all_marks = list(marks)
         self.cfg = None
         self.rows: list[CpuCheckpoint] = []
-        self.offset = 0.0  # CPU seconds of the run before this process (a resumed run)
+        self.offset = 0.0  # reference CPU seconds of the run before this process (a resumed run)
         self.start = clock()
         self.next_check = self.start
         self.due: float | None = None  # the mark whose checkpoint the next save is
@@ -84,7 +90,8 @@ class CpuCadence:
             raise SystemExit(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}).")
 
     def cpu_s(self) -> float:
-        return self.offset + self.cpu()
+        """The run's CPU seconds so far, in reference seconds."""
+        return self.offset + self.cpu() / self.cpu_speed
 
     def before_update(self) -> None:
         if self.done:
@@ -114,7 +121,7 @@ class CpuCadence:
         self.rows.append(CpuCheckpoint(
             mark_minutes=self.due, step=int(step), cpu_s=round(self.cpu_s(), 2),
             wall_s=round(self.clock() - self.start, 2), data_s=round(self.data_s / n, 4),
-            update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir)))
+            update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir), cpu_speed=self.cpu_speed))
         write_ledger(self.output_dir, self.all_marks, self.rows)
         what = "the run's last step" if last_step else f"{self.due:g} CPU-min"
         print(f"[{FLAG[2:]}] {what}: checkpoint {checkpoint_dir} (step {step}, "
@@ -159,7 +166,15 @@ def main(argv: list[str] | None = None) -> None:
     from lerobot.scripts import lerobot_train
 
     marks, rest = take_marks(sys.argv[1:] if argv is None else argv)
-    cadence = CpuCadence(marks)
+    speed, rest = take_flag(rest, SPEED_FLAG)
+    try:
+        cpu_speed = 1.0 if speed is None else float(speed)
+    except ValueError:
+        cpu_speed = -1.0
+    if not cpu_speed > 0:
+        raise SystemExit(f"{SPEED_FLAG} takes this machine's CPU seconds per reference second (> 0, e.g. 1.2); "
+                         f"got {speed!r}.")
+    cadence = CpuCadence(marks, cpu_speed=cpu_speed)
     install(lerobot_train, TrainPipelineConfig, cadence)
     sys.argv = [sys.argv[0], *rest]  # lerobot-train's draccus parser reads sys.argv
     try:

@@ -49,6 +49,7 @@ class Layout:
     configs_dir: Path
     bin_dir: Path
     budget: Budget = field(default_factory=Budget)
+    cpu_speed: float = 1.0  # this machine's CPU seconds per reference second (lerobot_pad.evaluation.cpu_speed)
 
     @property
     def data_root(self) -> Path:
@@ -97,18 +98,20 @@ def collect_job(layout: Layout, split: Split) -> Job:
 def train_job(layout: Layout, run: TrainingRun) -> Job:
     out = layout.train_dir(run)
     marks = layout.marks(run)
-    flags = train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out)
+    flags = train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out, layout.cpu_speed)
     fresh = [layout.script("lerobot-pad-train"), *flags]
 
     def done() -> bool:
         rows = read_ledger(out)
-        return bool(rows) and rows[-1].mark_minutes >= marks[-1]
+        return bool(rows) and rows[-1].mark_minutes >= marks[-1] and all(r.cpu_speed for r in rows)
 
     def prepare(job: Job) -> None:
-        """Resume from the last checkpoint; without one, start again in an empty folder."""
+        """Resume from the last checkpoint; without one, or after checkpoints whose machine speed is unknown,
+        start again in an empty folder."""
         last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        if last.exists() and read_ledger(out):
-            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", flags[-1]]
+        rows = read_ledger(out)
+        if last.exists() and rows and all(r.cpu_speed for r in rows):
+            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *flags[-2:]]  # marks, speed
         else:
             shutil.rmtree(out, ignore_errors=True)
             job.cmd = fresh

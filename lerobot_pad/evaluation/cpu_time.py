@@ -55,7 +55,8 @@ def tree_cpu_seconds(pid: int | None = None) -> float:
 
 @dataclass(frozen=True)
 class CpuCheckpoint:
-    """A checkpoint a run saved when its CPU time passed `mark_minutes`.
+    """A checkpoint a run saved when its CPU time, counted in reference seconds
+    (lerobot_pad.evaluation.cpu_speed), passed `mark_minutes`.
 
     `data_s`/`update_s`: mean wall seconds per step since the previous checkpoint waiting for the batch
     (loading, preprocessing, logging: everything outside the update) and in LeRobot's update_policy."""
@@ -67,6 +68,8 @@ class CpuCheckpoint:
     data_s: float
     update_s: float
     checkpoint: str
+    cpu_speed: float | None = None  # the machine's CPU seconds per reference second (cpu_s is in reference
+    # seconds); None: a ledger written before CPU speeds were measured, on an unknown machine
 
 
 def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:

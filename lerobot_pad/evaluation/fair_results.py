@@ -18,10 +18,12 @@ from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
 
-EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "task", "episode",
-                  "success", "steps", "return", "initial_state")
-TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "wall_s", "data_s",
-                   "update_s")
+# cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
+# reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
+EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "task",
+                  "episode", "success", "steps", "return", "initial_state")
+TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "wall_s",
+                   "data_s", "update_s")
 
 
 def _run_of(row: dict) -> tuple[str, str, int]:
@@ -33,10 +35,10 @@ def _run_key(run: TrainingRun) -> tuple[str, str, int]:
 
 
 def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], training: Iterable[dict]) -> bool:
-    """Whether the rows hold all of `run`: a checkpoint at each of its CPU marks and, at each evaluated mark,
-    every episode of every task of its split."""
+    """Whether the rows hold all of `run`: a checkpoint at each of its CPU marks, on a machine whose speed was
+    measured, and, at each evaluated mark, every episode of every task of its split."""
     key = _run_key(run)
-    marks = {float(r["mark_minutes"]) for r in training if _run_of(r) == key}
+    marks = {float(r["mark_minutes"]) for r in training if _run_of(r) == key and r.get("cpu_speed")}
     if not set(layout.marks(run)) <= marks:
         return False
     ended = defaultdict(set)
@@ -76,6 +78,7 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
                     if not ep["ended"]:
                         continue
                     episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
+                                     "cpu_speed": row.cpu_speed,
                                      "task": ep["task"], "episode": ep["episode"], "success": int(ep["success"]),
                                      "steps": ep["steps"], "return": ep["return"],
                                      "initial_state": json.dumps(ep["initial_state"])})
@@ -100,6 +103,7 @@ def read_csv(path: Path) -> list[dict]:
         for key in ("mark_minutes", "cpu_s", "return", "wall_s", "data_s", "update_s"):
             if key in row:
                 row[key] = float(row[key])
+        row["cpu_speed"] = float(row["cpu_speed"]) if row.get("cpu_speed") else None
     return rows
 
 

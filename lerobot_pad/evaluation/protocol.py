@@ -58,7 +58,7 @@ class Budget:
 
 
 # The flags every run gets from the budget and the split; a configuration setting one is refused.
-SHARED_FLAGS = ("--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed", "--steps",
+SHARED_FLAGS = ("--cpu_speed", "--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed", "--steps",
                 "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
                 "--policy.push_to_hub")
 
@@ -123,8 +123,9 @@ class TrainingRun:
 
 
 def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: Path,
-                output_dir: Path) -> list[str]:
-    """lerobot-pad-train's flags for `run`: the configuration's, then the shared ones from the budget."""
+                output_dir: Path, cpu_speed: float = 1.0) -> list[str]:
+    """lerobot-pad-train's flags for `run`: the configuration's, then the shared ones from the budget; the
+    last two are the CPU marks and this machine's speed (lerobot_pad.evaluation.cpu_speed)."""
     flags = list(sweeps(budget)[run.method][run.config])
     for flag in flags:
         if flag.split("=", 1)[0] in SHARED_FLAGS:
@@ -136,7 +137,7 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
             "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
-            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in marks)}"]
+            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in marks)}", f"--cpu_speed={cpu_speed:g}"]
 
 
 def tuning_runs(budget: Budget) -> list[TrainingRun]:
