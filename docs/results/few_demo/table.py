@@ -15,8 +15,8 @@ def main(folder: Path) -> None:
           "| forward dynamics / copy | inverse dynamics first / mean |")
     print("|---|---:|---:|---:|---:|---|---|---:|")
     for path in sorted((folder / "figures").glob("*.json")):
-        run, _, rest = path.stem.rpartition("_")
-        mark, tag = (rest.split("+", 1) + [""])[:2] if "+" in rest else (rest, "")
+        base, _, tag = path.stem.partition("+")  # <run>_<mark>[+<tag>]
+        run, _, mark = base.rpartition("_")
         f = json.loads(path.read_text())
         ledger = json.loads((folder / "train" / run / "cpu_time.json").read_text())["checkpoints"]
         step = next(r["step"] for r in ledger if r["mark_minutes"] == float(mark))
