@@ -458,6 +458,8 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
                                                cpu_speed=1.0)])
     _, ledger = gather(layout, [done, cut], committed)
     assert [r["step"] for r in ledger if r["config"] == "act_chunk20"] == [44]
+    write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"))])
+    assert not [r for r in gather(layout, [done, cut], committed)[1] if r["config"] == "act_chunk20"]  # unmeasured
 
     from lerobot_pad.cli import benchmark as cli
 

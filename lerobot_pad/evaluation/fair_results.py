@@ -67,6 +67,8 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
             continue
         key = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed}
         for row in read_ledger(layout.train_dir(run)):
+            if not row.cpu_speed:  # a machine whose speed is unknown: the run is redone, its rows do not count
+                continue
             checkpoint = asdict(row)
             checkpoint.pop("checkpoint")
             training.append({**key, **checkpoint})
