@@ -6,7 +6,10 @@
              evaluate each mark's checkpoint on the tuning tasks with the tuning seed
     heldout  each method's winner (from the tuning rows, or --winners) on the held-out tasks, every
              training seed, evaluated at every CPU mark with the held-out seed
-    table    gather the raw rows into --results_dir (episodes.csv, training.csv) and build winners.json,
+    fewdemo  the few-demo experiment (lerobot_pad.evaluation.few_demo): the winners on 3 robot demos per
+             held-out task, PAD also with action-free video (co-trained, or pretrained then adapted);
+             lerobot-eval success and the offline figures (lerobot-pad-evaluate-dataset) of each checkpoint
+    table    gather the raw rows into --results_dir (episodes.csv, training.csv, offline.csv), build winners.json,
              results.md and curve.png from them
 
     lerobot-pad-benchmark                         # all stages: many CPU hours (docs/results.md)
@@ -28,13 +31,30 @@ import signal
 import sys
 from pathlib import Path
 
-from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, collect_job, eval_jobs, run_jobs, train_job
-from lerobot_pad.evaluation.fair_results import gather, is_complete, read_results, write_results
+from lerobot_pad.evaluation import few_demo
+from lerobot_pad.evaluation.benchmark import (
+    BenchmarkError,
+    Layout,
+    collect_job,
+    eval_jobs,
+    mix_job,
+    offline_jobs,
+    run_jobs,
+    train_job,
+)
+from lerobot_pad.evaluation.fair_results import (
+    gather,
+    gather_offline,
+    is_complete,
+    read_offline,
+    read_results,
+    write_results,
+)
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, heldout_runs, sweeps, tuning_runs
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR
 
-STAGES = ("collect", "tune", "heldout", "table")
+STAGES = ("collect", "tune", "heldout", "fewdemo", "table")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -110,18 +130,22 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
-    speed = machine_speed(args.output_dir, args.cpu_speed) if {"tune", "heldout"} & set(stages) else 1.0
+    speed = machine_speed(args.output_dir, args.cpu_speed) if {"tune", "heldout", "fewdemo"} & set(stages) else 1.0
     layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget, speed)
     previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
 
     committed = read_results(args.results_dir)  # what earlier machines finished and committed
+    committed_offline = read_offline(args.results_dir)
 
     def results(winning: dict[str, str] | None) -> None:
-        runs = tuning_runs(budget) + (heldout_runs(winning) if winning else [])
+        runs = tuning_runs(budget)
+        if winning:
+            runs += heldout_runs(winning) + few_demo.few_demo_runs(winning, budget)
         episodes, training = gather(layout, runs, committed)
+        offline = gather_offline(layout, runs, committed, committed_offline)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
-                                  winning):
+                                  winning, offline):
             print(f"wrote {path}")
 
     def chosen() -> dict[str, str] | None:
@@ -130,14 +154,20 @@ def main(argv: list[str] | None = None) -> int:
         path = args.results_dir / "winners.json"
         return {m: w["config"] for m, w in json.loads(path.read_text()).items()} if path.exists() else None
 
-    def jobs_of(runs: list) -> list:
-        """Each run's training and evaluations, but for runs whose rows are complete in the results folder."""
-        jobs = []
+    def jobs_of(runs: list, offline_folder: str | None = None) -> list:
+        """Each run's training and evaluations (and offline figures on the demos in `offline_folder`), but
+        for runs whose rows are complete in the results folder; a run that starts from another's checkpoint
+        brings that run's training along (done already where its checkpoint is on this machine)."""
+        jobs, names = [], set()
         for run in runs:
             if is_complete(layout, run, *committed):
                 print(f"done already (rows in {args.results_dir}): {run.name}", flush=True)
-            else:
-                jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+                continue
+            if run.start is not None and f"train/{run.start.name}" not in names:
+                jobs.append(train_job(layout, run.start))
+            jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+            jobs += offline_jobs(layout, run, offline_folder) if offline_folder else []
+            names |= {job.name for job in jobs}
         return jobs
 
     try:
@@ -155,7 +185,21 @@ def main(argv: list[str] | None = None) -> int:
                                      "tune stage to the end first, or name them with --winners")
             codes = run_jobs(jobs_of(heldout_runs(winning)), cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
-        if "table" in stages or "heldout" in stages:
+        if "fewdemo" in stages:
+            winning = chosen()
+            if winning is None or set(winning) != set(METHODS):
+                raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
+                                     "tune stage to the end first, or name them with --winners")
+            data = [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
+                    collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK,
+                                few_demo.TEST_SEED),
+                    mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(
+                        layout.script("lerobot-pad-mix-datasets"), layout.data_root),
+                        after=(f"collect/{TUNING.name}", f"collect/{HELDOUT.name}"))]
+            runs = jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
+            codes = run_jobs(data + runs, cores, finished=lambda name, ok: results(winning))
+            failed += [n for n, c in codes.items() if c]
+        if {"table", "heldout", "fewdemo"} & set(stages):
             results(chosen())
     except BenchmarkError as err:
         print(f"lerobot-pad-benchmark: {err}", file=sys.stderr)

@@ -71,8 +71,10 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(str(e)) from None
     print(report(result))
     if args.json:
+        from lerobot_pad.atomic import write_text
+
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+        write_text(args.json, json.dumps(result, indent=2))  # whole or not at all
 
 
 if __name__ == "__main__":

@@ -14,6 +14,10 @@ lerobot-train's own --save_freq is ignored; every other flag is lerobot-train's.
 --cpu_speed=F counts the CPU time in the reference machine's seconds: this machine's seconds / F, where
 F is what `python -m lerobot_pad.evaluation.cpu_speed` measures (lerobot-pad-benchmark passes it), so
 that a mark buys the same compute on a faster or slower machine. Default 1: this machine's seconds.
+
+--cpu_minutes_before=M counts M reference CPU-minutes already spent on the policy before this run (a
+pretraining whose checkpoint `--policy.path` names) into its marks: with M=10 and marks 20,40 the run
+checkpoints after 10 and 30 minutes of its own, and its ledger shows the totals.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, tree_cpu
 
 FLAG = "--checkpoint_cpu_minutes"
 SPEED_FLAG = "--cpu_speed"
+BEFORE_FLAG = "--cpu_minutes_before"
 NEVER = 2**62  # a save_freq no step reaches
 CHECK_SECONDS = 1.0  # how often (wall clock) the CPU time is read
 
@@ -58,12 +63,13 @@ class CpuCadence:
     past the next mark, makes the loop's next save check true (save_freq 1) for one step."""
 
     def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds,
-                 cpu_speed: float = 1.0) -> None:
+                 cpu_speed: float = 1.0, minutes_before: float = 0.0) -> None:
         self.marks, self.clock, self.cpu, self.cpu_speed = list(marks), clock, cpu, cpu_speed
         self.all_marks = list(marks)
         self.cfg = None
         self.rows: list[CpuCheckpoint] = []
-        self.offset = 0.0  # reference CPU seconds of the run before this process (a resumed run)
+        # reference CPU seconds spent before this process: a pretraining's, or a resumed run's so far
+        self.offset = 60.0 * minutes_before
         self.start = clock()
         self.next_check = self.start
         self.due: float | None = None  # the mark whose checkpoint the next save is
@@ -174,7 +180,15 @@ def main(argv: list[str] | None = None) -> None:
     if not cpu_speed > 0:
         raise SystemExit(f"{SPEED_FLAG} takes this machine's CPU seconds per reference second (> 0, e.g. 1.2); "
                          f"got {speed!r}.")
-    cadence = CpuCadence(marks, cpu_speed=cpu_speed)
+    before, rest = take_flag(rest, BEFORE_FLAG)
+    try:
+        minutes_before = 0.0 if before is None else float(before)
+    except ValueError:
+        minutes_before = -1.0
+    if not 0 <= minutes_before < marks[0]:
+        raise SystemExit(f"{BEFORE_FLAG} takes the CPU minutes spent before this run, at least 0 and below the "
+                         f"first mark ({marks[0]:g}); got {before!r}.")
+    cadence = CpuCadence(marks, cpu_speed=cpu_speed, minutes_before=minutes_before)
     install(lerobot_train, TrainPipelineConfig, cadence)
     sys.argv = [sys.argv[0], *rest]  # lerobot-train's draccus parser reads sys.argv
     try:

@@ -21,7 +21,17 @@ from pathlib import Path
 from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
-from lerobot_pad.evaluation.protocol import Budget, Split, TrainingRun, train_flags
+from lerobot_pad.evaluation.protocol import (
+    SPLITS,
+    TUNING,
+    Budget,
+    Split,
+    TrainingRun,
+    dataset_repo_id,
+    run_eval_marks,
+    run_marks,
+    train_flags,
+)
 
 
 class BenchmarkError(RuntimeError):
@@ -61,6 +71,10 @@ class Layout:
     def eval_dir(self, run: TrainingRun, mark: float, task: str) -> Path:
         return self.output_dir / "eval" / run.name / f"cpu{mark:g}min" / task
 
+    def offline_path(self, run: TrainingRun, mark: float) -> Path:
+        """The offline figures (lerobot-pad-evaluate-dataset --json) of the run's checkpoint at `mark`."""
+        return self.output_dir / "eval" / run.name / f"cpu{mark:g}min" / "offline.json"
+
     def script(self, name: str) -> str:
         path = self.bin_dir / name
         if not path.exists():
@@ -70,36 +84,63 @@ class Layout:
 
     def marks(self, run: TrainingRun) -> tuple[float, ...]:
         """The CPU minutes at which `run` checkpoints."""
-        return self.budget.cpu_minutes if run.split.name == "heldout" else self.budget.tuning_cpu_minutes
+        return run_marks(run, self.budget)
 
     def eval_marks(self, run: TrainingRun) -> tuple[float, ...]:
         """The CPU minutes whose checkpoints are evaluated."""
-        return self.budget.cpu_minutes if run.split.name == "heldout" else (self.budget.tuning_eval_minutes,)
+        return run_eval_marks(run, self.budget)
 
     def episodes(self, split: Split) -> int:
-        return self.budget.eval_episodes if split.name == "heldout" else self.budget.tuning_eval_episodes
+        """Evaluation episodes per task and evaluated mark."""
+        return self.budget.tuning_eval_episodes if split is TUNING else self.budget.eval_episodes
 
 
-def collect_job(layout: Layout, split: Split) -> Job:
-    root = layout.data_root / split.name
+def collect_job(layout: Layout, split: Split, folder: str | None = None, episodes_per_task: int | None = None,
+                seed: int | None = None) -> Job:
+    """Expert demos of the split's tasks: the budget's number per task with the split's demo seed, or
+    `episodes_per_task` with `seed` into the data root's `folder` (default: the split's name)."""
+    folder = folder or split.name
+    per_task = layout.budget.demos_per_task if episodes_per_task is None else episodes_per_task
+    root = layout.data_root / folder
     cmd = [layout.script("lerobot-pad-collect-metaworld"), "--tasks", ",".join(split.tasks), "--episodes_per_task",
-           str(layout.budget.demos_per_task), "--dataset.root", str(root), "--dataset.repo_id", split.repo_id,
-           "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed), "--workers", "0",
-           "--no_progress"]
+           str(per_task), "--dataset.root", str(root), "--dataset.repo_id", dataset_repo_id(folder),
+           "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed if seed is None else seed),
+           "--workers", "0", "--no_progress"]
 
     def done() -> bool:
         info = root / "meta" / "info.json"
-        wanted = layout.budget.demos_per_task * len(split.tasks)
-        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= wanted
+        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks)
 
-    return Job(f"collect/{split.name}", cmd, layout.output_dir / "logs" / f"collect_{split.name}.log", done)
+    return Job(f"collect/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
+
+
+def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -> Job:
+    """lerobot-pad-mix-datasets writing the data root's `folder` (`cmd`, resumable); done when the
+    mixture holds every episode of its plan."""
+    from lerobot_pad.datasets.mixing.job import MIX_INFO
+
+    root = layout.data_root / folder
+
+    def done() -> bool:
+        info, plan = root / "meta" / "info.json", root / MIX_INFO
+        if not (info.exists() and plan.exists()):
+            return False
+        wanted = len(json.loads(plan.read_text())["plan"]["episodes"])
+        return json.loads(info.read_text()).get("total_episodes", 0) >= wanted
+
+    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"data_{folder}.log", done, after=tuple(after))
 
 
 def train_job(layout: Layout, run: TrainingRun) -> Job:
     out = layout.train_dir(run)
     marks = layout.marks(run)
-    flags = train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out, layout.cpu_speed)
-    fresh = [layout.script("lerobot-pad-train"), *flags]
+
+    def flags() -> list[str]:
+        """The run's flags, with what only exists once the jobs before it ran: the episodes it trains on
+        and the checkpoint it starts from."""
+        return train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out, layout.cpu_speed,
+                           episodes=chosen_episodes(layout.data_root / run.dataset_name, run),
+                           start_checkpoint=start_checkpoint(layout, run))
 
     def done() -> bool:
         rows = read_ledger(out)
@@ -110,14 +151,52 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
         start again in an empty folder."""
         last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
         rows = read_ledger(out)
+        fresh = [layout.script("lerobot-pad-train"), *flags()]
         if last.exists() and rows and all(r.cpu_speed for r in rows):
-            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *flags[-2:]]  # marks, speed
+            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *fresh[-2:]]  # marks, speed
         else:
             shutil.rmtree(out, ignore_errors=True)
             job.cmd = fresh
 
-    return Job(f"train/{run.name}", fresh, layout.output_dir / "logs" / f"train_{run.name.replace('/', '_')}.log",
-               done, after=(f"collect/{run.split.name}",), prepare=prepare)
+    # a split's demos are collected, any other dataset is made from them
+    after = [f"collect/{run.dataset_name}" if run.dataset_name in SPLITS else f"data/{run.dataset_name}"]
+    after += [f"train/{run.start.name}"] if run.start is not None else []
+    placeholder = [layout.script("lerobot-pad-train"), "<set when it starts>"] if run.start or \
+        run.robot_demos_per_task or run.video_only else [layout.script("lerobot-pad-train"), *flags()]
+    return Job(f"train/{run.name}", placeholder, layout.output_dir / "logs" / f"train_{run.name.replace('/', '_')}.log",
+               done, after=tuple(after), prepare=prepare)
+
+
+def chosen_episodes(root: Path, run: TrainingRun) -> list[int] | None:
+    """The episodes of the dataset at `root` that `run` trains on: None for all of them, else the first
+    `robot_demos_per_task` of each task (as lerobot-pad-mix-datasets takes them) or the video episodes of a
+    co-training mixture (from the plan it records)."""
+    if run.video_only:
+        from lerobot_pad.datasets.mixing.job import MIX_INFO
+
+        plan = json.loads((root / MIX_INFO).read_text())["plan"]
+        return [i for i, (source, *_) in enumerate(plan["episodes"]) if source != 0]  # source 0: the robot
+    if run.robot_demos_per_task is None:
+        return None
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+
+    from lerobot_pad.datasets.mixing.sources import episodes_per_task
+
+    meta = LeRobotDatasetMetadata(dataset_repo_id(run.dataset_name), root=root)
+    return episodes_per_task(meta.episodes["tasks"], run.robot_demos_per_task, 0)
+
+
+def start_checkpoint(layout: Layout, run: TrainingRun) -> Path | None:
+    """The pretrained_model folder `run` starts from: its `start` run's checkpoint at its last mark."""
+    if run.start is None:
+        return None
+    rows = read_ledger(layout.train_dir(run.start))
+    last = layout.marks(run.start)[-1]
+    row = next((r for r in rows if r.mark_minutes == last), None)
+    if row is None:
+        raise BenchmarkError(f"{run.name} starts from {run.start.name}, which has no checkpoint at {last:g} "
+                             f"CPU-min in {layout.train_dir(run.start) / 'cpu_time.json'}")
+    return Path(row.checkpoint) / "pretrained_model"
 
 
 def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
@@ -147,6 +226,32 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
             jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}", cmd,
                             layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
                             done, after=(f"train/{run.name}",), prepare=prepare))
+    return jobs
+
+
+def offline_jobs(layout: Layout, run: TrainingRun, test_folder: str) -> list[Job]:
+    """lerobot-pad-evaluate-dataset of each of the run's checkpoints on the demos in the data root's
+    `test_folder` (PAD: with its other modes; the diffusion policy: its actions); none for other policies."""
+    if run.method not in ("pad", "diffusion"):
+        return []
+    test = layout.data_root / test_folder
+    jobs = []
+    for mark in layout.marks(run):
+        out = layout.offline_path(run, mark)
+
+        def prepare(job: Job, mark: float = mark) -> None:
+            row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
+            if row is None:
+                raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
+                                     f"{layout.train_dir(run) / 'cpu_time.json'}")
+            job.cmd[1] = f"--policy.path={Path(row.checkpoint) / 'pretrained_model'}"
+
+        cmd = [layout.script("lerobot-pad-evaluate-dataset"), "--policy.path=<set when it starts>",
+               f"--dataset.root={test}", f"--dataset.repo_id={dataset_repo_id(test_folder)}", "--max_frames=96",
+               f"--json={out}", *(["--modes"] if run.method == "pad" else [])]
+        jobs.append(Job(f"offline/{run.name}/cpu{mark:g}min", cmd,
+                        layout.output_dir / "logs" / "offline" / f"{run.name.replace('/', '_')}_{mark:g}.log",
+                        out.exists, after=(f"train/{run.name}", f"collect/{test_folder}"), prepare=prepare))
     return jobs
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_pad.atomic import replacing, write_text
+from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
@@ -22,6 +23,11 @@ from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
 # reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
 EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "task",
                   "episode", "success", "steps", "return", "initial_state")
+# The offline figures (lerobot-pad-evaluate-dataset) of a checkpoint, each its error over the model-free
+# baseline's: the mean action for actions, copying the current frame for frames (one ratio per future frame).
+OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio",
+                   "inverse_dynamics_action_first_ratio")
+OFFLINE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", *OFFLINE_FIGURES)
 TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "wall_s",
                    "data_s", "update_s")
 
@@ -87,6 +93,36 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
     return episodes, training
 
 
+def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: tuple[Sequence[dict], Sequence[dict]],
+                   committed_offline: Sequence[dict] = ()) -> list[dict]:
+    """Offline rows of every run that has them: a run complete in the `committed` rows keeps its committed
+    offline rows; any other gives the figures found under the layout's folders."""
+    rows = []
+    for run in runs:
+        if is_complete(layout, run, *committed):
+            rows += [r for r in committed_offline if _run_of(r) == _run_key(run)]
+            continue
+        for checkpoint in read_ledger(layout.train_dir(run)):
+            path = layout.offline_path(run, checkpoint.mark_minutes)
+            if not checkpoint.cpu_speed or not path.exists():
+                continue
+            figures = json.loads(path.read_text())
+            row = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed,
+                   "mark_minutes": checkpoint.mark_minutes, "step": checkpoint.step, "cpu_s": checkpoint.cpu_s}
+            for name in OFFLINE_FIGURES:
+                value = figures.get(name)
+                row[name] = "/".join(f"{v:.4f}" for v in value) if isinstance(value, list) else \
+                    ("" if value is None else f"{value:.4f}")
+            rows.append(row)
+    return rows
+
+
+def read_offline(results_dir: Path) -> list[dict]:
+    """The offline rows committed in `results_dir` (none if it holds no offline.csv)."""
+    path = Path(results_dir) / "offline.csv"
+    return read_csv(path) if path.exists() else []
+
+
 def write_csv(path: Path, fields: Sequence[str], rows: Iterable[dict]) -> Path:
     with replacing(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(fields))
@@ -105,7 +141,8 @@ def read_csv(path: Path) -> list[dict]:
         for key in ("mark_minutes", "cpu_s", "return", "wall_s", "data_s", "update_s"):
             if key in row:
                 row[key] = float(row[key])
-        row["cpu_speed"] = float(row["cpu_speed"]) if row.get("cpu_speed") else None
+        if "cpu_speed" in row:
+            row["cpu_speed"] = float(row["cpu_speed"]) if row["cpu_speed"] else None
     return rows
 
 
@@ -198,6 +235,45 @@ def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: S
     return "\n".join(lines) + "\n"
 
 
+def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs: Sequence[tuple[str, str]],
+                      marks: Sequence[float], tasks: Sequence[str], split: str) -> str:
+    """The few-demo experiment's tables: env success per (method, configuration) at each evaluated mark
+    (mean over training seeds, range in brackets), then its offline figures at every mark (means over
+    the seeds; ratios to the model-free baselines, below 1 beats them)."""
+    table = success_by_seed(episodes)
+    lines = ["| method | run | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
+             "|---|---|---:|---:|" + "---:|" * (len(tasks) + 1)]
+    for method, config in configs:
+        for mark in marks:
+            per_task = table.get((split, config, mark))
+            if not per_task:
+                continue
+            overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
+            cells = [_fmt(list(per_task[t].values())) if t in per_task else "-" for t in tasks]
+            lines.append(f"| {method} | {config} | {mark:g} | {len(overall)} | " + " | ".join(cells)
+                         + f" | {_fmt(list(overall.values())) if overall else '-'} |")
+    lines += ["", "| method | run | CPU-min | seeds | steps | first action / mean | chunk / mean | frames k=1..K / copy "
+              "| forward dynamics / copy | inverse dynamics first action / mean |", "|---|---|---:|---:|---:|---:|---:|---|---|---:|"]
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for row in offline:
+        if row["split"] == split:
+            groups[(row["config"], float(row["mark_minutes"]))].append(row)
+
+    def mean_of(rows: list[dict], name: str) -> str:
+        values = [[float(v) for v in str(r[name]).split("/")] for r in rows if r.get(name) not in (None, "")]
+        if not values:
+            return "-"
+        return " / ".join(f"{statistics.mean(column):.2f}" for column in zip(*values, strict=True))
+
+    for method, config in configs:
+        for (name, mark), rows in sorted(groups.items(), key=lambda kv: kv[0][1]):
+            if name == config:
+                steps = statistics.mean(int(r["step"]) for r in rows)
+                lines.append(f"| {method} | {config} | {mark:g} | {len(rows)} | {steps:.0f} | "
+                             + " | ".join(mean_of(rows, f) for f in OFFLINE_FIGURES) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def training_markdown(training: Sequence[dict]) -> str:
     """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
@@ -254,12 +330,14 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
 
 def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequence[dict], budget: Budget,
                   tuning_tasks: Sequence[str], heldout_tasks: Sequence[str],
-                  winning: dict[str, str] | None = None) -> list[Path]:
-    """Writes episodes.csv, training.csv, winners.json (when the sweep is complete), results.md and
-    curve.png into `results_dir` from the rows; returns what it wrote."""
+                  winning: dict[str, str] | None = None, offline: Sequence[dict] = ()) -> list[Path]:
+    """Writes episodes.csv, training.csv, offline.csv (when there are offline rows), winners.json (when the
+    sweep is complete), results.md and curve.png into `results_dir` from the rows; returns what it wrote."""
     results_dir.mkdir(parents=True, exist_ok=True)
     written = [write_csv(results_dir / "episodes.csv", EPISODE_FIELDS, episodes),
                write_csv(results_dir / "training.csv", TRAINING_FIELDS, training)]
+    if offline:
+        written.append(write_csv(results_dir / "offline.csv", OFFLINE_FIELDS, offline))
     tuning = [r for r in episodes if r["split"] == "tuning"]
     chosen = winners(tuning, budget, tuning_tasks)
     if chosen:
@@ -276,6 +354,11 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
             "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
             heldout_markdown(episodes, winning, budget.cpu_minutes, heldout_tasks),
             "## Training: steps and seconds per step at each CPU mark", "", training_markdown(training)]
+    if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
+        text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "
+                       "held-out task; the protocol is in docs/results.md)", "",
+                       few_demo_markdown(episodes, offline, few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
+                                         few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name)]
     written.append(write_text(results_dir / "results.md", "\n".join(text)))
     curve = learning_curve(episodes, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
     if curve:

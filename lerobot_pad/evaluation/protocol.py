@@ -12,6 +12,7 @@ before it runs (docs/results.md, "The fair comparison" repeats it):
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,7 +31,7 @@ class Split:
 
     @property
     def repo_id(self) -> str:
-        return f"local/fair_{self.name}"
+        return dataset_repo_id(self.name)
 
 
 # The tasks PAD's CPU config was tuned on, with the lerobot-eval seed and training seed of those rounds.
@@ -57,10 +58,12 @@ class Budget:
     tuning_eval_episodes: int = 5  # per task, sweep
 
 
-# The flags every run gets from the budget and the split; a configuration setting one is refused.
-SHARED_FLAGS = ("--cpu_speed", "--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed", "--steps",
-                "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
+# The flags every run gets from the budget and the split, and those the protocol sets for some runs (which
+# episodes, the minutes of a pretraining); a configuration setting any of them is refused.
+SHARED_FLAGS = ("--cpu_speed", "--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed",
+                "--steps", "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
                 "--policy.push_to_hub")
+RUN_FLAGS = ("--dataset.episodes", "--cpu_minutes_before")
 
 
 def _camera_and_state(image_size: int) -> str:
@@ -110,34 +113,77 @@ def sweeps(budget: Budget) -> dict[str, dict[str, tuple[str, ...]]]:
 
 @dataclass(frozen=True)
 class TrainingRun:
-    """One lerobot-pad-train run of the protocol."""
+    """One lerobot-pad-train run of the protocol. The sweep's and the held-out runs set the first four
+    fields; an experiment built on them (lerobot_pad.evaluation.few_demo) also sets the others."""
 
-    split: Split
+    split: Split  # evaluated on its tasks with its seed
     method: str
     config: str
     seed: int
+    flags: tuple[str, ...] | None = None  # the configuration's flags (default: sweeps()[method][config])
+    dataset: str | None = None  # its dataset, a folder of the data root (default: the split's name)
+    robot_demos_per_task: int | None = None  # train on the first N demos of each task only
+    video_only: bool = False  # train on a co-training mixture's video episodes only (a pretraining)
+    marks: tuple[float, ...] | None = None  # CPU-minute checkpoints (default: the split's)
+    eval_marks: tuple[float, ...] | None = None  # the marks evaluated in the env (default: the split's)
+    start: TrainingRun | None = None  # starts from this run's last checkpoint, its CPU minutes counted
 
     @property
     def name(self) -> str:
         return f"{self.split.name}/{self.config}/seed{self.seed}"
 
+    @property
+    def dataset_name(self) -> str:
+        return self.dataset or self.split.name
+
+
+def dataset_repo_id(name: str) -> str:
+    """The repo id of the benchmark's dataset in the data root's folder `name`."""
+    return f"local/fair_{name}"
+
+
+def run_marks(run: TrainingRun, budget: Budget) -> tuple[float, ...]:
+    """The CPU minutes at which `run` checkpoints."""
+    if run.marks is not None:
+        return run.marks
+    return budget.tuning_cpu_minutes if run.split is TUNING else budget.cpu_minutes
+
+
+def run_eval_marks(run: TrainingRun, budget: Budget) -> tuple[float, ...]:
+    """The marks whose checkpoints `run` evaluates in the env."""
+    if run.eval_marks is not None:
+        return run.eval_marks
+    return (budget.tuning_eval_minutes,) if run.split is TUNING else budget.cpu_minutes
+
 
 def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: Path,
-                output_dir: Path, cpu_speed: float = 1.0) -> list[str]:
-    """lerobot-pad-train's flags for `run`: the configuration's, then the shared ones from the budget; the
-    last two are the CPU marks and this machine's speed (lerobot_pad.evaluation.cpu_speed)."""
-    flags = list(sweeps(budget)[run.method][run.config])
+                output_dir: Path, cpu_speed: float = 1.0, episodes: Sequence[int] | None = None,
+                start_checkpoint: Path | None = None) -> list[str]:
+    """lerobot-pad-train's flags for `run`: the configuration's (or, for a run with a `start`, the
+    `start_checkpoint` to fine-tune), then the shared ones from the budget, `episodes` of the dataset when
+    given; the last two are the CPU marks and this machine's speed (lerobot_pad.evaluation.cpu_speed)."""
+    flags = list(run.flags if run.flags is not None else sweeps(budget)[run.method][run.config])
     for flag in flags:
-        if flag.split("=", 1)[0] in SHARED_FLAGS:
+        if flag.split("=", 1)[0] in SHARED_FLAGS + RUN_FLAGS:
             raise ValueError(f"{run.config}: {flag.split('=', 1)[0]} is the budget's, the same for every method")
+    if run.start is not None:
+        if start_checkpoint is None:
+            raise ValueError(f"{run.config} starts from {run.start.name}: pass its checkpoint")
+        # the policy and its settings come from the checkpoint; only the configuration's own extras stay
+        flags = [f"--policy.path={start_checkpoint}",
+                 *(f for f in flags if not f.startswith(("--config_path=", "--policy.type=")))]
     flags = [f"--config_path={configs_dir / f.split('=', 1)[1]}" if f.startswith("--config_path=") else f
              for f in flags]
-    marks = budget.cpu_minutes if run.split is HELDOUT else budget.tuning_cpu_minutes
-    return [*flags, f"--dataset.repo_id={run.split.repo_id}", f"--dataset.root={data_root / run.split.name}",
+    if episodes is not None:
+        flags.append(f"--dataset.episodes=[{','.join(str(e) for e in episodes)}]")
+    before = [f"--cpu_minutes_before={run_marks(run.start, budget)[-1]:g}"] if run.start is not None else []
+    return [*flags, f"--dataset.repo_id={dataset_repo_id(run.dataset_name)}",
+            f"--dataset.root={data_root / run.dataset_name}",
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
             "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
-            "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
-            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in marks)}", f"--cpu_speed={cpu_speed:g}"]
+            "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}", *before,
+            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in run_marks(run, budget))}",
+            f"--cpu_speed={cpu_speed:g}"]
 
 
 def tuning_runs(budget: Budget) -> list[TrainingRun]:

@@ -75,7 +75,7 @@ class Source:
             int(i): str(task) for task, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)
         }
         episodes = meta.episodes
-        self.episode_ids = _chosen_episodes(episodes["tasks"], spec.per_task, spec.skip_per_task)
+        self.episode_ids = episodes_per_task(episodes["tasks"], spec.per_task, spec.skip_per_task)
         if not self.episode_ids:
             raise MixingError(f"{role} source {spec.root}: no episode is left after skipping {spec.skip_per_task} per task.")
         every = list(zip(episodes["dataset_from_index"], episodes["dataset_to_index"], strict=True))
@@ -166,7 +166,7 @@ def main_camera(robot: Source) -> str:
     return robot.camera if robot.other_cameras else OBS_IMAGE
 
 
-def _chosen_episodes(tasks: Sequence[Sequence[str]], per_task: int | None, skip_per_task: int) -> list[int]:
+def episodes_per_task(tasks: Sequence[Sequence[str]], per_task: int | None, skip_per_task: int) -> list[int]:
     """Indices of the episodes taken: per (first) task, in episode order, `skip_per_task` skipped, then up
     to `per_task` (None: all the others)."""
     seen: dict[str, int] = {}

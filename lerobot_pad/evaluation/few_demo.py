@@ -1,0 +1,80 @@
+"""The few-demo experiment (issue 25), declared as data before it runs (docs/results.md, "Few demos plus
+action-free video" repeats it): does action-free video help PAD when a task has only a few robot demos,
+and does PAD then beat the diffusion policy and ACT trained on the same demos?
+
+It runs on the fair comparison's held-out tasks, after its sweep, with each method's winning configuration
+(lerobot_pad.evaluation.protocol): no setting is tuned on these tasks. Every run gets the fair
+comparison's budget (batch, one data worker, one core, CPU-time checkpoints in reference minutes) and is
+evaluated with the held-out lerobot-eval seed, so its episodes are the ones the 20-demo held-out runs face.
+
+- Robot demos: the first `ROBOT_DEMOS_PER_TASK` of each held-out task's 20 collected demos.
+- Video, taken action-free: the held-out tasks' other demos and every tuning task's demos, mixed with the
+  robot demos at `ROBOT_FRACTION` of the frames (lerobot-pad-mix-datasets, the authors' 70:30).
+- Runs (each with training seeds 1, 2, 3), checkpoints at 10, 20 and 40 CPU-minutes:
+  - pad_robot, dp_robot, act_robot: each method's winner on the robot demos alone;
+  - pad_cotrain: PAD's winner on the mixture, shared noise levels; pad_cotrain_independent: the same with
+    independent levels;
+  - pad_pretrain_adapt: PAD's winner on the video alone for `PRETRAIN_MINUTES`, then that checkpoint
+    fine-tuned on the robot demos, its CPU minutes counted from the pretraining's start (checkpoints at 20
+    and 40 in total).
+- Measured: lerobot-eval success at `ENV_EVAL_MARKS` (10 episodes per task), and the offline figures of
+  every checkpoint (lerobot-pad-evaluate-dataset on `TEST_DEMOS_PER_TASK` new demos per task, collector
+  seed `TEST_SEED`): first action and chunk over the mean action; for PAD also its imagined and
+  forward-dynamics frames over copying the current frame, and its inverse-dynamics actions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, Split, TrainingRun, dataset_repo_id, sweeps
+
+FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds)
+ROBOT_DEMOS_PER_TASK = 3
+ROBOT_FRACTION = 0.7
+MIXTURE = "few_demo_mix"  # the co-training dataset's folder in the benchmark's data root
+TEST = "few_demo_test"  # the offline figures' demos
+TEST_DEMOS_PER_TASK, TEST_SEED = 3, 777
+MARKS = (10.0, 20.0, 40.0)
+ENV_EVAL_MARKS = (40.0,)
+PRETRAIN_MINUTES = 10.0
+# (method, run) of the tables, in their order; pad_video is a pretraining, not reported on its own
+REPORTED = (("pad", "pad_robot"), ("diffusion", "dp_robot"), ("act", "act_robot"), ("pad", "pad_cotrain"),
+            ("pad", "pad_pretrain_adapt"), ("pad", "pad_cotrain_independent"))
+
+
+def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
+    """The experiment's runs for the sweep's `winners` ({method: configuration}), seed-major (every run of
+    the first seed first), each pretraining before the run that adapts it."""
+    table = sweeps(budget)
+    pad, dp, act = (table[m][winners[m]] for m in ("pad", "diffusion", "act"))
+    robot = {"dataset": HELDOUT.name, "robot_demos_per_task": ROBOT_DEMOS_PER_TASK, "marks": MARKS,
+             "eval_marks": ENV_EVAL_MARKS}
+    runs = []
+    for seed in FEW_DEMO.train_seeds:
+        video = TrainingRun(FEW_DEMO, "pad", "pad_video", seed, flags=pad, dataset=MIXTURE, video_only=True,
+                            marks=(PRETRAIN_MINUTES,), eval_marks=())
+        runs += [
+            TrainingRun(FEW_DEMO, "pad", "pad_robot", seed, flags=pad, **robot),
+            TrainingRun(FEW_DEMO, "diffusion", "dp_robot", seed, flags=dp, **robot),
+            TrainingRun(FEW_DEMO, "act", "act_robot", seed, flags=act, **robot),
+            TrainingRun(FEW_DEMO, "pad", "pad_cotrain", seed, flags=pad, dataset=MIXTURE, marks=MARKS,
+                        eval_marks=ENV_EVAL_MARKS),
+            video,
+            TrainingRun(FEW_DEMO, "pad", "pad_pretrain_adapt", seed, flags=pad, start=video,
+                        **{**robot, "marks": tuple(m for m in MARKS if m > PRETRAIN_MINUTES)}),
+            TrainingRun(FEW_DEMO, "pad", "pad_cotrain_independent", seed,
+                        flags=(*pad, "--policy.noise_levels=independent"), dataset=MIXTURE, marks=MARKS,
+                        eval_marks=ENV_EVAL_MARKS),
+        ]
+    return runs
+
+
+def mix_command(script: str, data_root: Path) -> list[str]:
+    """lerobot-pad-mix-datasets writing the co-training mixture from the fair comparison's demos."""
+    heldout, tuning = data_root / HELDOUT.name, data_root / TUNING.name
+    return [script, "--robot", f"{heldout}={HELDOUT.repo_id}", "--robot_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
+            "--video", f"{heldout}={HELDOUT.repo_id}", "--video_skip_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
+            "--video", f"{tuning}={TUNING.repo_id}", "--video_skip_episodes_per_task", "0",
+            "--robot_fraction", f"{ROBOT_FRACTION:g}", "--dataset.root", str(data_root / MIXTURE),
+            "--dataset.repo_id", dataset_repo_id(MIXTURE), "--no_progress"]

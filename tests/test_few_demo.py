@@ -1,0 +1,191 @@
+"""The few-demo experiment (lerobot_pad.evaluation.few_demo): its runs come from the sweep's winners and
+the held-out split, the robot runs train on the first demos of each task and the pretraining on a
+mixture's video episodes only, the adapted run starts from the pretraining's checkpoint with its CPU
+minutes counted, and the benchmark's fewdemo stage lists the jobs in the order they need."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from test_fair_protocol import FakeLeRobotTrain
+from test_mixing import make_source
+
+from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install
+from lerobot_pad.datasets.mixing import MixConfig, SourceSpec, mix_datasets
+from lerobot_pad.evaluation import few_demo
+from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, chosen_episodes, offline_jobs, train_job
+from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, write_ledger
+from lerobot_pad.evaluation.fair_results import gather_offline, read_offline, write_results
+from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, sweeps
+
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
+
+BIN = Path(sys.executable).parent
+WINNERS = {"pad": "pad_lr3e-4", "diffusion": "dp_96", "act": "act_chunk50"}
+TASKS = ["press the button", "open the drawer", "close the door"]
+
+
+def _runs() -> dict[tuple[str, int], object]:
+    return {(r.config, r.seed): r for r in few_demo.few_demo_runs(WINNERS, Budget())}
+
+
+def test_the_runs_are_the_sweep_winners_on_the_held_out_split_with_three_demos_per_task():
+    table, runs = sweeps(Budget()), _runs()
+    assert {seed for _, seed in runs} == set(HELDOUT.train_seeds)
+    for run in runs.values():
+        assert run.split.tasks == HELDOUT.tasks and run.split.eval_seed == HELDOUT.eval_seed
+        method_flags = table[run.method][WINNERS[run.method]]
+        assert run.flags[:len(method_flags)] == method_flags  # the winner's flags, nothing tuned here
+    for config, method in (("pad_robot", "pad"), ("dp_robot", "diffusion"), ("act_robot", "act")):
+        run = runs[config, 1]
+        assert (run.method, run.dataset, run.robot_demos_per_task) == (method, HELDOUT.name, 3)
+        assert run.marks == few_demo.MARKS and run.eval_marks == few_demo.ENV_EVAL_MARKS
+    video, adapt = runs["pad_video", 2], runs["pad_pretrain_adapt", 2]
+    assert video.video_only and video.dataset == few_demo.MIXTURE and video.eval_marks == ()
+    assert adapt.start == video and adapt.robot_demos_per_task == 3 and adapt.dataset == HELDOUT.name
+    assert video.marks[-1] + (adapt.marks[-1] - video.marks[-1]) == few_demo.MARKS[-1]  # 40 CPU-min in all
+    assert runs["pad_cotrain_independent", 3].flags[-1] == "--policy.noise_levels=independent"
+    order = [(r.config, r.seed) for r in few_demo.few_demo_runs(WINNERS, Budget())]
+    assert order.index(("pad_video", 1)) < order.index(("pad_pretrain_adapt", 1)) < order.index(("pad_robot", 2))
+    assert {c for _, c in few_demo.REPORTED} == {c for c, _ in runs} - {"pad_video"}
+
+
+def test_the_mixture_takes_the_held_out_robot_demos_and_every_other_demo_as_video(tmp_path):
+    cmd = few_demo.mix_command("mix", tmp_path)
+    heldout, tuning = f"{tmp_path / HELDOUT.name}={HELDOUT.repo_id}", f"{tmp_path / TUNING.name}={TUNING.repo_id}"
+    assert cmd[cmd.index("--robot") + 1] == heldout and cmd[cmd.index("--robot_episodes_per_task") + 1] == "3"
+    videos = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video"]
+    skips = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video_skip_episodes_per_task"]
+    assert list(zip(videos, skips, strict=True)) == [(heldout, "3"), (tuning, "0")]  # no demo is robot and video
+    assert cmd[cmd.index("--robot_fraction") + 1] == "0.7"
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory) -> Path:
+    """A benchmark data root: `heldout` with 3 tasks x 3 demos (task-major, as the collector writes them)
+    and the co-training mixture of its first demo per task with the others as video."""
+    root = tmp_path_factory.mktemp("data")
+    heldout = make_source(root / HELDOUT.name, fps=10, size=16, dim=4, lengths=[6, 7, 8] * 3,
+                          tasks=[t for t in TASKS for _ in range(3)], colour=(200, 30, 30))
+    mix_datasets(MixConfig(robot=SourceSpec(heldout, "local/heldout", per_task=1),
+                           videos=(SourceSpec(heldout, "local/heldout", skip_per_task=1),),
+                           root=root / few_demo.MIXTURE, repo_id="local/mix", progress=False, robot_fraction=0.5,
+                           image_writer_threads=1))
+    return root
+
+
+def _pose_is_pad_of_episodes(root: Path) -> dict[int, set[bool]]:
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    rows = LeRobotDataset("local/mix", root=root).hf_dataset.with_format(None).select_columns(
+        ["episode_index", "pose_is_pad"])[:]
+    out: dict[int, set[bool]] = {}
+    for episode, pad in zip(rows["episode_index"], rows["pose_is_pad"], strict=True):
+        out.setdefault(int(episode), set()).add(bool(pad))
+    return out
+
+
+def test_robot_runs_take_the_first_demos_of_each_task_and_the_pretraining_the_video(data_root):
+    runs = _runs()
+    robot = runs["pad_robot", 1]
+    tasks = [TASKS[i // 3] for i in range(9)]
+    chosen = chosen_episodes(data_root / HELDOUT.name, robot)
+    assert chosen == [i for i in range(9) if i % 3 < 3]  # 3 per task: all nine here
+    one = type(robot)(**{**robot.__dict__, "robot_demos_per_task": 1})
+    assert chosen_episodes(data_root / HELDOUT.name, one) == [0, 3, 6]
+    assert [tasks[i] for i in chosen_episodes(data_root / HELDOUT.name, one)] == TASKS
+    assert chosen_episodes(data_root / few_demo.MIXTURE, runs["pad_cotrain", 1]) is None  # all of the mixture
+
+    video = chosen_episodes(data_root / few_demo.MIXTURE, runs["pad_video", 1])
+    flags = _pose_is_pad_of_episodes(data_root / few_demo.MIXTURE)
+    assert video and set(video) == {e for e, pads in flags.items() if pads == {True}}  # action-free, all of them
+    assert all(flags[e] == {False} for e in set(flags) - set(video))
+
+
+def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_minutes(data_root, tmp_path):
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget(), cpu_speed=1.3)
+    layout_root = tmp_path / "data"
+    layout_root.symlink_to(data_root, target_is_directory=True)
+    runs = _runs()
+    video, adapt = runs["pad_video", 1], runs["pad_pretrain_adapt", 1]
+    job = train_job(layout, adapt)
+    assert set(job.after) == {"collect/heldout", f"train/{video.name}"}
+    with pytest.raises(BenchmarkError, match="has no checkpoint at 10 CPU-min"):
+        job.prepare(job)
+    checkpoint = tmp_path / "train" / video.name / "checkpoints" / "000300"
+    write_ledger(layout.train_dir(video), [10], [CpuCheckpoint(10.0, 300, 601.0, 700.0, 0.0, 1.0, str(checkpoint),
+                                                               cpu_speed=1.3)])
+    job.prepare(job)
+    assert f"--policy.path={checkpoint / 'pretrained_model'}" in job.cmd
+    assert not any(a.startswith(("--config_path=", "--policy.type=")) for a in job.cmd)  # the checkpoint's policy
+    assert "--policy.optimizer_lr=3e-4" in job.cmd  # the winner's own flags stay
+    assert job.cmd[-3:] == ["--cpu_minutes_before=10", "--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
+    assert "--dataset.episodes=[0,1,2,3,4,5,6,7,8]" in job.cmd
+    assert f"--dataset.root={layout_root / HELDOUT.name}" in job.cmd and f"--dataset.repo_id={HELDOUT.repo_id}" in job.cmd
+
+    pretrain = train_job(layout, video)
+    pretrain.prepare(pretrain)
+    assert pretrain.after == (f"data/{few_demo.MIXTURE}",)
+    assert any(a.startswith("--dataset.episodes=[") for a in pretrain.cmd)
+    assert pretrain.cmd[-2:] == ["--checkpoint_cpu_minutes=10", "--cpu_speed=1.3"]
+    assert not offline_jobs(layout, runs["act_robot", 1], few_demo.TEST)  # the figures are PAD's and DP's
+    offline = offline_jobs(layout, adapt, few_demo.TEST)
+    assert [j.name.rsplit("/", 1)[1] for j in offline] == ["cpu20min", "cpu40min"] and "--modes" in offline[0].cmd
+
+
+def test_minutes_spent_before_a_run_count_towards_its_marks(tmp_path):
+    loop = FakeLeRobotTrain(tmp_path, cpu_per_step=6.0)
+    clock = iter(range(0, 10**6, 2))
+    cadence = CpuCadence([1.0, 1.5], clock=lambda: next(clock), cpu=lambda: loop.cpu_now, minutes_before=0.5)
+    install(loop, loop.config_class, cadence)
+    with pytest.raises(BudgetSpent):
+        loop.train(steps=1000)
+    assert loop.saved == [5, 10]  # 30 s before + 5 x 6 s = 60 s; + 10 x 6 = 90 s
+    assert [(r.mark_minutes, r.cpu_s) for r in read_ledger(tmp_path)] == [(1.0, 60.0), (1.5, 90.0)]
+
+
+def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_path, monkeypatch):
+    from lerobot_pad.cli import benchmark as cli
+
+    started: list[str] = []
+    monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
+    winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
+    assert cli.main(["--stages", "fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
+                     str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
+    assert started[:4] == ["collect/tuning", "collect/heldout", f"collect/{few_demo.TEST}", f"data/{few_demo.MIXTURE}"]
+    trains = [n for n in started if n.startswith("train/")]
+    assert len(trains) == len(set(trains)) == 7 * 3
+    assert trains.index("train/few_demo/pad_video/seed1") < trains.index("train/few_demo/pad_pretrain_adapt/seed1")
+    assert "eval/few_demo/act_robot/seed1/cpu40min/button-press-v3" in started
+    assert not any(n.startswith("eval/few_demo/pad_video") for n in started)  # a pretraining is not evaluated
+    assert "offline/few_demo/dp_robot/seed2/cpu10min" in started
+
+
+def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):
+    budget = Budget()
+    layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
+    run = _runs()["pad_robot", 1]
+    rows = []
+    for mark, ratio in ((10.0, 0.5), (20.0, 0.4), (40.0, 0.3)):
+        rows.append(CpuCheckpoint(mark, int(10 * mark), 60 * mark, 70 * mark, 0.0, 1.0, "c", cpu_speed=1.0))
+        path = layout.offline_path(run, mark)
+        path.parent.mkdir(parents=True)
+        path.write_text(json.dumps({"action_first_ratio": ratio, "action_chunk_ratio": ratio + 0.1,
+                                    "image_ratio": [1.1, 0.8, 0.7], "forward_dynamics_image_ratio": [1.0, 0.7, 0.6],
+                                    "inverse_dynamics_action_first_ratio": ratio - 0.1}))
+    write_ledger(layout.train_dir(run), list(few_demo.MARKS), rows)
+    offline = gather_offline(layout, [run], ([], []))
+    assert [(r["mark_minutes"], r["action_first_ratio"]) for r in offline] == [(10.0, "0.5000"), (20.0, "0.4000"),
+                                                                               (40.0, "0.3000")]
+    episodes = [{"split": "few_demo", "method": "pad", "config": "pad_robot", "seed": 1, "mark_minutes": 40.0,
+                 "step": 400, "cpu_s": 2400.0, "cpu_speed": 1.0, "task": task, "episode": e, "success": int(e < 7),
+                 "steps": 50, "return": 1.0, "initial_state": f"[{e}]"} for task in HELDOUT.tasks for e in range(10)]
+    write_results(tmp_path / "results", episodes, [], budget, TUNING.tasks, HELDOUT.tasks, dict(WINNERS), offline)
+    text = (tmp_path / "results" / "results.md").read_text()
+    assert "## Few demos plus action-free video" in text
+    assert "| pad | pad_robot | 40 | 1 | 70% | 70% | 70% | 70% | 70% |" in text
+    assert "| pad | pad_robot | 20 | 1 | 200 | 0.40 | 0.50 | 1.10 / 0.80 / 0.70 | 1.00 / 0.70 / 0.60 | 0.30 |" in text
+    assert read_offline(tmp_path / "results")[0]["config"] == "pad_robot"
