@@ -276,6 +276,17 @@ def test_resume_collects_only_the_missing_episodes(collected, tmp_path):
     assert collect(small_run(root, episodes_per_task=3)).episodes_saved == 0  # nothing left to do
 
 
+def test_a_smaller_collection_with_the_same_seed_holds_the_first_demos_of_a_larger_one(collected, tmp_path):
+    """Each demo is seeded by its task and slot: the few-demo experiment's robot demos (3 per task) are the
+    first 3 of the fair comparison's 20."""
+    collect(small_run(tmp_path / "one", episodes_per_task=1))
+    small, large = LeRobotDataset(TASK, root=tmp_path / "one"), LeRobotDataset(TASK, root=collected)
+    assert small.num_frames == int(large.meta.episodes["length"][0])
+    for i in range(small.num_frames):
+        for key in ("observation.state", "action", "observation.image"):
+            np.testing.assert_array_equal(small[i][key], large[i][key])
+
+
 @pytest.mark.parametrize("failing_save", [1, 3])
 def test_error_while_writing_leaves_only_complete_episodes(tmp_path, monkeypatch, failing_save):
     """An error after the frames of an episode were added but before it was saved leaves no trace of it."""

@@ -41,22 +41,22 @@ def test_the_runs_are_the_sweep_winners_on_the_held_out_split_with_three_demos_p
         assert run.flags[:len(method_flags)] == method_flags  # the winner's flags, nothing tuned here
     for config, method in (("pad_robot", "pad"), ("dp_robot", "diffusion"), ("act_robot", "act")):
         run = runs[config, 1]
-        assert (run.method, run.dataset, run.robot_demos_per_task) == (method, HELDOUT.name, 3)
+        assert (run.method, run.dataset) == (method, few_demo.ROBOT)
         assert run.marks == few_demo.MARKS and run.eval_marks == few_demo.ENV_EVAL_MARKS
     video, adapt = runs["pad_video", 2], runs["pad_pretrain_adapt", 2]
     assert video.video_only and video.dataset == few_demo.MIXTURE and video.eval_marks == ()
-    assert adapt.start == video and adapt.robot_demos_per_task == 3 and adapt.dataset == HELDOUT.name
+    assert adapt.start == video and adapt.dataset == few_demo.ROBOT
     assert video.marks[-1] + (adapt.marks[-1] - video.marks[-1]) == few_demo.MARKS[-1]  # 40 CPU-min in all
     assert runs["pad_cotrain_independent", 3].flags[-1] == "--policy.noise_levels=independent"
     order = [(r.config, r.seed) for r in few_demo.few_demo_runs(WINNERS, Budget())]
     assert order.index(("pad_video", 1)) < order.index(("pad_pretrain_adapt", 1)) < order.index(("pad_robot", 2))
-    assert {c for _, c in few_demo.REPORTED} == {c for c, _ in runs} - {"pad_video"}
+    assert {c for _, c in few_demo.REPORTED} == {c for c, _ in runs}
 
 
-def test_the_mixture_takes_the_held_out_robot_demos_and_every_other_demo_as_video(tmp_path):
+def test_the_mixture_takes_the_robot_demos_and_every_other_demo_as_video(tmp_path):
     cmd = few_demo.mix_command("mix", tmp_path)
     heldout, tuning = f"{tmp_path / HELDOUT.name}={HELDOUT.repo_id}", f"{tmp_path / TUNING.name}={TUNING.repo_id}"
-    assert cmd[cmd.index("--robot") + 1] == heldout and cmd[cmd.index("--robot_episodes_per_task") + 1] == "3"
+    assert cmd[cmd.index("--robot") + 1] == f"{tmp_path / few_demo.ROBOT}=local/fair_{few_demo.ROBOT}"
     videos = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video"]
     skips = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video_skip_episodes_per_task"]
     assert list(zip(videos, skips, strict=True)) == [(heldout, "3"), (tuning, "0")]  # no demo is robot and video
@@ -65,12 +65,14 @@ def test_the_mixture_takes_the_held_out_robot_demos_and_every_other_demo_as_vide
 
 @pytest.fixture(scope="module")
 def data_root(tmp_path_factory) -> Path:
-    """A benchmark data root: `heldout` with 3 tasks x 3 demos (task-major, as the collector writes them)
-    and the co-training mixture of its first demo per task with the others as video."""
+    """A benchmark data root: the robot demos (one per task) and the co-training mixture of them with the
+    held-out split's other demos as video."""
     root = tmp_path_factory.mktemp("data")
     heldout = make_source(root / HELDOUT.name, fps=10, size=16, dim=4, lengths=[6, 7, 8] * 3,
                           tasks=[t for t in TASKS for _ in range(3)], colour=(200, 30, 30))
-    mix_datasets(MixConfig(robot=SourceSpec(heldout, "local/heldout", per_task=1),
+    robot = make_source(root / few_demo.ROBOT, fps=10, size=16, dim=4, lengths=[6, 6, 6], tasks=TASKS,
+                        colour=(200, 30, 30))
+    mix_datasets(MixConfig(robot=SourceSpec(robot, "local/robot"),
                            videos=(SourceSpec(heldout, "local/heldout", skip_per_task=1),),
                            root=root / few_demo.MIXTURE, repo_id="local/mix", progress=False, robot_fraction=0.5,
                            image_writer_threads=1))
@@ -88,31 +90,23 @@ def _pose_is_pad_of_episodes(root: Path) -> dict[int, set[bool]]:
     return out
 
 
-def test_robot_runs_take_the_first_demos_of_each_task_and_the_pretraining_the_video(data_root):
+def test_the_pretraining_trains_on_the_mixtures_video_episodes_and_the_others_on_all(data_root):
     runs = _runs()
-    robot = runs["pad_robot", 1]
-    tasks = [TASKS[i // 3] for i in range(9)]
-    chosen = chosen_episodes(data_root / HELDOUT.name, robot)
-    assert chosen == [i for i in range(9) if i % 3 < 3]  # 3 per task: all nine here
-    one = type(robot)(**{**robot.__dict__, "robot_demos_per_task": 1})
-    assert chosen_episodes(data_root / HELDOUT.name, one) == [0, 3, 6]
-    assert [tasks[i] for i in chosen_episodes(data_root / HELDOUT.name, one)] == TASKS
-    assert chosen_episodes(data_root / few_demo.MIXTURE, runs["pad_cotrain", 1]) is None  # all of the mixture
-
     video = chosen_episodes(data_root / few_demo.MIXTURE, runs["pad_video", 1])
     flags = _pose_is_pad_of_episodes(data_root / few_demo.MIXTURE)
     assert video and set(video) == {e for e, pads in flags.items() if pads == {True}}  # action-free, all of them
     assert all(flags[e] == {False} for e in set(flags) - set(video))
+    for config in ("pad_robot", "dp_robot", "pad_cotrain", "pad_pretrain_adapt"):
+        assert chosen_episodes(data_root / runs[config, 1].dataset_name, runs[config, 1]) is None
 
 
 def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_minutes(data_root, tmp_path):
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget(), cpu_speed=1.3)
-    layout_root = tmp_path / "data"
-    layout_root.symlink_to(data_root, target_is_directory=True)
+    (tmp_path / "data").symlink_to(data_root, target_is_directory=True)
     runs = _runs()
     video, adapt = runs["pad_video", 1], runs["pad_pretrain_adapt", 1]
     job = train_job(layout, adapt)
-    assert set(job.after) == {"collect/heldout", f"train/{video.name}"}
+    assert set(job.after) == {f"data/{few_demo.ROBOT}", f"train/{video.name}"}
     with pytest.raises(BenchmarkError, match="has no checkpoint at 10 CPU-min"):
         job.prepare(job)
     checkpoint = tmp_path / "train" / video.name / "checkpoints" / "000300"
@@ -123,8 +117,8 @@ def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_mi
     assert not any(a.startswith(("--config_path=", "--policy.type=")) for a in job.cmd)  # the checkpoint's policy
     assert "--policy.optimizer_lr=3e-4" in job.cmd  # the winner's own flags stay
     assert job.cmd[-3:] == ["--cpu_minutes_before=10", "--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
-    assert "--dataset.episodes=[0,1,2,3,4,5,6,7,8]" in job.cmd
-    assert f"--dataset.root={layout_root / HELDOUT.name}" in job.cmd and f"--dataset.repo_id={HELDOUT.repo_id}" in job.cmd
+    assert f"--dataset.root={tmp_path / 'data' / few_demo.ROBOT}" in job.cmd
+    assert not any(a.startswith("--dataset.episodes") for a in job.cmd)
 
     pretrain = train_job(layout, video)
     pretrain.prepare(pretrain)
@@ -155,7 +149,8 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
     assert cli.main(["--stages", "fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[:4] == ["collect/tuning", "collect/heldout", f"collect/{few_demo.TEST}", f"data/{few_demo.MIXTURE}"]
+    assert started[:5] == ["data/tuning", "data/heldout", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
+                           f"data/{few_demo.MIXTURE}"]
     trains = [n for n in started if n.startswith("train/")]
     assert len(trains) == len(set(trains)) == 7 * 3
     assert trains.index("train/few_demo/pad_video/seed1") < trains.index("train/few_demo/pad_pretrain_adapt/seed1")

@@ -191,11 +191,13 @@ def main(argv: list[str] | None = None) -> int:
                 raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
                                      "tune stage to the end first, or name them with --winners")
             data = [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
+                    collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK,
+                                HELDOUT.demo_seed),
                     collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK,
                                 few_demo.TEST_SEED),
                     mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(
                         layout.script("lerobot-pad-mix-datasets"), layout.data_root),
-                        after=(f"collect/{TUNING.name}", f"collect/{HELDOUT.name}"))]
+                        after=(f"data/{TUNING.name}", f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
             runs = jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
             codes = run_jobs(data + runs, cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]

@@ -22,7 +22,6 @@ from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.protocol import (
-    SPLITS,
     TUNING,
     Budget,
     Split,
@@ -111,7 +110,7 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
         info = root / "meta" / "info.json"
         return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks)
 
-    return Job(f"collect/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
+    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
 
 
 def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -> Job:
@@ -158,32 +157,23 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
             shutil.rmtree(out, ignore_errors=True)
             job.cmd = fresh
 
-    # a split's demos are collected, any other dataset is made from them
-    after = [f"collect/{run.dataset_name}" if run.dataset_name in SPLITS else f"data/{run.dataset_name}"]
+    after = [f"data/{run.dataset_name}"]  # the job that collects or mixes its dataset
     after += [f"train/{run.start.name}"] if run.start is not None else []
-    placeholder = [layout.script("lerobot-pad-train"), "<set when it starts>"] if run.start or \
-        run.robot_demos_per_task or run.video_only else [layout.script("lerobot-pad-train"), *flags()]
+    placeholder = [layout.script("lerobot-pad-train"), "<set when it starts>"] if run.start or run.video_only \
+        else [layout.script("lerobot-pad-train"), *flags()]
     return Job(f"train/{run.name}", placeholder, layout.output_dir / "logs" / f"train_{run.name.replace('/', '_')}.log",
                done, after=tuple(after), prepare=prepare)
 
 
 def chosen_episodes(root: Path, run: TrainingRun) -> list[int] | None:
-    """The episodes of the dataset at `root` that `run` trains on: None for all of them, else the first
-    `robot_demos_per_task` of each task (as lerobot-pad-mix-datasets takes them) or the video episodes of a
-    co-training mixture (from the plan it records)."""
-    if run.video_only:
-        from lerobot_pad.datasets.mixing.job import MIX_INFO
-
-        plan = json.loads((root / MIX_INFO).read_text())["plan"]
-        return [i for i, (source, *_) in enumerate(plan["episodes"]) if source != 0]  # source 0: the robot
-    if run.robot_demos_per_task is None:
+    """The episodes of the dataset at `root` that `run` trains on: None for all of them, or for a
+    pretraining the video episodes of a co-training mixture (from the plan it records)."""
+    if not run.video_only:
         return None
-    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from lerobot_pad.datasets.mixing.job import MIX_INFO
 
-    from lerobot_pad.datasets.mixing.sources import episodes_per_task
-
-    meta = LeRobotDatasetMetadata(dataset_repo_id(run.dataset_name), root=root)
-    return episodes_per_task(meta.episodes["tasks"], run.robot_demos_per_task, 0)
+    plan = json.loads((root / MIX_INFO).read_text())["plan"]
+    return [i for i, (source, *_) in enumerate(plan["episodes"]) if source != 0]  # source 0: the robot
 
 
 def start_checkpoint(layout: Layout, run: TrainingRun) -> Path | None:
@@ -251,7 +241,7 @@ def offline_jobs(layout: Layout, run: TrainingRun, test_folder: str) -> list[Job
                f"--json={out}", *(["--modes"] if run.method == "pad" else [])]
         jobs.append(Job(f"offline/{run.name}/cpu{mark:g}min", cmd,
                         layout.output_dir / "logs" / "offline" / f"{run.name.replace('/', '_')}_{mark:g}.log",
-                        out.exists, after=(f"train/{run.name}", f"collect/{test_folder}"), prepare=prepare))
+                        out.exists, after=(f"train/{run.name}", f"data/{test_folder}"), prepare=prepare))
     return jobs
 
 

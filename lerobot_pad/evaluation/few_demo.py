@@ -7,7 +7,10 @@ It runs on the fair comparison's held-out tasks, after its sweep, with each meth
 comparison's budget (batch, one data worker, one core, CPU-time checkpoints in reference minutes) and is
 evaluated with the held-out lerobot-eval seed, so its episodes are the ones the 20-demo held-out runs face.
 
-- Robot demos: the first `ROBOT_DEMOS_PER_TASK` of each held-out task's 20 collected demos.
+- Robot demos: the first `ROBOT_DEMOS_PER_TASK` of each held-out task's 20 demos, collected again into a
+  dataset of their own (`ROBOT`: the collector seeds each demo by task and slot, so these are the same
+  demos, and the robot runs need no `--dataset.episodes`, which LeRobot 0.4.4's episode-aware sampler,
+  the diffusion policy's, does not index correctly).
 - Video, taken action-free: the held-out tasks' other demos and every tuning task's demos, mixed with the
   robot demos at `ROBOT_FRACTION` of the frames (lerobot-pad-mix-datasets, the authors' 70:30).
 - Runs (each with training seeds 1, 2, 3), checkpoints at 10, 20 and 40 CPU-minutes:
@@ -32,15 +35,16 @@ from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, Split, Trai
 FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds)
 ROBOT_DEMOS_PER_TASK = 3
 ROBOT_FRACTION = 0.7
-MIXTURE = "few_demo_mix"  # the co-training dataset's folder in the benchmark's data root
+ROBOT = "few_demo_robot"  # the robot demos' folder in the benchmark's data root
+MIXTURE = "few_demo_mix"  # the co-training dataset's folder
 TEST = "few_demo_test"  # the offline figures' demos
 TEST_DEMOS_PER_TASK, TEST_SEED = 3, 777
 MARKS = (10.0, 20.0, 40.0)
 ENV_EVAL_MARKS = (40.0,)
 PRETRAIN_MINUTES = 10.0
-# (method, run) of the tables, in their order; pad_video is a pretraining, not reported on its own
+# (method, run) of the tables, in their order (pad_video, a pretraining, has offline figures only)
 REPORTED = (("pad", "pad_robot"), ("diffusion", "dp_robot"), ("act", "act_robot"), ("pad", "pad_cotrain"),
-            ("pad", "pad_pretrain_adapt"), ("pad", "pad_cotrain_independent"))
+            ("pad", "pad_video"), ("pad", "pad_pretrain_adapt"), ("pad", "pad_cotrain_independent"))
 
 
 def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
@@ -48,8 +52,7 @@ def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
     the first seed first), each pretraining before the run that adapts it."""
     table = sweeps(budget)
     pad, dp, act = (table[m][winners[m]] for m in ("pad", "diffusion", "act"))
-    robot = {"dataset": HELDOUT.name, "robot_demos_per_task": ROBOT_DEMOS_PER_TASK, "marks": MARKS,
-             "eval_marks": ENV_EVAL_MARKS}
+    robot = {"dataset": ROBOT, "marks": MARKS, "eval_marks": ENV_EVAL_MARKS}
     runs = []
     for seed in FEW_DEMO.train_seeds:
         video = TrainingRun(FEW_DEMO, "pad", "pad_video", seed, flags=pad, dataset=MIXTURE, video_only=True,
@@ -71,9 +74,10 @@ def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
 
 
 def mix_command(script: str, data_root: Path) -> list[str]:
-    """lerobot-pad-mix-datasets writing the co-training mixture from the fair comparison's demos."""
+    """lerobot-pad-mix-datasets writing the co-training mixture: the robot demos, and as video the
+    fair comparison's other demos of the held-out tasks and all of the tuning tasks'."""
     heldout, tuning = data_root / HELDOUT.name, data_root / TUNING.name
-    return [script, "--robot", f"{heldout}={HELDOUT.repo_id}", "--robot_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
+    return [script, "--robot", f"{data_root / ROBOT}={dataset_repo_id(ROBOT)}",
             "--video", f"{heldout}={HELDOUT.repo_id}", "--video_skip_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
             "--video", f"{tuning}={TUNING.repo_id}", "--video_skip_episodes_per_task", "0",
             "--robot_fraction", f"{ROBOT_FRACTION:g}", "--dataset.root", str(data_root / MIXTURE),

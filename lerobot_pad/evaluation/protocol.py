@@ -122,7 +122,6 @@ class TrainingRun:
     seed: int
     flags: tuple[str, ...] | None = None  # the configuration's flags (default: sweeps()[method][config])
     dataset: str | None = None  # its dataset, a folder of the data root (default: the split's name)
-    robot_demos_per_task: int | None = None  # train on the first N demos of each task only
     video_only: bool = False  # train on a co-training mixture's video episodes only (a pretraining)
     marks: tuple[float, ...] | None = None  # CPU-minute checkpoints (default: the split's)
     eval_marks: tuple[float, ...] | None = None  # the marks evaluated in the env (default: the split's)
