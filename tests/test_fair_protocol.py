@@ -304,6 +304,15 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     assert first.cmd[1] == f"--policy.path={out / 'checkpoints' / '000080' / 'pretrained_model'}"
     assert f"--seed={TUNING.eval_seed}" in first.cmd and f"--env.task={TUNING.tasks[0]}" in first.cmd
     assert f"--eval.n_episodes={Budget().tuning_eval_episodes}" in first.cmd
+    assert f"--image_size={Budget().image_size}" in first.cmd  # every policy sees the demos' frames
+    log = Path(next(a.split("=", 1)[1] for a in first.cmd if a.startswith("--episode_log=")))
+    log.parent.mkdir(parents=True, exist_ok=True)
+    (log.parent / "eval_info.json").write_text("{}")
+    rows = [{"task": TUNING.tasks[0], "episode": e, "ended": True, "image_size": None} for e in range(5)]
+    log.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert not first.done()  # an evaluation on the env's own frames is redone
+    log.write_text("".join(json.dumps({**r, "image_size": Budget().image_size}) + "\n" for r in rows))
+    assert first.done()
 
 
 # -- evaluation pairing ------------------------------------------------------------------------------
@@ -313,7 +322,8 @@ def _evaluate(checkpoint: Path, out: Path, seed: int) -> list[dict]:
     log = out / "episodes.jsonl"
     cmd = [sys.executable, str(SHORT_EVAL), f"--policy.path={checkpoint}", "--policy.device=cpu", "--env.type=metaworld",
            "--env.task=plate-slide-v3", "--eval.n_episodes=3", "--eval.batch_size=1", f"--seed={seed}",
-           f"--output_dir={out}", "--max_episodes_rendered=0", f"--episode_log={log}", "--paired_episodes=true"]
+           f"--output_dir={out}", "--max_episodes_rendered=0", f"--episode_log={log}", "--paired_episodes=true",
+           "--image_size=96"]
     env = dict(_env(), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), MAX_STEPS="4")
     result = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
     assert result.returncode == 0, result.stderr[-5000:]
@@ -325,7 +335,7 @@ def test_two_policies_evaluated_alike_face_identical_initial_states(tmp_path):
     controller = _evaluate(metaworld_checkpoint(tmp_path / "b", pose_target="state", executor="pose_controller"),
                            tmp_path / "eval_b", seed=500_000)
     assert [r["episode"] for r in queue] == [0, 1, 2] and all(r["ended"] and r["steps"] == 4 for r in queue)
-    assert len(queue[0]["initial_state"]) == 21
+    assert len(queue[0]["initial_state"]) == 21 and {r["image_size"] for r in queue + controller} == {96}
     # the object and goal are drawn anew for each episode: the log is not one repeated state
     assert len({json.dumps(r["initial_state"]) for r in queue}) == 3
     assert [r["initial_state"] for r in queue] == [r["initial_state"] for r in controller]
@@ -398,7 +408,8 @@ def test_episodes_are_logged_once_and_paired_whatever_the_policy_achieved(tmp_pa
 def _episode(split, config, seed, mark, task, episode, success):
     return {"split": split, "method": next(m for m, c in protocol.sweeps(Budget()).items() if config in c),
             "config": config, "seed": seed, "mark_minutes": mark, "step": 100, "cpu_s": 60.0 * mark, "task": task,
-            "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]"}
+            "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]",
+            "image_size": Budget().image_size}
 
 
 def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_mean_and_range(tmp_path):
@@ -448,6 +459,8 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     assert is_complete(layout, done, *committed)
     assert not is_complete(layout, cut, *committed)  # trained to 10 of 20 CPU-minutes, never evaluated
     assert not is_complete(layout, done, committed[0][:-1], committed[1])  # one episode short
+    env_frames = [dict(r, image_size=None) for r in committed[0]]
+    assert not is_complete(layout, done, env_frames, committed[1])  # evaluated on the env's 480x480 frames
     unmeasured = [dict(r, cpu_speed=None) for r in committed[1]]
     assert not is_complete(layout, done, committed[0], unmeasured)  # a machine whose speed is unknown
 

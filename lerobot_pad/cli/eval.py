@@ -13,7 +13,11 @@ renders 10. --episode_log=PATH appends one JSON line per Meta-World episode to P
 initial state (hand, objects, goal), success, steps and return (lerobot_pad.evaluation.episode_log).
 --paired_episodes=true makes each episode's initial state depend on its seed alone (lerobot-eval's
 --seed plus the episode's index), as on LeRobot 0.5+: on 0.4.4 it otherwise depends on which earlier
-episodes succeeded, so two policies would not face the same episodes. Every other flag is lerobot-eval's.
+episodes succeeded, so two policies would not face the same episodes. --image_size=N gives the policy
+the env's camera frames resized to N x N exactly as lerobot-pad-collect-metaworld --image_size N stored
+its demos (LeRobot's Meta-World env renders 480x480, and a policy that does not resize, such as ACT, would
+otherwise see other frames than in training; lerobot_pad.evaluation.camera_size); the episode log records
+it. Every other flag is lerobot-eval's.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from lerobot_pad.cli.flags import answer_help, take_flag
 FLAG = "--max_episodes_rendered"
 EPISODE_LOG = "--episode_log"
 PAIRED = "--paired_episodes"
+IMAGE_SIZE = "--image_size"
 
 
 def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
@@ -49,6 +54,10 @@ def main(argv: list[str] | None = None) -> None:
     paired, rest = take_flag(rest, PAIRED)
     if paired not in (None, "true", "false"):
         raise SystemExit(f"{PAIRED} takes true or false, got {paired!r}.")
+    image_size, rest = take_flag(rest, IMAGE_SIZE)
+    if image_size is not None and not (image_size.isdigit() and int(image_size) > 0):
+        raise SystemExit(f"{IMAGE_SIZE} takes the side in pixels of the stored demos' frames (e.g. 96), "
+                         f"got {image_size!r}.")
     evaluate = lerobot_eval.eval_policy_all
     if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
         raise SystemExit(
@@ -65,12 +74,16 @@ def main(argv: list[str] | None = None) -> None:
     sys.argv = [sys.argv[0], *rest]  # lerobot-eval's draccus parser reads sys.argv
     try:
         with contextlib.ExitStack() as stack:
+            from lerobot_pad.evaluation.camera_size import stored_camera_size
             from lerobot_pad.evaluation.episode_log import episode_log, paired_episodes
 
             if paired == "true":
                 stack.enter_context(paired_episodes())
+            if image_size is not None:
+                stack.enter_context(stored_camera_size(int(image_size)))
             if episode_log_path:
-                stack.enter_context(episode_log(Path(episode_log_path)))
+                size = None if image_size is None else int(image_size)
+                stack.enter_context(episode_log(Path(episode_log_path), image_size=size))
             lerobot_eval.main()
     finally:
         lerobot_eval.eval_policy_all = evaluate

@@ -198,8 +198,10 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
             log_path = out / "episodes.jsonl"
 
             def done(out: Path = out, log_path: Path = log_path) -> bool:
+                """Every episode evaluated, on frames of the demos' size (an older evaluation is redone)."""
+                size = layout.budget.image_size
                 return (out / "eval_info.json").exists() and log_path.exists() and \
-                    sum(r["ended"] for r in read_episodes(log_path)) >= n
+                    sum(r["ended"] and r.get("image_size") == size for r in read_episodes(log_path)) >= n
 
             def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out) -> None:
                 shutil.rmtree(out, ignore_errors=True)  # an evaluation cut off is redone whole
@@ -212,7 +214,7 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
             cmd = [layout.script("lerobot-pad-eval"), "--policy.path=<set when it starts>", "--policy.device=cpu",
                    "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={n}", "--eval.batch_size=1",
                    f"--seed={run.split.eval_seed}", f"--output_dir={out}", f"--episode_log={log_path}",
-                   "--paired_episodes=true"]
+                   "--paired_episodes=true", f"--image_size={layout.budget.image_size}"]
             jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}", cmd,
                             layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
                             done, after=(f"train/{run.name}",), prepare=prepare))

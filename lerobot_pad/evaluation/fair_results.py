@@ -21,8 +21,10 @@ from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
+# image_size: the side of the camera frames the policy was given (lerobot-pad-eval --image_size), the stored
+# demos'; empty for an evaluation on the env's own 480x480 frames, which does not count.
 EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "task",
-                  "episode", "success", "steps", "return", "initial_state")
+                  "episode", "success", "steps", "return", "initial_state", "image_size")
 # The offline figures (lerobot-pad-evaluate-dataset) of a checkpoint, each its error over the model-free
 # baseline's: the mean action for actions, copying the current frame for frames (one ratio per future frame).
 OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio",
@@ -49,7 +51,7 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
         return False
     ended = defaultdict(set)
     for r in episodes:
-        if _run_of(r) == key:
+        if _run_of(r) == key and r.get("image_size") == layout.budget.image_size:
             ended[float(r["mark_minutes"]), r["task"]].add(int(r["episode"]))
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
@@ -83,13 +85,14 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
                 if not (log.parent / "eval_info.json").exists() or not log.exists():
                     continue
                 for ep in read_episodes(log):
-                    if not ep["ended"]:
-                        continue
+                    if not ep["ended"] or ep.get("image_size") != layout.budget.image_size:
+                        continue  # cut off, or on frames of another size than the demos': being redone
                     episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
                                      "cpu_speed": row.cpu_speed,
                                      "task": ep["task"], "episode": ep["episode"], "success": int(ep["success"]),
                                      "steps": ep["steps"], "return": ep["return"],
-                                     "initial_state": json.dumps(ep["initial_state"])})
+                                     "initial_state": json.dumps(ep["initial_state"]),
+                                     "image_size": ep.get("image_size")})
     return episodes, training
 
 
@@ -141,6 +144,8 @@ def read_csv(path: Path) -> list[dict]:
         for key in ("mark_minutes", "cpu_s", "return", "wall_s", "data_s", "update_s"):
             if key in row:
                 row[key] = float(row[key])
+        if "image_size" in row:
+            row["image_size"] = int(row["image_size"]) if row["image_size"] else None
         if "cpu_speed" in row:
             row["cpu_speed"] = float(row["cpu_speed"]) if row["cpu_speed"] else None
     return rows
