@@ -220,17 +220,16 @@ def tuning_markdown(episodes: Sequence[dict], budget: Budget, tasks: Sequence[st
     return "\n".join(lines) + "\n"
 
 
-def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
-                     tasks: Sequence[str]) -> str:
-    """Per method (its winning configuration) and CPU mark: success per task and over all tasks, the
-    mean over training seeds with the range, and the seeds counted."""
+def success_markdown(episodes: Sequence[dict], split: str, runs: Sequence[tuple[str, str | None]],
+                     marks: Sequence[float], tasks: Sequence[str], label: str = "configuration") -> str:
+    """Per (method, configuration) of `split` and CPU mark: success per task and over all tasks, the mean
+    over training seeds with the range, and the seeds counted."""
     table = success_by_seed(episodes)
-    lines = ["| method | configuration | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
+    lines = [f"| method | {label} | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
              "|---|---|---:|---:|" + "---:|" * (len(tasks) + 1)]
-    for method in METHODS:
-        config = winning.get(method)
+    for method, config in runs:
         for mark in marks:
-            per_task = table.get(("heldout", config, mark))
+            per_task = table.get((split, config, mark))
             if not per_task:
                 continue
             overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
@@ -240,23 +239,18 @@ def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: S
     return "\n".join(lines) + "\n"
 
 
+def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
+                     tasks: Sequence[str]) -> str:
+    """Per method (its winning configuration) and CPU mark, on the held-out split (`success_markdown`)."""
+    return success_markdown(episodes, "heldout", [(m, winning.get(m)) for m in METHODS], marks, tasks)
+
+
 def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs: Sequence[tuple[str, str]],
                       marks: Sequence[float], tasks: Sequence[str], split: str) -> str:
     """The few-demo experiment's tables: env success per (method, configuration) at each evaluated mark
     (mean over training seeds, range in brackets), then its offline figures at every mark (means over
     the seeds; ratios to the model-free baselines, below 1 beats them)."""
-    table = success_by_seed(episodes)
-    lines = ["| method | run | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
-             "|---|---|---:|---:|" + "---:|" * (len(tasks) + 1)]
-    for method, config in configs:
-        for mark in marks:
-            per_task = table.get((split, config, mark))
-            if not per_task:
-                continue
-            overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
-            cells = [_fmt(list(per_task[t].values())) if t in per_task else "-" for t in tasks]
-            lines.append(f"| {method} | {config} | {mark:g} | {len(overall)} | " + " | ".join(cells)
-                         + f" | {_fmt(list(overall.values())) if overall else '-'} |")
+    lines = [success_markdown(episodes, split, configs, marks, tasks, label="run")]
     lines += ["", "| method | run | CPU-min | seeds | steps | first action / mean | chunk / mean | frames k=1..K / copy "
               "| forward dynamics / copy | inverse dynamics first action / mean |", "|---|---|---:|---:|---:|---:|---:|---|---|---:|"]
     groups: dict[tuple, list[dict]] = defaultdict(list)
