@@ -18,7 +18,7 @@ from lerobot_pad.datasets.mixing import MixConfig, SourceSpec, mix_datasets
 from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, chosen_episodes, offline_jobs, train_job
 from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, write_ledger
-from lerobot_pad.evaluation.fair_results import gather_offline, read_offline, write_results
+from lerobot_pad.evaluation.fair_results import gather_offline, is_complete, read_results, write_results
 from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, sweeps
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
@@ -46,7 +46,8 @@ def test_the_runs_are_the_sweep_winners_on_the_held_out_split_with_three_demos_p
     video, adapt = runs["pad_video", 2], runs["pad_pretrain_adapt", 2]
     assert video.video_only and video.dataset == few_demo.MIXTURE and video.eval_marks == ()
     assert adapt.start == video and adapt.dataset == few_demo.ROBOT
-    assert video.marks[-1] + (adapt.marks[-1] - video.marks[-1]) == few_demo.MARKS[-1]  # 40 CPU-min in all
+    assert video.marks == (few_demo.PRETRAIN_MINUTES,) == (10.0,) and adapt.marks == (20.0, 40.0)  # 40 in all
+    assert {(c, r.offline) for (c, _), r in runs.items() if not r.offline} == {("act_robot", False)}
     assert runs["pad_cotrain_independent", 3].flags[-1] == "--policy.noise_levels=independent"
     order = [(r.config, r.seed) for r in few_demo.few_demo_runs(WINNERS, Budget())]
     assert order.index(("pad_video", 1)) < order.index(("pad_pretrain_adapt", 1)) < order.index(("pad_robot", 2))
@@ -116,9 +117,17 @@ def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_mi
     assert f"--policy.path={checkpoint / 'pretrained_model'}" in job.cmd
     assert not any(a.startswith(("--config_path=", "--policy.type=")) for a in job.cmd)  # the checkpoint's policy
     assert "--policy.optimizer_lr=3e-4" in job.cmd  # the winner's own flags stay
-    assert job.cmd[-3:] == ["--cpu_minutes_before=10", "--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
+    # the pretraining's own CPU minutes at its checkpoint (601 s), not its nominal mark
+    assert job.cmd[-3:] == ["--cpu_minutes_before=10.0167", "--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
     assert f"--dataset.root={tmp_path / 'data' / few_demo.ROBOT}" in job.cmd
     assert not any(a.startswith("--dataset.episodes") for a in job.cmd)
+    out = layout.train_dir(adapt)  # cut after its 20-minute checkpoint: it resumes, its count goes on from there
+    (out / "checkpoints" / "last" / "pretrained_model").mkdir(parents=True)
+    (out / "checkpoints" / "last" / "pretrained_model" / "train_config.json").write_text("{}")
+    write_ledger(out, [20, 40], [CpuCheckpoint(20.0, 500, 1201.0, 1300.0, 0.0, 1.0, str(out / "x"), cpu_speed=1.3)])
+    job.prepare(job)
+    assert "--resume=true" in job.cmd and job.cmd[-2:] == ["--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
+    assert not any(a.startswith("--cpu_minutes_before") for a in job.cmd)  # the ledger's 1201 s include it
 
     pretrain = train_job(layout, video)
     pretrain.prepare(pretrain)
@@ -139,6 +148,22 @@ def test_minutes_spent_before_a_run_count_towards_its_marks(tmp_path):
         loop.train(steps=1000)
     assert loop.saved == [5, 10]  # 30 s before + 5 x 6 s = 60 s; + 10 x 6 = 90 s
     assert [(r.mark_minutes, r.cpu_s) for r in read_ledger(tmp_path)] == [(1.0, 60.0), (1.5, 90.0)]
+
+
+def test_a_sweep_with_one_methods_winner_keeps_running_and_the_later_stages_wait(tmp_path, monkeypatch):
+    """winners.json holds a method once its sweep is done; until every method's is, the held-out and
+    few-demo stages refuse, and the tables are still written after each job."""
+    from lerobot_pad.cli import benchmark as cli
+
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "winners.json").write_text(json.dumps({"pad": {"config": "pad", "cpu_minutes": 20, "success": {}}}))
+    monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, finished=None, **kw: finished and finished("x", True) or {})
+    common = ["--output_dir", str(tmp_path / "out"), "--results_dir", str(results), "--bin_dir", str(BIN),
+              "--cpu_speed", "1"]
+    assert cli.main(["--stages", "tune,table", *common]) == 0
+    assert (results / "results.md").exists()
+    assert cli.main(["--stages", "fewdemo", *common]) == 1  # refused: a BenchmarkError, not a KeyError
 
 
 def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_path, monkeypatch):
@@ -172,15 +197,25 @@ def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):
                                     "image_ratio": [1.1, 0.8, 0.7], "forward_dynamics_image_ratio": [1.0, 0.7, 0.6],
                                     "inverse_dynamics_action_first_ratio": ratio - 0.1}))
     write_ledger(layout.train_dir(run), list(few_demo.MARKS), rows)
-    offline = gather_offline(layout, [run], ([], []))
+    offline = gather_offline(layout, [run])
     assert [(r["mark_minutes"], r["action_first_ratio"]) for r in offline] == [(10.0, "0.5000"), (20.0, "0.4000"),
                                                                                (40.0, "0.3000")]
     episodes = [{"split": "few_demo", "method": "pad", "config": "pad_robot", "seed": 1, "mark_minutes": 40.0,
                  "step": 400, "cpu_s": 2400.0, "cpu_speed": 1.0, "task": task, "episode": e, "success": int(e < 7),
-                 "steps": 50, "return": 1.0, "initial_state": f"[{e}]"} for task in HELDOUT.tasks for e in range(10)]
+                 "steps": 50, "return": 1.0, "initial_state": f"[{e}]", "image_size": budget.image_size}
+                for task in HELDOUT.tasks for e in range(10)]
     write_results(tmp_path / "results", episodes, [], budget, TUNING.tasks, HELDOUT.tasks, dict(WINNERS), offline)
     text = (tmp_path / "results" / "results.md").read_text()
     assert "## Few demos plus action-free video" in text
     assert "| pad | pad_robot | 40 | 1 | 70% | 70% | 70% | 70% | 70% |" in text
     assert "| pad | pad_robot | 20 | 1 | 200 | 0.40 | 0.50 | 1.10 / 0.80 / 0.70 | 1.00 / 0.70 / 0.60 | 0.30 |" in text
-    assert read_offline(tmp_path / "results")[0]["config"] == "pad_robot"
+    committed = read_results(tmp_path / "results")
+    assert committed[2][0]["config"] == "pad_robot"
+    training = [{"split": "few_demo", "method": "pad", "config": "pad_robot", "seed": 1, "mark_minutes": m,
+                 "cpu_speed": 1.0} for m in few_demo.MARKS]
+    assert is_complete(layout, run, committed[0], training, committed[2])
+    # a run cut before its offline figures were made is not complete: they are made on the next machine
+    assert not is_complete(layout, run, committed[0], training, committed[2][:2])
+    act = _runs()["act_robot", 1]
+    act_rows = [dict(r, method="act", config="act_robot") for r in committed[0]]
+    assert is_complete(layout, act, act_rows, [dict(r, config="act_robot") for r in training])  # no figures: ACT

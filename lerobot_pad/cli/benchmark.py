@@ -46,7 +46,6 @@ from lerobot_pad.evaluation.fair_results import (
     gather,
     gather_offline,
     is_complete,
-    read_offline,
     read_results,
     write_results,
 )
@@ -75,7 +74,8 @@ def _parser() -> argparse.ArgumentParser:
                    "<output_dir>/machine.json; see lerobot_pad.evaluation.cpu_speed)")
     p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
     p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
-                   help="where lerobot-pad-train, lerobot-pad-eval and lerobot-pad-collect-metaworld are")
+                   help="where lerobot-pad-train, lerobot-pad-eval, lerobot-pad-collect-metaworld, "
+                   "lerobot-pad-mix-datasets and lerobot-pad-evaluate-dataset are")
     return p
 
 
@@ -136,14 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     failed: list[str] = []
 
     committed = read_results(args.results_dir)  # what earlier machines finished and committed
-    committed_offline = read_offline(args.results_dir)
 
     def results(winning: dict[str, str] | None) -> None:
         runs = tuning_runs(budget)
         if winning:
             runs += heldout_runs(winning) + few_demo.few_demo_runs(winning, budget)
         episodes, training = gather(layout, runs, committed)
-        offline = gather_offline(layout, runs, committed, committed_offline)
+        offline = gather_offline(layout, runs, committed)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
                                   winning, offline):
             print(f"wrote {path}")
@@ -151,8 +150,15 @@ def main(argv: list[str] | None = None) -> int:
     def chosen() -> dict[str, str] | None:
         if forced:
             return forced
-        path = args.results_dir / "winners.json"
-        return {m: w["config"] for m, w in json.loads(path.read_text()).items()} if path.exists() else None
+        path = args.results_dir / "winners.json"  # a method has a winner once its sweep is complete
+        found = {m: w["config"] for m, w in json.loads(path.read_text()).items()} if path.exists() else {}
+        return found if set(found) == set(METHODS) else None  # the other stages need every method's
+
+    def needed_winners() -> dict[str, str]:
+        if (winning := chosen()) is None:
+            raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
+                                 "tune stage to the end first, or name them with --winners")
+        return winning
 
     def jobs_of(runs: list, offline_folder: str | None = None) -> list:
         """Each run's training and evaluations (and offline figures on the demos in `offline_folder`), but
@@ -166,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             if run.start is not None and f"train/{run.start.name}" not in names:
                 jobs.append(train_job(layout, run.start))
             jobs += [train_job(layout, run), *eval_jobs(layout, run)]
-            jobs += offline_jobs(layout, run, offline_folder) if offline_folder else []
+            jobs += offline_jobs(layout, run, offline_folder) if offline_folder and run.offline else []
             names |= {job.name for job in jobs}
         return jobs
 
@@ -179,17 +185,11 @@ def main(argv: list[str] | None = None) -> int:
             failed += [n for n, c in codes.items() if c]
             results(chosen())
         if "heldout" in stages:
-            winning = chosen()
-            if winning is None or set(winning) != set(METHODS):
-                raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
-                                     "tune stage to the end first, or name them with --winners")
+            winning = needed_winners()
             codes = run_jobs(jobs_of(heldout_runs(winning)), cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
         if "fewdemo" in stages:
-            winning = chosen()
-            if winning is None or set(winning) != set(METHODS):
-                raise BenchmarkError(f"no winner of every method in {args.results_dir / 'winners.json'}: run the "
-                                     "tune stage to the end first, or name them with --winners")
+            winning = needed_winners()
             data = [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
                     collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK,
                                 HELDOUT.demo_seed),

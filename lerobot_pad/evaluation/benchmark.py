@@ -4,7 +4,8 @@ checkpoint with lerobot-pad-eval on each task of the run's split (one lerobot-ev
 task's episodes start from the split's seed whatever else runs), and gather the rows.
 
 Every job is resumable: a training run that was cut off resumes from its last checkpoint (its CPU count
-continues from that checkpoint's), an evaluation is redone only if its episode log is incomplete. The
+continues from that checkpoint's), an evaluation is redone only if its episode log is incomplete or was
+made on frames of another size than the demos', offline figures only where their file is missing. The
 committed rows carry the work across machines: a run whose rows are complete there is not run again. Each
 job runs on one core of its own, one thread (OMP_NUM_THREADS=1), its data workers on the same core."""
 
@@ -91,7 +92,7 @@ class Layout:
 
     def episodes(self, split: Split) -> int:
         """Evaluation episodes per task and evaluated mark."""
-        return self.budget.tuning_eval_episodes if split is TUNING else self.budget.eval_episodes
+        return self.budget.tuning_eval_episodes if split == TUNING else self.budget.eval_episodes
 
 
 def collect_job(layout: Layout, split: Split, folder: str | None = None, episodes_per_task: int | None = None,
@@ -137,9 +138,10 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
     def flags() -> list[str]:
         """The run's flags, with what only exists once the jobs before it ran: the episodes it trains on
         and the checkpoint it starts from."""
+        checkpoint, minutes = start_point(layout, run)
         return train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out, layout.cpu_speed,
                            episodes=chosen_episodes(layout.data_root / run.dataset_name, run),
-                           start_checkpoint=start_checkpoint(layout, run))
+                           start_checkpoint=checkpoint, start_minutes=minutes)
 
     def done() -> bool:
         rows = read_ledger(out)
@@ -176,17 +178,18 @@ def chosen_episodes(root: Path, run: TrainingRun) -> list[int] | None:
     return [i for i, (source, *_) in enumerate(plan["episodes"]) if source != 0]  # source 0: the robot
 
 
-def start_checkpoint(layout: Layout, run: TrainingRun) -> Path | None:
-    """The pretrained_model folder `run` starts from: its `start` run's checkpoint at its last mark."""
+def start_point(layout: Layout, run: TrainingRun) -> tuple[Path | None, float | None]:
+    """(the pretrained_model folder `run` starts from, the reference CPU minutes spent to reach it): its
+    `start` run's checkpoint at its last mark; (None, None) for a run that starts from scratch."""
     if run.start is None:
-        return None
+        return None, None
     rows = read_ledger(layout.train_dir(run.start))
     last = layout.marks(run.start)[-1]
     row = next((r for r in rows if r.mark_minutes == last), None)
     if row is None:
         raise BenchmarkError(f"{run.name} starts from {run.start.name}, which has no checkpoint at {last:g} "
                              f"CPU-min in {layout.train_dir(run.start) / 'cpu_time.json'}")
-    return Path(row.checkpoint) / "pretrained_model"
+    return Path(row.checkpoint) / "pretrained_model", round(row.cpu_s / 60, 4)
 
 
 def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
@@ -223,9 +226,12 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
 
 def offline_jobs(layout: Layout, run: TrainingRun, test_folder: str) -> list[Job]:
     """lerobot-pad-evaluate-dataset of each of the run's checkpoints on the demos in the data root's
-    `test_folder` (PAD: with its other modes; the diffusion policy: its actions); none for other policies."""
-    if run.method not in ("pad", "diffusion"):
+    `test_folder` (PAD: with its other modes; the diffusion policy: its actions), for a run with `offline`
+    figures."""
+    if not run.offline:
         return []
+    if run.method not in ("pad", "diffusion"):
+        raise BenchmarkError(f"{run.name}: offline figures measure PAD and diffusion-policy checkpoints only")
     test = layout.data_root / test_folder
     jobs = []
     for mark in layout.marks(run):

@@ -42,12 +42,16 @@ def _run_key(run: TrainingRun) -> tuple[str, str, int]:
     return run.split.name, run.config, run.seed
 
 
-def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], training: Iterable[dict]) -> bool:
+def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], training: Iterable[dict],
+                offline: Iterable[dict] = ()) -> bool:
     """Whether the rows hold all of `run`: a checkpoint at each of its CPU marks, on a machine whose speed was
-    measured, and, at each evaluated mark, every episode of every task of its split."""
+    measured; at each evaluated mark, every episode of every task of its split, on frames of the demos'
+    size; and for a run with offline figures, their row at each mark."""
     key = _run_key(run)
     marks = {float(r["mark_minutes"]) for r in training if _run_of(r) == key and r.get("cpu_speed")}
     if not set(layout.marks(run)) <= marks:
+        return False
+    if run.offline and not set(layout.marks(run)) <= {float(r["mark_minutes"]) for r in offline if _run_of(r) == key}:
         return False
     ended = defaultdict(set)
     for r in episodes:
@@ -56,14 +60,14 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
 
-def read_results(results_dir: Path) -> tuple[list[dict], list[dict]]:
-    """(episode rows, training rows) committed in `results_dir` (none if it holds no CSV yet)."""
-    files = [Path(results_dir) / "episodes.csv", Path(results_dir) / "training.csv"]
-    return tuple(read_csv(f) if f.exists() else [] for f in files)  # type: ignore[return-value]
+def read_results(results_dir: Path) -> tuple[list[dict], list[dict], list[dict]]:
+    """(episode rows, training rows, offline rows) committed in `results_dir` (none where it holds no CSV)."""
+    paths = [Path(results_dir) / name for name in ("episodes.csv", "training.csv", "offline.csv")]
+    return tuple(read_csv(p) if p.exists() else [] for p in paths)  # type: ignore[return-value]
 
 
 def gather(layout: Any, runs: Iterable[TrainingRun],
-           committed: tuple[Sequence[dict], Sequence[dict]] = ((), ())) -> tuple[list[dict], list[dict]]:
+           committed: Sequence[Sequence[dict]] = ((), (), ())) -> tuple[list[dict], list[dict]]:
     """(episode rows, training rows) of every run: a run complete in the `committed` rows (an earlier
     machine's, read back from the results folder) keeps them; any other run gives the completed evaluations
     and checkpoints found under the layout's folders (an incomplete committed run is being redone there)."""
@@ -96,14 +100,16 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
     return episodes, training
 
 
-def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: tuple[Sequence[dict], Sequence[dict]],
-                   committed_offline: Sequence[dict] = ()) -> list[dict]:
-    """Offline rows of every run that has them: a run complete in the `committed` rows keeps its committed
-    offline rows; any other gives the figures found under the layout's folders."""
+def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]] = ((), (), ())
+                   ) -> list[dict]:
+    """Offline rows of every run that has them: a run complete in the `committed` rows (episodes, training,
+    offline) keeps its committed offline rows; any other gives the figures found under the layout's folders."""
     rows = []
     for run in runs:
+        if not run.offline:
+            continue
         if is_complete(layout, run, *committed):
-            rows += [r for r in committed_offline if _run_of(r) == _run_key(run)]
+            rows += [r for r in committed[2] if _run_of(r) == _run_key(run)]
             continue
         for checkpoint in read_ledger(layout.train_dir(run)):
             path = layout.offline_path(run, checkpoint.mark_minutes)
@@ -118,12 +124,6 @@ def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: tuple[Se
                     ("" if value is None else f"{value:.4f}")
             rows.append(row)
     return rows
-
-
-def read_offline(results_dir: Path) -> list[dict]:
-    """The offline rows committed in `results_dir` (none if it holds no offline.csv)."""
-    path = Path(results_dir) / "offline.csv"
-    return read_csv(path) if path.exists() else []
 
 
 def write_csv(path: Path, fields: Sequence[str], rows: Iterable[dict]) -> Path:

@@ -35,6 +35,9 @@ from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, Split, Trai
 FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds)
 ROBOT_DEMOS_PER_TASK = 3
 ROBOT_FRACTION = 0.7
+# the mixer repeats the robot demos to keep the fraction with more video; 12 demos (670 frames) need about
+# 23 repeats for all the video (some 6,700 frames), the mixer's default of 10 would take 40% of it
+MAX_ROBOT_REPEATS = 30
 ROBOT = "few_demo_robot"  # the robot demos' folder in the benchmark's data root
 MIXTURE = "few_demo_mix"  # the co-training dataset's folder
 TEST = "few_demo_test"  # the offline figures' demos
@@ -52,23 +55,23 @@ def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
     the first seed first), each pretraining before the run that adapts it."""
     table = sweeps(budget)
     pad, dp, act = (table[m][winners[m]] for m in ("pad", "diffusion", "act"))
-    robot = {"dataset": ROBOT, "marks": MARKS, "eval_marks": ENV_EVAL_MARKS}
+    robot = {"dataset": ROBOT, "marks": MARKS, "eval_marks": ENV_EVAL_MARKS, "offline": True}
     runs = []
     for seed in FEW_DEMO.train_seeds:
         video = TrainingRun(FEW_DEMO, "pad", "pad_video", seed, flags=pad, dataset=MIXTURE, video_only=True,
-                            marks=(PRETRAIN_MINUTES,), eval_marks=())
+                            marks=(PRETRAIN_MINUTES,), eval_marks=(), offline=True)
         runs += [
             TrainingRun(FEW_DEMO, "pad", "pad_robot", seed, flags=pad, **robot),
             TrainingRun(FEW_DEMO, "diffusion", "dp_robot", seed, flags=dp, **robot),
-            TrainingRun(FEW_DEMO, "act", "act_robot", seed, flags=act, **robot),
+            TrainingRun(FEW_DEMO, "act", "act_robot", seed, flags=act, **{**robot, "offline": False}),
             TrainingRun(FEW_DEMO, "pad", "pad_cotrain", seed, flags=pad, dataset=MIXTURE, marks=MARKS,
-                        eval_marks=ENV_EVAL_MARKS),
+                        eval_marks=ENV_EVAL_MARKS, offline=True),
             video,
             TrainingRun(FEW_DEMO, "pad", "pad_pretrain_adapt", seed, flags=pad, start=video,
                         **{**robot, "marks": tuple(m for m in MARKS if m > PRETRAIN_MINUTES)}),
             TrainingRun(FEW_DEMO, "pad", "pad_cotrain_independent", seed,
                         flags=(*pad, "--policy.noise_levels=independent"), dataset=MIXTURE, marks=MARKS,
-                        eval_marks=ENV_EVAL_MARKS),
+                        eval_marks=ENV_EVAL_MARKS, offline=True),
         ]
     return runs
 
@@ -80,5 +83,6 @@ def mix_command(script: str, data_root: Path) -> list[str]:
     return [script, "--robot", f"{data_root / ROBOT}={dataset_repo_id(ROBOT)}",
             "--video", f"{heldout}={HELDOUT.repo_id}", "--video_skip_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
             "--video", f"{tuning}={TUNING.repo_id}", "--video_skip_episodes_per_task", "0",
-            "--robot_fraction", f"{ROBOT_FRACTION:g}", "--dataset.root", str(data_root / MIXTURE),
+            "--robot_fraction", f"{ROBOT_FRACTION:g}", "--max_robot_repeats", str(MAX_ROBOT_REPEATS),
+            "--dataset.root", str(data_root / MIXTURE),
             "--dataset.repo_id", dataset_repo_id(MIXTURE), "--no_progress"]

@@ -126,6 +126,7 @@ class TrainingRun:
     marks: tuple[float, ...] | None = None  # CPU-minute checkpoints (default: the split's)
     eval_marks: tuple[float, ...] | None = None  # the marks evaluated in the env (default: the split's)
     start: TrainingRun | None = None  # starts from this run's last checkpoint, its CPU minutes counted
+    offline: bool = False  # also measured offline at every mark (lerobot-pad-evaluate-dataset)
 
     @property
     def name(self) -> str:
@@ -145,29 +146,30 @@ def run_marks(run: TrainingRun, budget: Budget) -> tuple[float, ...]:
     """The CPU minutes at which `run` checkpoints."""
     if run.marks is not None:
         return run.marks
-    return budget.tuning_cpu_minutes if run.split is TUNING else budget.cpu_minutes
+    return budget.tuning_cpu_minutes if run.split == TUNING else budget.cpu_minutes
 
 
 def run_eval_marks(run: TrainingRun, budget: Budget) -> tuple[float, ...]:
     """The marks whose checkpoints `run` evaluates in the env."""
     if run.eval_marks is not None:
         return run.eval_marks
-    return (budget.tuning_eval_minutes,) if run.split is TUNING else budget.cpu_minutes
+    return (budget.tuning_eval_minutes,) if run.split == TUNING else budget.cpu_minutes
 
 
 def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: Path,
                 output_dir: Path, cpu_speed: float = 1.0, episodes: Sequence[int] | None = None,
-                start_checkpoint: Path | None = None) -> list[str]:
+                start_checkpoint: Path | None = None, start_minutes: float | None = None) -> list[str]:
     """lerobot-pad-train's flags for `run`: the configuration's (or, for a run with a `start`, the
-    `start_checkpoint` to fine-tune), then the shared ones from the budget, `episodes` of the dataset when
-    given; the last two are the CPU marks and this machine's speed (lerobot_pad.evaluation.cpu_speed)."""
+    `start_checkpoint` to fine-tune, reached after `start_minutes`), then the shared ones from the budget,
+    `episodes` of the dataset when given; the last two are the CPU marks and this machine's speed
+    (lerobot_pad.evaluation.cpu_speed)."""
     flags = list(run.flags if run.flags is not None else sweeps(budget)[run.method][run.config])
     for flag in flags:
         if flag.split("=", 1)[0] in SHARED_FLAGS + RUN_FLAGS:
             raise ValueError(f"{run.config}: {flag.split('=', 1)[0]} is the budget's, the same for every method")
     if run.start is not None:
-        if start_checkpoint is None:
-            raise ValueError(f"{run.config} starts from {run.start.name}: pass its checkpoint")
+        if start_checkpoint is None or start_minutes is None:
+            raise ValueError(f"{run.config} starts from {run.start.name}: pass its checkpoint and CPU minutes")
         # the policy and its settings come from the checkpoint; only the configuration's own extras stay
         flags = [f"--policy.path={start_checkpoint}",
                  *(f for f in flags if not f.startswith(("--config_path=", "--policy.type=")))]
@@ -175,7 +177,7 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
              for f in flags]
     if episodes is not None:
         flags.append(f"--dataset.episodes=[{','.join(str(e) for e in episodes)}]")
-    before = [f"--cpu_minutes_before={run_marks(run.start, budget)[-1]:g}"] if run.start is not None else []
+    before = [f"--cpu_minutes_before={start_minutes:g}"] if run.start is not None else []
     return [*flags, f"--dataset.repo_id={dataset_repo_id(run.dataset_name)}",
             f"--dataset.root={data_root / run.dataset_name}",
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
