@@ -35,8 +35,8 @@ from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, Split, Trai
 FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds)
 ROBOT_DEMOS_PER_TASK = 3
 ROBOT_FRACTION = 0.7
-# the mixer repeats the robot demos to keep the fraction with more video; 12 demos (670 frames) need about
-# 23 repeats for all the video (some 6,700 frames), the mixer's default of 10 would take 40% of it
+# the mixer repeats the robot demos to keep the fraction with more video: the 12 demos (670 frames) take 28
+# repeats for all 8,017 video frames; at the mixer's default of 10 it would take 2,874 of them
 MAX_ROBOT_REPEATS = 30
 ROBOT = "few_demo_robot"  # the robot demos' folder in the benchmark's data root
 MIXTURE = "few_demo_mix"  # the co-training dataset's folder
