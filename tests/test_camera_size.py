@@ -9,7 +9,7 @@ import torch
 from lerobot.scripts import lerobot_eval
 
 from lerobot_pad.datasets.metaworld.recording import resize_image
-from lerobot_pad.evaluation.camera_size import resized_frames, stored_camera_size
+from lerobot_pad.evaluation.camera_size import CONVERTERS, resized_frames, stored_camera_size
 
 
 def _frames(batch: int = 2, side: int = 120) -> np.ndarray:
@@ -30,18 +30,22 @@ def test_camera_frames_are_resized_as_the_collector_stores_them_and_nothing_else
     assert resized_frames(depth_like, 24) is depth_like
 
 
-def test_the_rollouts_converter_gives_the_policy_the_stored_size_while_the_flag_is_on():
+@pytest.mark.parametrize("name", [n for n in CONVERTERS if hasattr(lerobot_eval, n)])
+def test_the_rollouts_converters_give_the_policy_the_stored_size_while_the_flag_is_on(name):
+    """0.4.4's rollout converts with preprocess_observation; 0.5+ also with prepare_canonical_observation
+    (Meta-World's frames already under LeRobot's keys)."""
     frames = _frames(batch=1)
-    raw = {"pixels": frames, "agent_pos": np.zeros((1, 4))}
-    convert = lerobot_eval.preprocess_observation
+    key = "pixels" if name == "preprocess_observation" else "observation.image"
+    raw = {key: frames, "agent_pos": np.zeros((1, 4))}
+    convert = getattr(lerobot_eval, name)
     with stored_camera_size(24):
-        batch = lerobot_eval.preprocess_observation(raw)
-    assert lerobot_eval.preprocess_observation is convert  # restored
+        batch = getattr(lerobot_eval, name)(raw)
+    assert getattr(lerobot_eval, name) is convert  # restored
     image = batch["observation.image"]
     assert tuple(image.shape) == (1, 3, 24, 24)
     expected = torch.from_numpy(resize_image(frames[0], 24).copy()).permute(2, 0, 1).float() / 255
     torch.testing.assert_close(image[0], expected)
-    assert tuple(lerobot_eval.preprocess_observation(raw)["observation.image"].shape) == (1, 3, 120, 120)
+    assert tuple(getattr(lerobot_eval, name)(raw)["observation.image"].shape) == (1, 3, 120, 120)
     with pytest.raises(ValueError, match="positive"), stored_camera_size(0):
         pass
 
