@@ -16,7 +16,7 @@ from test_mixing import make_source
 from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install
 from lerobot_pad.datasets.mixing import MixConfig, SourceSpec, mix_datasets
 from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, chosen_episodes, offline_jobs, train_job
+from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, chosen_episodes, mix_job, offline_jobs, train_job
 from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, write_ledger
 from lerobot_pad.evaluation.fair_results import gather_offline, is_complete, read_results, write_results
 from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, sweeps
@@ -99,6 +99,22 @@ def test_the_pretraining_trains_on_the_mixtures_video_episodes_and_the_others_on
     assert all(flags[e] == {False} for e in set(flags) - set(video))
     for config in ("pad_robot", "dp_robot", "pad_cotrain", "pad_pretrain_adapt"):
         assert chosen_episodes(data_root / runs[config, 1].dataset_name, runs[config, 1]) is None
+
+
+def test_a_mixture_is_done_only_if_made_from_the_same_sources_and_settings(data_root, tmp_path):
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    (tmp_path / "data").symlink_to(data_root, target_is_directory=True)
+    robot, video = f"{data_root / few_demo.ROBOT}=local/robot", f"{data_root / HELDOUT.name}=local/heldout"
+
+    def job(fraction: str, repeats: str, *videos: str):
+        cmd = ["mix", "--robot", robot, *(a for v in videos for a in ("--video", v)), "--robot_fraction", fraction,
+               "--max_robot_repeats", repeats]
+        return mix_job(layout, few_demo.MIXTURE, cmd, after=())
+
+    assert job("0.5", "10", video).done()  # the fixture's mixture
+    assert not job("0.5", "30", video).done()  # another plan: the tool runs (and refuses to overwrite)
+    assert not job("0.7", "10", video).done()
+    assert not job("0.5", "10", video, video).done()
 
 
 def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_minutes(data_root, tmp_path):

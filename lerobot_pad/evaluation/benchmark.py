@@ -116,17 +116,28 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
 
 def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -> Job:
     """lerobot-pad-mix-datasets writing the data root's `folder` (`cmd`, resumable); done when the
-    mixture holds every episode of its plan."""
+    mixture holds every episode of its plan and that plan was made from the same sources and settings as
+    `cmd`'s, which names --robot, each --video, --robot_fraction and --max_robot_repeats (another mixture
+    there is left for the tool to refuse, with its message)."""
     from lerobot_pad.datasets.mixing.job import MIX_INFO
 
     root = layout.data_root / folder
+
+    def value(flag: str) -> str:
+        return cmd[cmd.index(flag) + 1]
 
     def done() -> bool:
         info, plan = root / "meta" / "info.json", root / MIX_INFO
         if not (info.exists() and plan.exists()):
             return False
-        wanted = len(json.loads(plan.read_text())["plan"]["episodes"])
-        return json.loads(info.read_text()).get("total_episodes", 0) >= wanted
+        recorded = json.loads(plan.read_text())
+        request = recorded["request"]
+        sources = [request["robot"]["root"], *(v["root"] for v in request["videos"])]
+        wanted = [value("--robot").split("=")[0], *(cmd[i + 1].split("=")[0] for i, a in enumerate(cmd) if a == "--video")]
+        settings = (float(value("--robot_fraction")), int(value("--max_robot_repeats")))
+        if sources != wanted or (request["robot_fraction"], request["max_robot_repeats"]) != settings:
+            return False
+        return json.loads(info.read_text()).get("total_episodes", 0) >= len(recorded["plan"]["episodes"])
 
     return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"data_{folder}.log", done, after=tuple(after))
 
