@@ -54,10 +54,11 @@ def main(argv: list[str] | None = None) -> None:
     paired, rest = take_flag(rest, PAIRED)
     if paired not in (None, "true", "false"):
         raise SystemExit(f"{PAIRED} takes true or false, got {paired!r}.")
-    image_size, rest = take_flag(rest, IMAGE_SIZE)
-    if image_size is not None and not (image_size.isdigit() and int(image_size) > 0):
+    image_flag, rest = take_flag(rest, IMAGE_SIZE)
+    if image_flag is not None and not (image_flag.isdigit() and int(image_flag) > 0):
         raise SystemExit(f"{IMAGE_SIZE} takes the side in pixels of the stored demos' frames (e.g. 96), "
-                         f"got {image_size!r}.")
+                         f"got {image_flag!r}.")
+    image_size = None if image_flag is None else int(image_flag)
     evaluate = lerobot_eval.eval_policy_all
     if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
         raise SystemExit(
@@ -80,10 +81,9 @@ def main(argv: list[str] | None = None) -> None:
             if paired == "true":
                 stack.enter_context(paired_episodes())
             if image_size is not None:
-                stack.enter_context(stored_camera_size(int(image_size)))
+                stack.enter_context(stored_camera_size(image_size))
             if episode_log_path:
-                size = None if image_size is None else int(image_size)
-                stack.enter_context(episode_log(Path(episode_log_path), image_size=size))
+                stack.enter_context(episode_log(Path(episode_log_path), image_size=image_size))
             lerobot_eval.main()
     finally:
         lerobot_eval.eval_policy_all = evaluate

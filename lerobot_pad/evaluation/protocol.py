@@ -164,9 +164,11 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
     `episodes` of the dataset when given; the last two are the CPU marks and this machine's speed
     (lerobot_pad.evaluation.cpu_speed)."""
     flags = list(run.flags if run.flags is not None else sweeps(budget)[run.method][run.config])
-    for flag in flags:
-        if flag.split("=", 1)[0] in SHARED_FLAGS + RUN_FLAGS:
-            raise ValueError(f"{run.config}: {flag.split('=', 1)[0]} is the budget's, the same for every method")
+    for name in (flag.split("=", 1)[0] for flag in flags):
+        if name in SHARED_FLAGS:
+            raise ValueError(f"{run.config}: {name} is the budget's, the same for every method")
+        if name in RUN_FLAGS:
+            raise ValueError(f"{run.config}: {name} is set by the protocol for the runs that need it")
     if run.start is not None:
         if start_checkpoint is None or start_minutes is None:
             raise ValueError(f"{run.config} starts from {run.start.name}: pass its checkpoint and CPU minutes")
