@@ -246,7 +246,7 @@ class FakeProcess:
         pass
 
 
-def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path):
+def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path, capsys):
     finished: set[str] = {"old"}
     started = []
 
@@ -266,6 +266,9 @@ def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path):
     assert all(len(cpus) == 1 and cpus <= {0, 1} for _, cpus, _ in started)
     assert {s[2] for s in started} == {"1"}
     assert started[0][1] != started[1][1]  # two at once: one core each
+    tallies = [line.split("; ")[1] for line in capsys.readouterr().out.splitlines() if "exit" in line]
+    assert tallies[-1] == "4 of 6 jobs done, 0 running"  # bad failed, c never ran
+    assert sorted(int(t.split()[0]) for t in tallies) == [2, 2, 3, 4]  # the failed one does not count
 
 
 def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks_checkpoint(tmp_path):

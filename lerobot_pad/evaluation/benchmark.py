@@ -270,7 +270,7 @@ def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_
              finished: Callable[[str, bool], None] | None = None) -> dict[str, int]:
     """Runs the jobs not yet done, one per core, each pinned to its core, in list order once the jobs it
     comes `after` succeeded (a job after a failed one is skipped); `finished(name, ok)` is called as each
-    ends. Returns {name: exit code} of those run."""
+    ends, after a line that tells how many of the jobs are done. Returns {name: exit code} of those run."""
     state = {job.name: ("done" if job.done() else "todo") for job in jobs}
     for name, status in state.items():
         if status == "done":
@@ -305,7 +305,9 @@ def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_
                     codes[name] = code
                     ok = code == 0 and next(j for j in jobs if j.name == name).done()
                     state[name] = "done" if ok else "failed"
-                    print(f"{'finished' if ok else 'FAILED'}: {name} (exit {code})", flush=True)
+                    tally = sum(s == "done" for s in state.values())
+                    print(f"{'finished' if ok else 'FAILED'}: {name} (exit {code}); {tally} of {len(jobs)} "
+                          f"jobs done, {len(live)} running", flush=True)
                     if finished is not None:
                         finished(name, ok)
                     started = True  # a core is free: look again before deciding nothing is left
