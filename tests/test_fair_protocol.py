@@ -20,8 +20,18 @@ from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
 from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
 from lerobot_pad.evaluation import protocol
 from lerobot_pad.evaluation.benchmark import BenchmarkError, Job, Layout, eval_jobs, run_jobs, train_job
-from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, checkpoint_at, read_ledger, tree_cpu_seconds, write_ledger
+from lerobot_pad.evaluation.cpu_time import (
+    CpuCheckpoint,
+    ResumePoint,
+    checkpoint_at,
+    read_ledger,
+    read_resume_point,
+    tree_cpu_seconds,
+    write_ledger,
+)
+from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.fair_results import (
+    gather,
     heldout_markdown,
     pairing_mismatches,
     winners,
@@ -104,8 +114,9 @@ class FakeLeRobotTrain:
     """LeRobot's training loop as far as the cadence sees it: validate, then update_policy, step += 1,
     save when step % cfg.save_freq == 0. Each update costs `cpu_per_step` CPU seconds."""
 
-    def __init__(self, output_dir: Path, cpu_per_step: float, resume: bool = False) -> None:
-        self.cpu_now, self.cpu_per_step = 0.0, cpu_per_step
+    def __init__(self, output_dir: Path, cpu_per_step: float, resume: bool = False, cpu_per_save: float = 0.0,
+                 cut_at: int | None = None) -> None:
+        self.cpu_now, self.cpu_per_step, self.cpu_per_save, self.cut_at = 0.0, cpu_per_step, cpu_per_save, cut_at
         self.cfg = SimpleNamespace(output_dir=output_dir, save_freq=10, resume=resume)
         self.saved: list[int] = []
 
@@ -121,6 +132,8 @@ class FakeLeRobotTrain:
 
     def save_checkpoint(self, checkpoint_dir, step, **kwargs):
         self.saved.append(step)
+        self.cpu_now += self.cpu_per_save
+        checkpoint_dir.mkdir(parents=True)
 
     def train(self, steps: int, first_step: int = 0) -> None:
         config = self.config_class()
@@ -129,10 +142,15 @@ class FakeLeRobotTrain:
         config.validate()
         step = first_step
         for _ in range(steps):
+            if step == self.cut_at:
+                raise KeyboardInterrupt  # the session ends
             self.update_policy()
             step += 1
             if step % config.save_freq == 0:
-                self.save_checkpoint(checkpoint_dir=Path(config.output_dir) / f"{step:06d}", step=step)
+                checkpoints = Path(config.output_dir) / "checkpoints"
+                self.save_checkpoint(checkpoint_dir=checkpoints / f"{step:06d}", step=step)
+                (checkpoints / "last").unlink(missing_ok=True)  # then LeRobot moves `last` to it
+                (checkpoints / "last").symlink_to(f"{step:06d}")
 
 
 def test_the_cadence_saves_at_each_cpu_mark_and_stops_after_the_last(tmp_path):
@@ -159,6 +177,53 @@ def test_the_cadence_saves_at_each_cpu_mark_and_stops_after_the_last(tmp_path):
         again.train(steps=1000, first_step=9)
     assert again.saved == [13]  # 63 + 4 x 7 = 91 >= 90
     assert [r.mark_minutes for r in read_ledger(tmp_path)] == [0.5, 1.0, 1.5]
+
+
+def test_resume_points_between_marks_are_not_counted_and_a_cut_run_resumes_from_the_newest(tmp_path):
+    """Marks at 1 and 2 CPU-min, a resume point every 15 CPU-s; each save costs 5 CPU-s, not counted for a
+    resume point. Cut after step 12, the run resumes from the point at step 12 with its CPU count."""
+    loop = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, cpu_per_save=5.0, cut_at=13)
+    clock = iter(range(0, 10**6, 2))
+    cadence = CpuCadence([1.0, 2.0], clock=lambda: next(clock), cpu=lambda: loop.cpu_now, resume_minutes=0.25)
+    install(loop, loop.config_class, cadence)
+    with pytest.raises(KeyboardInterrupt):
+        loop.train(steps=1000)
+    assert loop.saved == [3, 6, 9, 12]  # points at 21 and 42 CPU-s, the 1-minute mark at 63, a point at 84
+    (row,) = read_ledger(tmp_path)
+    assert (row.mark_minutes, row.step, row.cpu_s) == (1.0, 9, 68.0)  # 63 and its own save: the points' are not
+    point = read_resume_point(tmp_path)
+    assert (point.step, point.cpu_s) == (12, 89.0)
+    checkpoints = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert checkpoints == ["000009", "000012", "last"]  # older resume points deleted once `last` moved on
+
+    again = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    clock2 = iter(range(0, 10**6, 2))
+    cadence2 = CpuCadence([1.0, 2.0], clock=lambda: next(clock2), cpu=lambda: again.cpu_now, resume_minutes=0.25)
+    install(again, again.config_class, cadence2)
+    with pytest.raises(BudgetSpent):
+        again.train(steps=1000, first_step=12)
+    assert again.saved == [15, 17]  # a point at 89 + 21 = 110 CPU-s, the 2-minute mark at 124
+    rows = read_ledger(tmp_path)
+    assert [(r.mark_minutes, r.step, r.cpu_s) for r in rows] == [(1.0, 9, 68.0), (2.0, 17, 124.0)]
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["000009", "000017", "last"]
+
+
+def test_a_ledger_row_newer_than_last_is_trained_for_again(tmp_path):
+    """Cut between the save of the 1-minute mark and LeRobot's move of `last`: the run resumes from the
+    checkpoint `last` names, and the mark is cut again."""
+    (tmp_path / "checkpoints" / "000004").mkdir(parents=True)
+    (tmp_path / "checkpoints" / "last").symlink_to("000004")
+    row = CpuCheckpoint(1.0, 9, 63.0, 70.0, 0.1, 0.5, str(tmp_path / "checkpoints" / "000009"), cpu_speed=1.0)
+    write_ledger(tmp_path, [1.0], [row], ResumePoint(4, 28.0, 30.0, str(tmp_path / "checkpoints" / "000004"), 1.0))
+    again = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    clock = iter(range(0, 10**6, 2))
+    cadence = CpuCadence([1.0], clock=lambda: next(clock), cpu=lambda: again.cpu_now)
+    install(again, again.config_class, cadence)
+    with pytest.raises(BudgetSpent):
+        again.train(steps=1000, first_step=4)
+    assert again.saved == [9]  # 28 + 5 x 7 = 63
+    (row,) = read_ledger(tmp_path)
+    assert (row.step, row.cpu_s) == (9, 63.0) and row.wall_s > 30 + 5 * 2  # its wall clock goes on from 30 s too
 
 
 def test_on_a_slower_machine_a_mark_takes_more_of_its_cpu_seconds(tmp_path):
@@ -228,6 +293,41 @@ def test_lerobot_pad_train_checkpoints_at_a_cpu_mark_through_lerobot_train(toy_d
     assert Path(row.checkpoint) == out / "checkpoints" / f"{row.step:06d}"
     assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()
     PadPolicy.from_pretrained(Path(row.checkpoint) / "pretrained_model")
+
+
+def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_dataset_root, tmp_path):
+    from test_lerobot_cli import TINY
+
+    from lerobot_pad.datasets.toy import TOY_REPO_ID
+
+    out = tmp_path / "run"
+    cadence = ["--checkpoint_cpu_minutes=0.4", "--resume_cpu_minutes=0.1"]
+    cmd = [str(BIN / "lerobot-pad-train"), *cadence, *TINY, f"--dataset.repo_id={TOY_REPO_ID}",
+           f"--dataset.root={toy_dataset_root}", "--steps=100000", f"--output_dir={out}"]
+    child = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 300
+        while read_resume_point(out) is None:  # the first resume point: then the session ends
+            assert child.poll() is None and time.monotonic() < deadline, child.stderr.read().decode()[-4000:]
+            time.sleep(0.2)
+        time.sleep(1.0)  # LeRobot moves `last` to it after the save
+    finally:
+        child.kill()
+        child.wait()
+    point = read_resume_point(out)
+    assert read_ledger(out) == [] and (out / "checkpoints" / "last").resolve().name == f"{point.step:06d}"
+
+    resume = [str(BIN / "lerobot-pad-train"), *cadence,
+              f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}",
+              "--resume=true"]
+    result = subprocess.run(resume, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-4000:]
+    (row,) = read_ledger(out)
+    assert row.mark_minutes == 0.4 and row.step > point.step and row.cpu_s >= 24.0
+    assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()
+    assert not (out / "checkpoints" / f"{point.step:06d}").exists()  # a resume point is not kept past the mark
+    again = subprocess.run(resume, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0 and "nothing to train" in again.stdout  # every mark is there
 
 
 # -- jobs --------------------------------------------------------------------------------------------
@@ -316,6 +416,52 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     assert not first.done()  # an evaluation on the env's own frames is redone
     log.write_text("".join(json.dumps({**r, "image_size": Budget().image_size}) + "\n" for r in rows))
     assert first.done()
+
+
+def test_a_cut_evaluation_goes_on_after_the_episodes_it_finished(tmp_path):
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    run = TrainingRun(HELDOUT, "pad", "pad", 1)
+    out = layout.train_dir(run)
+    row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"), cpu_speed=1.0)
+    write_ledger(out, [10, 20, 40], [row])
+    job = eval_jobs(layout, run)[0]  # the 10-minute mark, the first task
+    seed, n, size, task = HELDOUT.eval_seed, Budget().eval_episodes, Budget().image_size, HELDOUT.tasks[0]
+    job.prepare(job)
+    assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd
+
+    def episode(i: int, number: int, ended: bool = True) -> str:
+        return json.dumps({"task": task, "episode": number, "seed": seed + i, "initial_state": [i], "success": True,
+                           "steps": 50, "return": 1.0, "image_size": size, "ended": ended}) + "\n"
+
+    log = layout.eval_dir(run, 10.0, task) / "episodes.jsonl"
+    log.write_text("".join(episode(i, i) for i in range(4)) + episode(4, 4, ended=False))
+    job.prepare(job)  # the session was cut during episode 4
+    assert f"--seed={seed + 4}" in job.cmd and f"--eval.n_episodes={n - 4}" in job.cmd
+    assert [r["seed"] for r in read_episodes(log)] == [seed + i for i in range(4)]
+    with log.open("a") as f:  # the resumed lerobot-eval numbers its episodes from 0 again
+        f.write("".join(episode(i, i - 4) for i in range(4, n)))
+    (log.parent / "eval_info.json").write_text("{}")
+    assert job.done()
+    episodes, _ = gather(layout, [run])
+    assert sorted(e["episode"] for e in episodes if e["task"] == task) == list(range(n))  # by their seeds
+
+    redone = CpuCheckpoint(10.0, 41, 602.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000041"), cpu_speed=1.0)
+    write_ledger(out, [10, 20, 40], [redone])
+    job.prepare(job)  # the training was redone: the episodes of its old checkpoint do not count
+    assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd and not log.exists()
+
+
+def test_a_job_done_since_the_stage_began_is_not_run(tmp_path):
+    finished: set[str] = set()
+
+    def launch(cmd, env, log, cpus):
+        finished.add(cmd[0])
+        finished.add("b")  # another benchmark on the same folder finished b meanwhile
+        return FakeProcess(0)
+
+    jobs = [Job(name, [name], tmp_path / f"{name}.log", lambda name=name: name in finished, after=after)
+            for name, after in (("a", ()), ("b", ("a",)))]
+    assert run_jobs(jobs, cores=[0], launch=launch, sleep=lambda s: None) == {"a": 0}
 
 
 # -- evaluation pairing ------------------------------------------------------------------------------

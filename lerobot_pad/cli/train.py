@@ -18,22 +18,36 @@ that a mark buys the same compute on a faster or slower machine. Default 1: this
 --cpu_minutes_before=M counts M reference CPU-minutes already spent on the policy before this run (a
 pretraining whose checkpoint `--policy.path` names) into its marks: with M=10 and marks 20,40 the run
 checkpoints after 10 and 30 minutes of its own, and its ledger shows the totals.
+
+--resume_cpu_minutes=R also saves, every R CPU-minutes between the marks, a checkpoint to resume from
+after a cut (a killed session): it is not a mark, its save's CPU time is not counted, and each one
+replaces the one before. `--resume=true` continues from whichever checkpoint `last` names, the ledger
+row or the resume point, with that checkpoint's CPU count.
 """
 
 from __future__ import annotations
 
 import functools
+import shutil
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from lerobot_pad.cli.flags import answer_help, take_flag
-from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, tree_cpu_seconds, write_ledger
+from lerobot_pad.evaluation.cpu_time import (
+    CpuCheckpoint,
+    ResumePoint,
+    read_ledger,
+    read_resume_point,
+    tree_cpu_seconds,
+    write_ledger,
+)
 
 FLAG = "--checkpoint_cpu_minutes"
 SPEED_FLAG = "--cpu_speed"
 BEFORE_FLAG = "--cpu_minutes_before"
+RESUME_FLAG = "--resume_cpu_minutes"
 NEVER = 2**62  # a save_freq no step reaches
 CHECK_SECONDS = 1.0  # how often (wall clock) the CPU time is read
 
@@ -60,16 +74,24 @@ def take_marks(argv: Sequence[str]) -> tuple[list[float], list[str]]:
 
 class CpuCadence:
     """Hooks on LeRobot's training loop: after each update it reads the process tree's CPU time and,
-    past the next mark, makes the loop's next save check true (save_freq 1) for one step."""
+    past the next mark (or, every `resume_minutes`, a resume point), makes the loop's next save check true
+    (save_freq 1) for one step."""
 
     def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds,
-                 cpu_speed: float = 1.0, minutes_before: float = 0.0) -> None:
+                 cpu_speed: float = 1.0, minutes_before: float = 0.0, resume_minutes: float | None = None) -> None:
         self.marks, self.clock, self.cpu, self.cpu_speed = list(marks), clock, cpu, cpu_speed
         self.all_marks = list(marks)
         self.cfg = None
         self.rows: list[CpuCheckpoint] = []
         # reference CPU seconds spent before this process: a pretraining's, or a resumed run's so far
         self.offset = 60.0 * minutes_before
+        self.wall_offset = 0.0  # a resumed run's wall seconds so far
+        self.excluded = 0.0  # this machine's CPU seconds spent saving resume points: not the run's budget
+        self.resume_s = None if resume_minutes is None else 60.0 * resume_minutes
+        self.point: ResumePoint | None = None  # the newest resume point
+        self.next_point = float("inf")  # the reference CPU seconds of the next resume point
+        self.point_due = False
+        self.stale: Path | None = None  # a resume point's checkpoint to delete once `last` has moved on
         self.start = clock()
         self.next_check = self.start
         self.due: float | None = None  # the mark whose checkpoint the next save is
@@ -83,23 +105,47 @@ class CpuCadence:
     def output_dir(self) -> Path:
         return Path(self.cfg.output_dir)
 
+    @property
+    def last_link(self) -> Path:
+        return self.output_dir / "checkpoints" / "last"
+
     def configured(self, cfg) -> None:
-        """After TrainPipelineConfig.validate: take over save_freq; a resumed run's CPU count continues."""
+        """After TrainPipelineConfig.validate: take over save_freq; a resumed run's CPU count continues
+        from the checkpoint LeRobot resumes from (`last`: a mark's or a resume point's)."""
         self.cfg = cfg
         cfg.save_freq = NEVER
         if getattr(cfg, "resume", False):
-            self.rows = read_ledger(self.output_dir)
-            if self.rows:
-                self.offset = self.rows[-1].cpu_s
-                self.marks = [m for m in self.marks if m > self.rows[-1].mark_minutes]
+            self.resume_from(read_ledger(self.output_dir), read_resume_point(self.output_dir))
         if not self.marks:
-            raise SystemExit(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}).")
+            print(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}); nothing "
+                  "to train.", flush=True)
+            raise SystemExit(0)
+        if self.resume_s is not None:
+            self.next_point = self.offset + self.resume_s
+
+    def resume_from(self, rows: list[CpuCheckpoint], point: ResumePoint | None) -> None:
+        """Continue the counts of the checkpoint `last` names. A ledger row newer than it (a run cut between
+        its save and LeRobot's move of `last`) is dropped: its mark is trained for again."""
+        name = self.last_link.resolve().name if self.last_link.exists() else ""
+        target = int(name) if name.isdigit() else None  # LeRobot names a checkpoint by its step
+        if target is not None:
+            rows = [r for r in rows if r.step <= target]
+            point = point if point is not None and point.step == target else None
+        self.rows, self.point = rows, point
+        newest = max([*rows[-1:], *([point] if point else [])], key=lambda c: c.step, default=None)
+        if newest is not None:
+            self.offset, self.wall_offset = newest.cpu_s, newest.wall_s
+        if rows:
+            self.marks = [m for m in self.marks if m > rows[-1].mark_minutes]
 
     def cpu_s(self) -> float:
         """The run's CPU seconds so far, in reference seconds."""
-        return self.offset + self.cpu() / self.cpu_speed
+        return self.offset + (self.cpu() - self.excluded) / self.cpu_speed
 
     def before_update(self) -> None:
+        if self.stale is not None and not (self.last_link.exists() and self.last_link.resolve() == self.stale.resolve()):
+            shutil.rmtree(self.stale, ignore_errors=True)  # `last` has moved to the checkpoint after it
+            self.stale = None
         if self.done:
             raise BudgetSpent
         now = self.clock()
@@ -111,23 +157,46 @@ class CpuCadence:
         now = self.update_end = self.clock()
         self.update_s += now - self.update_begin
         self.steps += 1
-        if self.due is None and now >= self.next_check:
+        if self.due is None and not self.point_due and now >= self.next_check:
             self.next_check = now + CHECK_SECONDS
-            passed = [m for m in self.marks if self.cpu_s() >= 60 * m]
+            cpu_s = self.cpu_s()
+            passed = [m for m in self.marks if cpu_s >= 60 * m]
             if passed:  # two marks passed in one step (a slow start): one checkpoint for the last
                 self.due = passed[-1]
                 self.marks = [m for m in self.marks if m > self.due]
                 self.cfg.save_freq = 1
+            elif cpu_s >= self.next_point:
+                self.point_due = True
+                self.cfg.save_freq = 1
 
-    def saved(self, step: int, checkpoint_dir: Path) -> None:
+    def saved(self, step: int, checkpoint_dir: Path, save_cpu: float = 0.0) -> None:
+        """After LeRobot saved `checkpoint_dir` at `step` (in `save_cpu` of this machine's CPU seconds)."""
+        if self.point_due and self.due is None:
+            self.excluded += save_cpu
+            self.stale = Path(self.point.checkpoint) if self.point is not None else None
+            self.point = ResumePoint(step=int(step), cpu_s=round(self.cpu_s(), 2),
+                                     wall_s=round(self.wall_offset + self.clock() - self.start, 2),
+                                     checkpoint=str(checkpoint_dir), cpu_speed=self.cpu_speed)
+            write_ledger(self.output_dir, self.all_marks, self.rows, self.point)
+            print(f"[{RESUME_FLAG[2:]}] resume point: checkpoint {checkpoint_dir} (step {step}, "
+                  f"{self.point.cpu_s / 60:.1f} CPU-min)", flush=True)
+            self.point_due = False
+            self.next_point = self.point.cpu_s + self.resume_s
+            self.cfg.save_freq = NEVER
+            return
+        self.point_due = False
         last_step = self.due is None  # lerobot-train's save after its --steps, before any mark
         if last_step:
             self.due = round(self.cpu_s() / 60, 2)
         n = max(self.steps, 1)
         self.rows.append(CpuCheckpoint(
             mark_minutes=self.due, step=int(step), cpu_s=round(self.cpu_s(), 2),
-            wall_s=round(self.clock() - self.start, 2), data_s=round(self.data_s / n, 4),
+            wall_s=round(self.wall_offset + self.clock() - self.start, 2), data_s=round(self.data_s / n, 4),
             update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir), cpu_speed=self.cpu_speed))
+        if self.point is not None:  # older than this mark's checkpoint: deleted once `last` moved on
+            self.stale, self.point = Path(self.point.checkpoint), None
+        if self.resume_s is not None:
+            self.next_point = self.rows[-1].cpu_s + self.resume_s
         write_ledger(self.output_dir, self.all_marks, self.rows)
         what = "the run's last step" if last_step else f"{self.due:g} CPU-min"
         print(f"[{FLAG[2:]}] {what}: checkpoint {checkpoint_dir} (step {step}, "
@@ -152,8 +221,9 @@ def install(module, train_config_class, cadence: CpuCadence) -> None:
 
     @functools.wraps(save)
     def save_checkpoint(checkpoint_dir, step, *args, **kwargs):
+        before = cadence.cpu() if cadence.point_due else 0.0
         out = save(checkpoint_dir, step, *args, **kwargs)
-        cadence.saved(step, checkpoint_dir)
+        cadence.saved(step, checkpoint_dir, save_cpu=cadence.cpu() - before if cadence.point_due else 0.0)
         return out
 
     @functools.wraps(validate)
@@ -188,7 +258,14 @@ def main(argv: list[str] | None = None) -> None:
     if not 0 <= minutes_before < marks[0]:
         raise SystemExit(f"{BEFORE_FLAG} takes the CPU minutes spent before this run, at least 0 and below the "
                          f"first mark ({marks[0]:g}); got {before!r}.")
-    cadence = CpuCadence(marks, cpu_speed=cpu_speed, minutes_before=minutes_before)
+    every, rest = take_flag(rest, RESUME_FLAG)
+    try:
+        resume_minutes = None if every is None else float(every)
+    except ValueError:
+        resume_minutes = -1.0
+    if resume_minutes is not None and not resume_minutes > 0:
+        raise SystemExit(f"{RESUME_FLAG} takes the CPU minutes between resume points (> 0, e.g. 5); got {every!r}.")
+    cadence = CpuCadence(marks, cpu_speed=cpu_speed, minutes_before=minutes_before, resume_minutes=resume_minutes)
     install(lerobot_train, TrainPipelineConfig, cadence)
     sys.argv = [sys.argv[0], *rest]  # lerobot-train's draccus parser reads sys.argv
     try:

@@ -19,7 +19,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from lerobot_pad.evaluation.cpu_time import read_ledger
+from lerobot_pad.atomic import write_text
+from lerobot_pad.evaluation.cpu_time import read_ledger, read_resume_point
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.protocol import (
@@ -159,13 +160,16 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
         return bool(rows) and rows[-1].mark_minutes >= marks[-1] and all(r.cpu_speed for r in rows)
 
     def prepare(job: Job) -> None:
-        """Resume from the last checkpoint; without one, or after checkpoints whose machine speed is unknown,
-        start again in an empty folder."""
+        """Resume from the last checkpoint (a mark's or a resume point's); without one, or after checkpoints
+        whose machine speed is unknown, start again in an empty folder."""
         last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
-        rows = read_ledger(out)
+        point = read_resume_point(out)
+        saved = [*read_ledger(out), *([point] if point else [])]
         fresh = [layout.script("lerobot-pad-train"), *flags()]
-        if last.exists() and rows and all(r.cpu_speed for r in rows):
-            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *fresh[-2:]]  # marks, speed
+        if last.exists() and saved and all(c.cpu_speed for c in saved):
+            cadence = [f for f in fresh if f.startswith(("--resume_cpu_minutes=", "--checkpoint_cpu_minutes=",
+                                                         "--cpu_speed="))]
+            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *cadence]
         else:
             shutil.rmtree(out, ignore_errors=True)
             job.cmd = fresh
@@ -203,33 +207,67 @@ def start_point(layout: Layout, run: TrainingRun) -> tuple[Path | None, float | 
     return Path(row.checkpoint) / "pretrained_model", round(row.cpu_s / 60, 4)
 
 
+CHECKPOINT_FILE = "checkpoint.json"  # in an evaluation's folder: the checkpoint its episodes are of
+
+
+def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int) -> list[dict]:
+    """The episodes an evaluation cut off in `out` finished, to keep: the ended ones on frames of
+    `image_size`, with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes depend on their
+    seed alone), of the same `checkpoint`; at most n - 1, so that lerobot-eval runs at least one."""
+    log_path = out / "episodes.jsonl"
+    marker = out / CHECKPOINT_FILE
+    if not log_path.exists() or not marker.exists() or json.loads(marker.read_text()) != checkpoint:
+        return []
+    ended = [r for r in read_episodes(log_path) if r["ended"] and r.get("image_size") == image_size]
+    kept = []
+    for i, row in enumerate(ended[: n - 1]):
+        if row.get("seed") != first_seed + i:
+            break
+        kept.append({**row, "episode": i})
+    return kept
+
+
 def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
+    """lerobot-pad-eval of each evaluated mark's checkpoint on each task of the run's split, paired; an
+    evaluation cut off goes on after the episodes it finished."""
     jobs = []
     n = layout.episodes(run.split)
+    size = layout.budget.image_size
     for mark in layout.eval_marks(run):
         for task in run.split.tasks:
             out = layout.eval_dir(run, mark, task)
             log_path = out / "episodes.jsonl"
 
+            def command(policy: str, first: int, count: int, task: str = task, out: Path = out,
+                        log_path: Path = log_path) -> list[str]:
+                return [layout.script("lerobot-pad-eval"), f"--policy.path={policy}", "--policy.device=cpu",
+                        "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={count}",
+                        "--eval.batch_size=1", f"--seed={first}", f"--output_dir={out}",
+                        f"--episode_log={log_path}", "--paired_episodes=true", f"--image_size={size}"]
+
             def done(out: Path = out, log_path: Path = log_path) -> bool:
                 """Every episode evaluated, on frames of the demos' size (an older evaluation is redone)."""
-                size = layout.budget.image_size
                 return (out / "eval_info.json").exists() and log_path.exists() and \
                     sum(r["ended"] and r.get("image_size") == size for r in read_episodes(log_path)) >= n
 
-            def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out) -> None:
-                shutil.rmtree(out, ignore_errors=True)  # an evaluation cut off is redone whole
+            def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out,
+                        command: Callable[..., list[str]] = command) -> None:
                 row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
                 if row is None:
                     raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
                                          f"{layout.train_dir(run) / 'cpu_time.json'}")
-                job.cmd[1] = f"--policy.path={Path(row.checkpoint) / 'pretrained_model'}"
+                checkpoint = {"checkpoint": row.checkpoint, "step": row.step, "cpu_s": row.cpu_s}
+                kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n)
+                shutil.rmtree(out, ignore_errors=True)  # the episodes cut off or of another checkpoint go
+                write_text(out / CHECKPOINT_FILE, json.dumps(checkpoint) + "\n")
+                if kept:
+                    write_text(out / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
+                    print(f"{job.name}: {len(kept)} of {n} episodes done already; evaluating the rest", flush=True)
+                job.cmd = command(str(Path(row.checkpoint) / "pretrained_model"), run.split.eval_seed + len(kept),
+                                  n - len(kept))
 
-            cmd = [layout.script("lerobot-pad-eval"), "--policy.path=<set when it starts>", "--policy.device=cpu",
-                   "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={n}", "--eval.batch_size=1",
-                   f"--seed={run.split.eval_seed}", f"--output_dir={out}", f"--episode_log={log_path}",
-                   "--paired_episodes=true", f"--image_size={layout.budget.image_size}"]
-            jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}", cmd,
+            jobs.append(Job(f"eval/{run.name}/cpu{mark:g}min/{task}",
+                            command("<set when it starts>", run.split.eval_seed, n),
                             layout.output_dir / "logs" / "eval" / f"{run.name.replace('/', '_')}_{mark:g}_{task}.log",
                             done, after=(f"train/{run.name}",), prepare=prepare))
     return jobs
@@ -290,6 +328,10 @@ def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_
                     print(f"skipped: {job.name} (after a failed job)", flush=True)
                     continue
                 if any(b != "done" for b in blockers):
+                    continue
+                if job.done():  # done since the stage began (by another benchmark on this folder)
+                    state[job.name] = "done"
+                    print(f"done already: {job.name}", flush=True)
                     continue
                 if job.prepare is not None:
                     job.prepare(job)

@@ -72,6 +72,18 @@ class CpuCheckpoint:
     # seconds); None: a ledger written before CPU speeds were measured, on an unknown machine
 
 
+@dataclass(frozen=True)
+class ResumePoint:
+    """A checkpoint saved between marks only to resume from after a cut (lerobot-pad-train
+    --resume_cpu_minutes): no mark's, never evaluated; the ledger keeps the newest one."""
+
+    step: int
+    cpu_s: float
+    wall_s: float
+    checkpoint: str
+    cpu_speed: float
+
+
 def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:
     """The checkpoints in `output_dir`/cpu_time.json, oldest first ([] when there is none)."""
     path = Path(output_dir) / LEDGER
@@ -80,8 +92,17 @@ def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:
     return [CpuCheckpoint(**row) for row in json.loads(path.read_text())["checkpoints"]]
 
 
-def write_ledger(output_dir: Path, marks: Sequence[float], rows: Sequence[CpuCheckpoint]) -> None:
-    data = {"marks_minutes": list(marks), "checkpoints": [asdict(r) for r in rows]}
+def read_resume_point(output_dir: Path) -> ResumePoint | None:
+    """The newest resume point in `output_dir`/cpu_time.json (None when there is none)."""
+    path = Path(output_dir) / LEDGER
+    point = json.loads(path.read_text()).get("resume_point") if path.exists() else None
+    return ResumePoint(**point) if point else None
+
+
+def write_ledger(output_dir: Path, marks: Sequence[float], rows: Sequence[CpuCheckpoint],
+                 resume_point: ResumePoint | None = None) -> None:
+    data = {"marks_minutes": list(marks), "checkpoints": [asdict(r) for r in rows],
+            "resume_point": asdict(resume_point) if resume_point else None}
     write_text(Path(output_dir) / LEDGER, json.dumps(data, indent=2) + "\n")
 
 

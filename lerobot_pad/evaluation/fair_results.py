@@ -66,6 +66,12 @@ def read_results(results_dir: Path) -> tuple[list[dict], list[dict], list[dict]]
     return tuple(read_csv(p) if p.exists() else [] for p in paths)  # type: ignore[return-value]
 
 
+def episode_index(row: dict, first_seed: int) -> int:
+    """A paired episode's place in its evaluation: its seed's offset from the evaluation's first seed (an
+    evaluation resumed after a cut numbers its own episodes from 0 again)."""
+    return row["seed"] - first_seed if row.get("seed") is not None else row["episode"]
+
+
 def gather(layout: Any, runs: Iterable[TrainingRun],
            committed: Sequence[Sequence[dict]] = ((), (), ())) -> tuple[list[dict], list[dict]]:
     """(episode rows, training rows) of every run: a run complete in the `committed` rows (an earlier
@@ -93,7 +99,8 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
                         continue  # cut off, or on frames of another size than the demos': being redone
                     episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
                                      "cpu_speed": row.cpu_speed,
-                                     "task": ep["task"], "episode": ep["episode"], "success": int(ep["success"]),
+                                     "task": ep["task"], "episode": episode_index(ep, run.split.eval_seed),
+                                     "success": int(ep["success"]),
                                      "steps": ep["steps"], "return": ep["return"],
                                      "initial_state": json.dumps(ep["initial_state"]),
                                      "image_size": ep.get("image_size")})

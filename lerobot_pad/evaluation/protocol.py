@@ -56,13 +56,14 @@ class Budget:
     tuning_eval_minutes: float = 20.0  # the sweep's checkpoint that is evaluated and chooses the winner
     eval_episodes: int = 10  # per task and checkpoint, held-out
     tuning_eval_episodes: int = 5  # per task, sweep
+    resume_cpu_minutes: float = 5.0  # a checkpoint to resume from after a cut, between marks (not counted)
 
 
 # The flags every run gets from the budget and the split, and those the protocol sets for some runs (which
 # episodes, the minutes of a pretraining); a configuration setting any of them is refused.
 SHARED_FLAGS = ("--cpu_speed", "--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed",
                 "--steps", "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
-                "--policy.push_to_hub")
+                "--policy.push_to_hub", "--resume_cpu_minutes")
 RUN_FLAGS = ("--dataset.episodes", "--cpu_minutes_before")
 
 
@@ -184,7 +185,8 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
             f"--dataset.root={data_root / run.dataset_name}",
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
             "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
-            "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}", *before,
+            "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
+            f"--resume_cpu_minutes={budget.resume_cpu_minutes:g}", *before,
             f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in run_marks(run, budget))}",
             f"--cpu_speed={cpu_speed:g}"]
 
