@@ -496,6 +496,8 @@ def test_two_policies_evaluated_alike_face_identical_initial_states(tmp_path):
     assert pairing_mismatches(rows(queue, "pad") + rows(controller, "act")) == []
     shifted = [dict(r, episode=(r["episode"] + 1) % 3) for r in rows(controller, "act")]
     assert len(pairing_mismatches(rows(queue, "pad") + shifted)) == 3
+    few_demo_rows = [dict(r, split="few_demo") for r in shifted]  # the few-demo runs face the held-out episodes
+    assert len(pairing_mismatches(rows(queue, "pad") + few_demo_rows)) == 3
 
 
 class FakeMetaworldEnv:
@@ -580,6 +582,9 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
             for task in HELDOUT.tasks for e in range(10)]
     table = heldout_markdown(held, {"pad": "pad"}, [10.0], HELDOUT.tasks)
     assert "| pad | pad | 10 | 3 | 40% (20-60) |" in table
+    partial = held + [_episode("heldout", "pad", 4, 10.0, HELDOUT.tasks[0], e, 1) for e in range(10)]
+    assert heldout_markdown(partial, {"pad": "pad"}, [10.0], HELDOUT.tasks) == table  # seed 4 lacks 3 tasks
+    assert "| pad |" not in heldout_markdown(held[:10], {"pad": "pad"}, [10.0], HELDOUT.tasks)  # no seed complete
     written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
     assert "Paired" in (tmp_path / "results.md").read_text()

@@ -199,6 +199,13 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     assert not any(n.startswith("eval/few_demo/pad_video") for n in started)  # a pretraining is not evaluated
     assert "offline/few_demo/dp_robot/seed2/cpu10min" in started
 
+    started.clear()  # both stages: one list, the held-out runs first
+    assert cli.main(["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
+                     str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
+    assert started[0] == f"train/heldout/{WINNERS['pad']}/seed1" and started.index("data/tuning") > started.index(
+        f"eval/heldout/{WINNERS['act']}/seed3/cpu40min/window-open-v3")
+    assert "train/few_demo/pad_robot/seed3" in started
+
 
 def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):
     budget = Budget()

@@ -118,6 +118,16 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
     return float(measured["cpu_speed"])
 
 
+def few_demo_data(layout: Layout) -> list:
+    """The few-demo experiment's datasets: the splits' demos, its robot demos, its test demos, the mixture."""
+    return [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
+            collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK, HELDOUT.demo_seed),
+            collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK, few_demo.TEST_SEED),
+            mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(layout.script("lerobot-pad-mix-datasets"),
+                                                                   layout.data_root),
+                    after=(f"data/{TUNING.name}", f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -184,22 +194,12 @@ def main(argv: list[str] | None = None) -> int:
             codes = run_jobs(jobs_of(tuning_runs(budget)), cores, finished=lambda name, ok: results(chosen()))
             failed += [n for n, c in codes.items() if c]
             results(chosen())
-        if "heldout" in stages:
+        if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
-            codes = run_jobs(jobs_of(heldout_runs(winning)), cores, finished=lambda name, ok: results(winning))
-            failed += [n for n, c in codes.items() if c]
-        if "fewdemo" in stages:
-            winning = needed_winners()
-            data = [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
-                    collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK,
-                                HELDOUT.demo_seed),
-                    collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK,
-                                few_demo.TEST_SEED),
-                    mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(
-                        layout.script("lerobot-pad-mix-datasets"), layout.data_root),
-                        after=(f"data/{TUNING.name}", f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
-            runs = jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
-            codes = run_jobs(data + runs, cores, finished=lambda name, ok: results(winning))
+            jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
+            if "fewdemo" in stages:
+                jobs += few_demo_data(layout) + jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
+            codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
         if {"table", "heldout", "fewdemo"} & set(stages):
             results(chosen())

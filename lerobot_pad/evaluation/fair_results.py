@@ -17,7 +17,7 @@ from lerobot_pad.atomic import replacing, write_text
 from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
-from lerobot_pad.evaluation.protocol import METHODS, Budget, TrainingRun, sweeps
+from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
@@ -159,15 +159,17 @@ def read_csv(path: Path) -> list[dict]:
 
 
 def pairing_mismatches(episodes: Iterable[dict]) -> list[str]:
-    """Episodes (split, task, episode) whose initial state differs between the runs that evaluated them;
-    [] means every method and checkpoint faced the same episodes."""
+    """Episodes (lerobot-eval seed, task, episode) whose initial state differs between the runs that
+    evaluated them, across splits that share an evaluation seed (the few-demo runs face the held-out
+    split's episodes); [] means every method and checkpoint faced the same episodes."""
+    first_seed = {split.name: split.eval_seed for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
     states: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
     for row in episodes:
         who = f"{row['config']}/seed{row['seed']}@{row['mark_minutes']:g}"
-        states[(row["split"], row["task"], row["episode"])][row["initial_state"]].append(who)
-    return [f"{split} {task} episode {ep}: {len(found)} different initial states ("
+        states[(first_seed[row["split"]], row["task"], row["episode"])][row["initial_state"]].append(who)
+    return [f"seed {seed} {task} episode {ep}: {len(found)} different initial states ("
             + "; ".join(f"{', '.join(w[:3])}{'...' if len(w) > 3 else ''}" for w in found.values()) + ")"
-            for (split, task, ep), found in sorted(states.items()) if len(found) > 1]
+            for (seed, task, ep), found in sorted(states.items()) if len(found) > 1]
 
 
 def success_by_seed(episodes: Iterable[dict]) -> dict[tuple, dict[str, dict[int, float]]]:
@@ -230,7 +232,7 @@ def tuning_markdown(episodes: Sequence[dict], budget: Budget, tasks: Sequence[st
 def success_markdown(episodes: Sequence[dict], split: str, runs: Sequence[tuple[str, str | None]],
                      marks: Sequence[float], tasks: Sequence[str], label: str = "configuration") -> str:
     """Per (method, configuration) of `split` and CPU mark: success per task and over all tasks, the mean
-    over training seeds with the range, and the seeds counted."""
+    over the training seeds evaluated on every task, with the range, and those seeds counted."""
     table = success_by_seed(episodes)
     lines = [f"| method | {label} | CPU-min | seeds | " + " | ".join(tasks) + " | all |",
              "|---|---|---:|---:|" + "---:|" * (len(tasks) + 1)]
@@ -240,9 +242,11 @@ def success_markdown(episodes: Sequence[dict], split: str, runs: Sequence[tuple[
             if not per_task:
                 continue
             overall = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
-            cells = [_fmt(list(per_task[t].values())) if t in per_task else "-" for t in tasks]
+            if not overall:
+                continue  # no training seed evaluated on every task yet
+            cells = [_fmt([per_task[t][seed] for seed in overall]) for t in tasks]  # the same seeds as "all"
             lines.append(f"| {method} | {config} | {mark:g} | {len(overall)} | " + " | ".join(cells)
-                         + f" | {_fmt(list(overall.values())) if overall else '-'} |")
+                         + f" | {_fmt(list(overall.values()))} |")
     return "\n".join(lines) + "\n"
 
 
@@ -298,7 +302,7 @@ def training_markdown(training: Sequence[dict]) -> str:
 def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
                    tasks: Sequence[str], path: Path) -> Path | None:
     """Held-out success over all tasks against CPU minutes, per method: the mean over seeds with the
-    range shaded. None when no method has a complete mark."""
+    range shaded, and the number of seeds in the label. None when no method has a complete mark."""
     try:
         import matplotlib
     except ModuleNotFoundError as error:
@@ -317,8 +321,10 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
             if overall:
                 points.append((mark, statistics.mean(overall), min(overall), max(overall), len(overall)))
         if points:
-            xs, mean, low, high, _ = zip(*points, strict=True)
-            ax.plot(xs, [100 * m for m in mean], marker="o", label=f"{method} ({winning[method]})")
+            xs, mean, low, high, seeds = zip(*points, strict=True)
+            counts = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
+            ax.plot(xs, [100 * m for m in mean], marker="o",
+                    label=f"{method} ({winning[method]}; {counts} seed{'s' if max(seeds) > 1 else ''})")
             ax.fill_between(xs, [100 * v for v in low], [100 * v for v in high], alpha=0.2)
             drawn = True
     if not drawn:
