@@ -225,6 +225,17 @@ def test_a_ledger_row_newer_than_last_is_trained_for_again(tmp_path):
     (row,) = read_ledger(tmp_path)
     assert (row.step, row.cpu_s) == (9, 63.0) and row.wall_s > 30 + 5 * 2  # its wall clock goes on from 30 s too
 
+    # cut after a resume point's save, before `last` moved to it: the run resumes from the mark, and the
+    # resume point's checkpoint goes
+    (tmp_path / "checkpoints" / "000011").mkdir()
+    write_ledger(tmp_path, [1.0, 2.0], [row], ResumePoint(11, 77.0, 80.0, str(tmp_path / "checkpoints" / "000011"), 1.0))
+    later = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    clock2 = iter(range(0, 10**6, 2))
+    install(later, later.config_class, CpuCadence([1.0, 2.0], clock=lambda: next(clock2), cpu=lambda: later.cpu_now))
+    with pytest.raises(BudgetSpent):
+        later.train(steps=1000, first_step=9)
+    assert later.saved == [18] and not (tmp_path / "checkpoints" / "000011").exists()  # 63 + 9 x 7 = 126
+
 
 def test_on_a_slower_machine_a_mark_takes_more_of_its_cpu_seconds(tmp_path):
     """--cpu_speed 2 (the machine takes twice the reference's time): the 0.5-minute mark is cut after 60 of

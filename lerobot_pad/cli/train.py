@@ -130,7 +130,8 @@ class CpuCadence:
         target = int(name) if name.isdigit() else None  # LeRobot names a checkpoint by its step
         if target is not None:
             rows = [r for r in rows if r.step <= target]
-            point = point if point is not None and point.step == target else None
+            if point is not None and point.step != target:  # saved, then cut before `last` moved to it
+                self.stale, point = Path(point.checkpoint), None
         self.rows, self.point = rows, point
         newest = max([*rows[-1:], *([point] if point else [])], key=lambda c: c.step, default=None)
         if newest is not None:
