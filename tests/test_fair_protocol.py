@@ -435,7 +435,9 @@ def test_a_cut_evaluation_goes_on_after_the_episodes_it_finished(tmp_path):
     out = layout.train_dir(run)
     row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"), cpu_speed=1.0)
     write_ledger(out, [10, 20, 40], [row])
-    job = eval_jobs(layout, run)[0]  # the 10-minute mark, the first task
+    jobs = eval_jobs(layout, run)
+    assert [j.name.split("/")[-2] for j in jobs[::len(HELDOUT.tasks)]] == ["cpu40min", "cpu20min", "cpu10min"]
+    job = jobs[-len(HELDOUT.tasks)]  # the 10-minute mark, the first task
     seed, n, size, task = HELDOUT.eval_seed, Budget().eval_episodes, Budget().image_size, HELDOUT.tasks[0]
     job.prepare(job)
     assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd

@@ -228,12 +228,13 @@ def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size:
 
 
 def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
-    """lerobot-pad-eval of each evaluated mark's checkpoint on each task of the run's split, paired; an
-    evaluation cut off goes on after the episodes it finished."""
+    """lerobot-pad-eval of each evaluated mark's checkpoint on each task of the run's split, paired, the
+    last mark first (the comparison's deadline before its learning curve); an evaluation cut off goes on
+    after the episodes it finished."""
     jobs = []
     n = layout.episodes(run.split)
     size = layout.budget.image_size
-    for mark in layout.eval_marks(run):
+    for mark in sorted(layout.eval_marks(run), reverse=True):
         for task in run.split.tasks:
             out = layout.eval_dir(run, mark, task)
             log_path = out / "episodes.jsonl"
