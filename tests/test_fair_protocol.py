@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -22,7 +23,6 @@ from lerobot_pad.evaluation import protocol
 from lerobot_pad.evaluation.benchmark import BenchmarkError, Job, Layout, eval_jobs, run_jobs, train_job
 from lerobot_pad.evaluation.cpu_time import (
     CpuCheckpoint,
-    ResumePoint,
     checkpoint_at,
     read_ledger,
     read_resume_point,
@@ -208,33 +208,35 @@ def test_resume_points_between_marks_are_not_counted_and_a_cut_run_resumes_from_
     assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["000009", "000017", "last"]
 
 
-def test_a_ledger_row_newer_than_last_is_trained_for_again(tmp_path):
-    """Cut between the save of the 1-minute mark and LeRobot's move of `last`: the run resumes from the
-    checkpoint `last` names, and the mark is cut again."""
-    (tmp_path / "checkpoints" / "000004").mkdir(parents=True)
+def test_a_run_cut_before_last_moved_goes_on_from_the_ledgers_newest_checkpoint(tmp_path):
+    """Cut after the 1-minute mark's save, before LeRobot moved `last` from the resume point at step 4: the
+    run goes on from the mark (`last` moved to it), the resume point no ledger names is deleted, and the
+    resumed process's start-up (10 CPU-s before its first update) is not counted."""
+    for step in ("000004", "000009"):
+        (tmp_path / "checkpoints" / step / "training_state").mkdir(parents=True)
     (tmp_path / "checkpoints" / "last").symlink_to("000004")
     row = CpuCheckpoint(1.0, 9, 63.0, 70.0, 0.1, 0.5, str(tmp_path / "checkpoints" / "000009"), cpu_speed=1.0)
-    write_ledger(tmp_path, [1.0], [row], ResumePoint(4, 28.0, 30.0, str(tmp_path / "checkpoints" / "000004"), 1.0))
+    write_ledger(tmp_path, [1.0, 2.0], [row])
     again = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    again.cpu_now = 10.0
     clock = iter(range(0, 10**6, 2))
-    cadence = CpuCadence([1.0], clock=lambda: next(clock), cpu=lambda: again.cpu_now)
-    install(again, again.config_class, cadence)
+    install(again, again.config_class, CpuCadence([1.0, 2.0], clock=lambda: next(clock), cpu=lambda: again.cpu_now,
+                                                   resume_minutes=0.25))
     with pytest.raises(BudgetSpent):
-        again.train(steps=1000, first_step=4)
-    assert again.saved == [9]  # 28 + 5 x 7 = 63
-    (row,) = read_ledger(tmp_path)
-    assert (row.step, row.cpu_s) == (9, 63.0) and row.wall_s > 30 + 5 * 2  # its wall clock goes on from 30 s too
+        again.train(steps=1000, first_step=9)
+    assert again.saved == [12, 15, 18]  # points at 84 and 105 CPU-s, the 2-minute mark at 63 + 9 x 7 = 126
+    rows = read_ledger(tmp_path)
+    assert [(r.mark_minutes, r.step, r.cpu_s) for r in rows] == [(1.0, 9, 63.0), (2.0, 18, 126.0)]
+    assert rows[1].wall_s > 70  # the wall clock goes on from the mark's too
+    assert sorted(p.name for p in (tmp_path / "checkpoints").iterdir()) == ["000009", "000018", "last"]
 
-    # cut after a resume point's save, before `last` moved to it: the run resumes from the mark, and the
-    # resume point's checkpoint goes
-    (tmp_path / "checkpoints" / "000011").mkdir()
-    write_ledger(tmp_path, [1.0, 2.0], [row], ResumePoint(11, 77.0, 80.0, str(tmp_path / "checkpoints" / "000011"), 1.0))
-    later = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
-    clock2 = iter(range(0, 10**6, 2))
-    install(later, later.config_class, CpuCadence([1.0, 2.0], clock=lambda: next(clock2), cpu=lambda: later.cpu_now))
-    with pytest.raises(BudgetSpent):
-        later.train(steps=1000, first_step=9)
-    assert later.saved == [18] and not (tmp_path / "checkpoints" / "000011").exists()  # 63 + 9 x 7 = 126
+    # resumed from a checkpoint the ledger has no count of: refused, with the one to use
+    (tmp_path / "checkpoints" / "000012" / "training_state").mkdir(parents=True)
+    lost = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    lost.cfg.checkpoint_path = tmp_path / "checkpoints" / "000012"
+    install(lost, lost.config_class, CpuCadence([1.0, 2.0, 3.0], cpu=lambda: lost.cpu_now))
+    with pytest.raises(SystemExit, match="000018"):
+        lost.train(steps=1, first_step=12)
 
 
 def test_on_a_slower_machine_a_mark_takes_more_of_its_cpu_seconds(tmp_path):
@@ -312,14 +314,16 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     from lerobot_pad.datasets.toy import TOY_REPO_ID
 
     out = tmp_path / "run"
-    cadence = ["--checkpoint_cpu_minutes=0.4", "--resume_cpu_minutes=0.1"]
+    cadence = ["--checkpoint_cpu_minutes=0.6", "--resume_cpu_minutes=0.35"]
     cmd = [str(BIN / "lerobot-pad-train"), *cadence, *TINY, f"--dataset.repo_id={TOY_REPO_ID}",
            f"--dataset.root={toy_dataset_root}", "--steps=100000", f"--output_dir={out}"]
-    child = subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path)
+    log = tmp_path / "train.log"
+    with log.open("w") as sink:
+        child = subprocess.Popen(cmd, env=_env(), stdout=sink, stderr=subprocess.STDOUT, cwd=tmp_path)
     try:
-        deadline = time.monotonic() + 300
+        deadline = time.monotonic() + 600
         while read_resume_point(out) is None:  # the first resume point: then the session ends
-            assert child.poll() is None and time.monotonic() < deadline, child.stderr.read().decode()[-4000:]
+            assert child.poll() is None and time.monotonic() < deadline, log.read_text()[-4000:]
             time.sleep(0.2)
         time.sleep(1.0)  # LeRobot moves `last` to it after the save
     finally:
@@ -331,10 +335,15 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     resume = [str(BIN / "lerobot-pad-train"), *cadence,
               f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}",
               "--resume=true"]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     result = subprocess.run(resume, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert result.returncode == 0, result.stderr[-4000:]
+    own = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime  # the resumed process's CPU-s
     (row,) = read_ledger(out)
-    assert row.mark_minutes == 0.4 and row.step > point.step and row.cpu_s >= 24.0
+    assert row.mark_minutes == 0.6 and row.step > point.step and row.cpu_s >= 36.0
+    assert own < row.cpu_s - 5.0  # its count went on from the resume point's: it trained the rest only
+    assert row.cpu_s - point.cpu_s < own - 1.0  # ... and its start-up (imports, dataset, loading) is not counted
     assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()
     assert not (out / "checkpoints" / f"{point.step:06d}").exists()  # a resume point is not kept past the mark
     again = subprocess.run(resume, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -405,7 +414,10 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     (out / "checkpoints" / "last").symlink_to("000040")
     write_ledger(out, [10, 20], [row])
     job.prepare(job)
-    assert job.cmd[1] == f"--config_path={out / 'checkpoints' / 'last' / 'pretrained_model' / 'train_config.json'}"
+    assert job.cmd[1] == f"--config_path={out / 'checkpoints' / '000040' / 'pretrained_model' / 'train_config.json'}"
+    (out / "checkpoints" / "last").unlink()  # cut while LeRobot moved `last`: the ledger still names the checkpoint
+    job.prepare(job)
+    assert "--resume=true" in job.cmd and (out / "checkpoints" / "000040").exists()
 
     jobs = eval_jobs(layout, run)
     assert len(jobs) == len(TUNING.tasks)  # the sweep evaluates one mark
@@ -459,9 +471,10 @@ def test_a_cut_evaluation_goes_on_after_the_episodes_it_finished(tmp_path):
     assert sorted(e["episode"] for e in episodes if e["task"] == task) == list(range(n))  # by their seeds
 
     redone = CpuCheckpoint(10.0, 41, 602.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000041"), cpu_speed=1.0)
-    write_ledger(out, [10, 20, 40], [redone])
-    job.prepare(job)  # the training was redone: the episodes of its old checkpoint do not count
-    assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd and not log.exists()
+    write_ledger(out, [10, 20, 40], [redone])  # the training was redone: its old checkpoint's episodes do not count
+    assert not job.done() and gather(layout, [run])[0] == []
+    job.prepare(job)
+    assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd and read_episodes(log) == []
 
 
 def test_a_job_done_since_the_stage_began_is_not_run(tmp_path):

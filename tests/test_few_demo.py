@@ -138,9 +138,10 @@ def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_mi
     assert f"--dataset.root={tmp_path / 'data' / few_demo.ROBOT}" in job.cmd
     assert not any(a.startswith("--dataset.episodes") for a in job.cmd)
     out = layout.train_dir(adapt)  # cut after its 20-minute checkpoint: it resumes, its count goes on from there
-    (out / "checkpoints" / "last" / "pretrained_model").mkdir(parents=True)
-    (out / "checkpoints" / "last" / "pretrained_model" / "train_config.json").write_text("{}")
-    write_ledger(out, [20, 40], [CpuCheckpoint(20.0, 500, 1201.0, 1300.0, 0.0, 1.0, str(out / "x"), cpu_speed=1.3)])
+    (out / "checkpoints" / "000500" / "pretrained_model").mkdir(parents=True)
+    (out / "checkpoints" / "000500" / "pretrained_model" / "train_config.json").write_text("{}")
+    write_ledger(out, [20, 40], [CpuCheckpoint(20.0, 500, 1201.0, 1300.0, 0.0, 1.0, str(out / "checkpoints" / "000500"),
+                                               cpu_speed=1.3)])
     job.prepare(job)
     assert "--resume=true" in job.cmd and job.cmd[-2:] == ["--checkpoint_cpu_minutes=20,40", "--cpu_speed=1.3"]
     assert not any(a.startswith("--cpu_minutes_before") for a in job.cmd)  # the ledger's 1201 s include it

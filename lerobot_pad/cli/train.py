@@ -21,8 +21,9 @@ checkpoints after 10 and 30 minutes of its own, and its ledger shows the totals.
 
 --resume_cpu_minutes=R also saves, every R CPU-minutes between the marks, a checkpoint to resume from
 after a cut (a killed session): it is not a mark, its save's CPU time is not counted, and each one
-replaces the one before. `--resume=true` continues from whichever checkpoint `last` names, the ledger
-row or the resume point, with that checkpoint's CPU count.
+replaces the one before. `--resume=true` continues with the CPU count of the checkpoint it resumes from
+(a mark's or a resume point's), without counting the resumed process's start-up again; `last` left behind
+the ledger by a cut is moved to the ledger's newest checkpoint first.
 """
 
 from __future__ import annotations
@@ -92,6 +93,8 @@ class CpuCadence:
         self.next_point = float("inf")  # the reference CPU seconds of the next resume point
         self.point_due = False
         self.stale: Path | None = None  # a resume point's checkpoint to delete once `last` has moved on
+        self.resumed = False  # continuing a ledger's counts (--resume=true)
+        self.startup_excluded = False
         self.start = clock()
         self.next_check = self.start
         self.due: float | None = None  # the mark whose checkpoint the next save is
@@ -111,11 +114,11 @@ class CpuCadence:
 
     def configured(self, cfg) -> None:
         """After TrainPipelineConfig.validate: take over save_freq; a resumed run's CPU count continues
-        from the checkpoint LeRobot resumes from (`last`: a mark's or a resume point's)."""
+        from the checkpoint it resumes from."""
         self.cfg = cfg
         cfg.save_freq = NEVER
         if getattr(cfg, "resume", False):
-            self.resume_from(read_ledger(self.output_dir), read_resume_point(self.output_dir))
+            self.resume_from(Path(getattr(cfg, "checkpoint_path", None) or self.last_link))
         if not self.marks:
             print(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}); nothing "
                   "to train.", flush=True)
@@ -123,21 +126,37 @@ class CpuCadence:
         if self.resume_s is not None:
             self.next_point = self.offset + self.resume_s
 
-    def resume_from(self, rows: list[CpuCheckpoint], point: ResumePoint | None) -> None:
-        """Continue the counts of the checkpoint `last` names. A ledger row newer than it (a run cut between
-        its save and LeRobot's move of `last`) is dropped: its mark is trained for again."""
-        name = self.last_link.resolve().name if self.last_link.exists() else ""
-        target = int(name) if name.isdigit() else None  # LeRobot names a checkpoint by its step
-        if target is not None:
-            rows = [r for r in rows if r.step <= target]
-            if point is not None and point.step != target:  # saved, then cut before `last` moved to it
-                self.stale, point = Path(point.checkpoint), None
-        self.rows, self.point = rows, point
-        newest = max([*rows[-1:], *([point] if point else [])], key=lambda c: c.step, default=None)
-        if newest is not None:
-            self.offset, self.wall_offset = newest.cpu_s, newest.wall_s
-        if rows:
-            self.marks = [m for m in self.marks if m > rows[-1].mark_minutes]
+    def resume_from(self, checkpoint: Path) -> None:
+        """Continue the counts of `checkpoint`, the one LeRobot loads. Given `last` while the ledger names a
+        newer checkpoint (the run was cut between that save and LeRobot's move of `last`), `last` is moved
+        to it first. Given an older checkpoint, the ledger's rows after it are dropped. Checkpoint folders
+        the ledger does not name (resume points replaced, a save cut half-way) are deleted."""
+        rows, point = read_ledger(self.output_dir), read_resume_point(self.output_dir)
+        saved = [*rows, *([point] if point else [])]
+        if not saved:
+            return  # resumed from a run without a ledger: its CPU time is unknown, counted from here
+        newest = max(saved, key=lambda c: c.step)
+        if checkpoint.name == "last" and checkpoint.is_symlink() and checkpoint.resolve() != Path(newest.checkpoint).resolve() \
+                and (Path(newest.checkpoint) / "training_state").is_dir():
+            checkpoint.unlink()
+            checkpoint.symlink_to(Path(newest.checkpoint).name)
+            print(f"[{FLAG[2:]}] {checkpoint} moved to {newest.checkpoint}, the ledger's newest", flush=True)
+        name = checkpoint.resolve().name
+        step = int(name) if name.isdigit() else newest.step  # LeRobot names a checkpoint by its step
+        found = [c for c in saved if c.step == step]
+        if not found:
+            raise SystemExit(f"{checkpoint} (step {step}) has no CPU count in {self.output_dir / 'cpu_time.json'}: "
+                             f"resume from a checkpoint it lists, such as {newest.checkpoint}")
+        self.rows = [r for r in rows if r.step <= step]
+        self.point = point if point is not None and point.step == step else None
+        self.offset, self.wall_offset = found[-1].cpu_s, found[-1].wall_s
+        self.resumed = True
+        if self.rows:
+            self.marks = [m for m in self.marks if m > self.rows[-1].mark_minutes]
+        named = {Path(c.checkpoint).name for c in saved} | {name}
+        for folder in (self.output_dir / "checkpoints").iterdir():
+            if self.resume_s is not None and folder.is_dir() and not folder.is_symlink() and folder.name not in named:
+                shutil.rmtree(folder, ignore_errors=True)
 
     def cpu_s(self) -> float:
         """The run's CPU seconds so far, in reference seconds."""
@@ -149,6 +168,9 @@ class CpuCadence:
             self.stale = None
         if self.done:
             raise BudgetSpent
+        if self.resumed and not self.startup_excluded:
+            self.excluded = self.cpu()  # a resumed process's start-up, before its first update: the uncut run paid it once
+            self.startup_excluded = True
         now = self.clock()
         if self.update_end is not None:
             self.data_s += now - self.update_end

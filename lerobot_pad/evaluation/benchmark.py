@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.evaluation.cpu_time import read_ledger, read_resume_point
+from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, read_resume_point
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.protocol import (
@@ -160,16 +160,18 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
         return bool(rows) and rows[-1].mark_minutes >= marks[-1] and all(r.cpu_speed for r in rows)
 
     def prepare(job: Job) -> None:
-        """Resume from the last checkpoint (a mark's or a resume point's); without one, or after checkpoints
-        whose machine speed is unknown, start again in an empty folder."""
-        last = out / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        """Resume from the newest checkpoint the ledger lists (a mark's or a resume point's; not through
+        `last`, which a cut can leave missing); without one, or after checkpoints whose machine speed is
+        unknown, start again in an empty folder."""
         point = read_resume_point(out)
         saved = [*read_ledger(out), *([point] if point else [])]
+        newest = max(saved, key=lambda c: c.step) if saved else None
+        config = Path(newest.checkpoint) / "pretrained_model" / "train_config.json" if newest else None
         fresh = [layout.script("lerobot-pad-train"), *flags()]
-        if last.exists() and saved and all(c.cpu_speed for c in saved):
+        if config is not None and config.exists() and all(c.cpu_speed for c in saved):
             cadence = [f for f in fresh if f.startswith(("--resume_cpu_minutes=", "--checkpoint_cpu_minutes=",
                                                          "--cpu_speed="))]
-            job.cmd = [fresh[0], f"--config_path={last}", "--resume=true", *cadence]
+            job.cmd = [fresh[0], f"--config_path={config}", "--resume=true", *cadence]
         else:
             shutil.rmtree(out, ignore_errors=True)
             job.cmd = fresh
@@ -210,6 +212,18 @@ def start_point(layout: Layout, run: TrainingRun) -> tuple[Path | None, float | 
 CHECKPOINT_FILE = "checkpoint.json"  # in an evaluation's folder: the checkpoint its episodes are of
 
 
+def evaluated_checkpoint(row: CpuCheckpoint) -> dict:
+    """What an evaluation's folder records of the checkpoint it evaluates (`CHECKPOINT_FILE`)."""
+    return {"checkpoint": row.checkpoint, "step": row.step, "cpu_s": row.cpu_s}
+
+
+def of_checkpoint(out: Path, row: CpuCheckpoint) -> bool:
+    """Whether the evaluation in `out` is of the ledger's `row` (one made before evaluations recorded their
+    checkpoint counts as of it)."""
+    marker = out / CHECKPOINT_FILE
+    return not marker.exists() or json.loads(marker.read_text()) == evaluated_checkpoint(row)
+
+
 def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int) -> list[dict]:
     """The episodes an evaluation cut off in `out` finished, to keep: the ended ones on frames of
     `image_size`, with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes depend on their
@@ -246,9 +260,12 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                         "--eval.batch_size=1", f"--seed={first}", f"--output_dir={out}",
                         f"--episode_log={log_path}", "--paired_episodes=true", f"--image_size={size}"]
 
-            def done(out: Path = out, log_path: Path = log_path) -> bool:
-                """Every episode evaluated, on frames of the demos' size (an older evaluation is redone)."""
-                return (out / "eval_info.json").exists() and log_path.exists() and \
+            def done(out: Path = out, log_path: Path = log_path, run: TrainingRun = run, mark: float = mark) -> bool:
+                """Every episode evaluated, on frames of the demos' size (an older evaluation is redone), of the
+                mark's checkpoint in the ledger."""
+                row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
+                return row is not None and (out / "eval_info.json").exists() and log_path.exists() and \
+                    of_checkpoint(out, row) and \
                     sum(r["ended"] and r.get("image_size") == size for r in read_episodes(log_path)) >= n
 
             def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out,
@@ -257,12 +274,15 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                 if row is None:
                     raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
                                          f"{layout.train_dir(run) / 'cpu_time.json'}")
-                checkpoint = {"checkpoint": row.checkpoint, "step": row.step, "cpu_s": row.cpu_s}
+                checkpoint = evaluated_checkpoint(row)
                 kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n)
-                shutil.rmtree(out, ignore_errors=True)  # the episodes cut off or of another checkpoint go
+                # the episodes cut off or of another checkpoint go, the kept ones are replaced in one step
+                write_text(out / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
+                for path in out.iterdir():
+                    if path.name != "episodes.jsonl":
+                        shutil.rmtree(path) if path.is_dir() else path.unlink()
                 write_text(out / CHECKPOINT_FILE, json.dumps(checkpoint) + "\n")
                 if kept:
-                    write_text(out / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
                     print(f"{job.name}: {len(kept)} of {n} episodes done already; evaluating the rest", flush=True)
                 job.cmd = command(str(Path(row.checkpoint) / "pretrained_model"), run.split.eval_seed + len(kept),
                                   n - len(kept))

@@ -15,6 +15,7 @@ from typing import Any
 
 from lerobot_pad.atomic import replacing, write_text
 from lerobot_pad.evaluation import few_demo
+from lerobot_pad.evaluation.benchmark import of_checkpoint
 from lerobot_pad.evaluation.cpu_time import read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, sweeps
@@ -92,8 +93,8 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
             training.append({**key, **checkpoint})
             for task in run.split.tasks:
                 log = layout.eval_dir(run, row.mark_minutes, task) / "episodes.jsonl"
-                if not (log.parent / "eval_info.json").exists() or not log.exists():
-                    continue
+                if not (log.parent / "eval_info.json").exists() or not log.exists() or not of_checkpoint(log.parent, row):
+                    continue  # running, cut off, or of a checkpoint the run no longer has
                 for ep in read_episodes(log):
                     if not ep["ended"] or ep.get("image_size") != layout.budget.image_size:
                         continue  # cut off, or on frames of another size than the demos': being redone
