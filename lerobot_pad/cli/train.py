@@ -129,8 +129,8 @@ class CpuCadence:
     def resume_from(self, checkpoint: Path) -> None:
         """Continue the counts of `checkpoint`, the one LeRobot loads. Given `last` while the ledger names a
         newer checkpoint (the run was cut between that save and LeRobot's move of `last`), `last` is moved
-        to it first. Given an older checkpoint, the ledger's rows after it are dropped. Checkpoint folders
-        the ledger does not name (resume points replaced, a save cut half-way) are deleted."""
+        to it first. Given an older checkpoint, the ledger's rows after it are dropped. With resume points on,
+        checkpoint folders the ledger does not name (resume points replaced, a save cut half-way) are deleted."""
         rows, point = read_ledger(self.output_dir), read_resume_point(self.output_dir)
         saved = [*rows, *([point] if point else [])]
         if not saved:
