@@ -93,8 +93,7 @@ class CpuCadence:
         self.next_point = float("inf")  # the reference CPU seconds of the next resume point
         self.point_due = False
         self.stale: Path | None = None  # a resume point's checkpoint to delete once `last` has moved on
-        self.resumed = False  # continuing a ledger's counts (--resume=true)
-        self.startup_excluded = False
+        self.exclude_startup = False  # resumed: this process's start-up is not the run's (the uncut run paid it once)
         self.start = clock()
         self.next_check = self.start
         self.due: float | None = None  # the mark whose checkpoint the next save is
@@ -150,7 +149,7 @@ class CpuCadence:
         self.rows = [r for r in rows if r.step <= step]
         self.point = point if point is not None and point.step == step else None
         self.offset, self.wall_offset = found[-1].cpu_s, found[-1].wall_s
-        self.resumed = True
+        self.exclude_startup = True
         if self.rows:
             self.marks = [m for m in self.marks if m > self.rows[-1].mark_minutes]
         named = {Path(c.checkpoint).name for c in saved} | {name}
@@ -168,9 +167,8 @@ class CpuCadence:
             self.stale = None
         if self.done:
             raise BudgetSpent
-        if self.resumed and not self.startup_excluded:
-            self.excluded = self.cpu()  # a resumed process's start-up, before its first update: the uncut run paid it once
-            self.startup_excluded = True
+        if self.exclude_startup:  # everything before this process's first update
+            self.excluded, self.exclude_startup = self.cpu(), False
         now = self.clock()
         if self.update_end is not None:
             self.data_s += now - self.update_end

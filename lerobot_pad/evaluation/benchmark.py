@@ -195,14 +195,26 @@ def chosen_episodes(root: Path, run: TrainingRun) -> list[int] | None:
     return [i for i, (source, *_) in enumerate(plan["episodes"]) if source != 0]  # source 0: the robot
 
 
+def mark_checkpoint(layout: Layout, run: TrainingRun, mark: float) -> CpuCheckpoint | None:
+    """The ledger's row of `run`'s checkpoint at `mark` CPU-minutes (None: not saved yet)."""
+    return next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
+
+
+def needed_checkpoint(layout: Layout, run: TrainingRun, mark: float) -> CpuCheckpoint:
+    """`mark_checkpoint`, for a job that cannot start without it."""
+    row = mark_checkpoint(layout, run, mark)
+    if row is None:
+        raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in {layout.train_dir(run) / 'cpu_time.json'}")
+    return row
+
+
 def start_point(layout: Layout, run: TrainingRun) -> tuple[Path | None, float | None]:
     """(the pretrained_model folder `run` starts from, the reference CPU minutes spent to reach it): its
     `start` run's checkpoint at its last mark; (None, None) for a run that starts from scratch."""
     if run.start is None:
         return None, None
-    rows = read_ledger(layout.train_dir(run.start))
     last = layout.marks(run.start)[-1]
-    row = next((r for r in rows if r.mark_minutes == last), None)
+    row = mark_checkpoint(layout, run.start, last)
     if row is None:
         raise BenchmarkError(f"{run.name} starts from {run.start.name}, which has no checkpoint at {last:g} "
                              f"CPU-min in {layout.train_dir(run.start) / 'cpu_time.json'}")
@@ -217,11 +229,17 @@ def evaluated_checkpoint(row: CpuCheckpoint) -> dict:
     return {"checkpoint": row.checkpoint, "step": row.step, "cpu_s": row.cpu_s}
 
 
+def recorded_checkpoint(out: Path) -> dict | None:
+    """What the evaluation in `out` recorded of its checkpoint (None: nothing, as before they recorded it)."""
+    marker = out / CHECKPOINT_FILE
+    return json.loads(marker.read_text()) if marker.exists() else None
+
+
 def of_checkpoint(out: Path, row: CpuCheckpoint) -> bool:
     """Whether the evaluation in `out` is of the ledger's `row` (one made before evaluations recorded their
     checkpoint counts as of it)."""
-    marker = out / CHECKPOINT_FILE
-    return not marker.exists() or json.loads(marker.read_text()) == evaluated_checkpoint(row)
+    recorded = recorded_checkpoint(out)
+    return recorded is None or recorded == evaluated_checkpoint(row)
 
 
 def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int) -> list[dict]:
@@ -229,8 +247,7 @@ def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size:
     `image_size`, with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes depend on their
     seed alone), of the same `checkpoint`; at most n - 1, so that lerobot-eval runs at least one."""
     log_path = out / "episodes.jsonl"
-    marker = out / CHECKPOINT_FILE
-    if not log_path.exists() or not marker.exists() or json.loads(marker.read_text()) != checkpoint:
+    if not log_path.exists() or recorded_checkpoint(out) != checkpoint:
         return []
     ended = [r for r in read_episodes(log_path) if r["ended"] and r.get("image_size") == image_size]
     kept = []
@@ -263,17 +280,14 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
             def done(out: Path = out, log_path: Path = log_path, run: TrainingRun = run, mark: float = mark) -> bool:
                 """Every episode evaluated, on frames of the demos' size (an older evaluation is redone), of the
                 mark's checkpoint in the ledger."""
-                row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
+                row = mark_checkpoint(layout, run, mark)
                 return row is not None and (out / "eval_info.json").exists() and log_path.exists() and \
                     of_checkpoint(out, row) and \
                     sum(r["ended"] and r.get("image_size") == size for r in read_episodes(log_path)) >= n
 
             def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out,
                         command: Callable[..., list[str]] = command) -> None:
-                row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
-                if row is None:
-                    raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
-                                         f"{layout.train_dir(run) / 'cpu_time.json'}")
+                row = needed_checkpoint(layout, run, mark)
                 checkpoint = evaluated_checkpoint(row)
                 kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n)
                 # the episodes cut off or of another checkpoint go, the kept ones are replaced in one step
@@ -308,11 +322,7 @@ def offline_jobs(layout: Layout, run: TrainingRun, test_folder: str) -> list[Job
         out = layout.offline_path(run, mark)
 
         def prepare(job: Job, mark: float = mark) -> None:
-            row = next((r for r in read_ledger(layout.train_dir(run)) if r.mark_minutes == mark), None)
-            if row is None:
-                raise BenchmarkError(f"{run.name}: no checkpoint at {mark:g} CPU-min in "
-                                     f"{layout.train_dir(run) / 'cpu_time.json'}")
-            job.cmd[1] = f"--policy.path={Path(row.checkpoint) / 'pretrained_model'}"
+            job.cmd[1] = f"--policy.path={Path(needed_checkpoint(layout, run, mark).checkpoint) / 'pretrained_model'}"
 
         cmd = [layout.script("lerobot-pad-evaluate-dataset"), "--policy.path=<set when it starts>",
                f"--dataset.root={test}", f"--dataset.repo_id={dataset_repo_id(test_folder)}", "--max_frames=96",
