@@ -87,9 +87,10 @@ def test_every_method_gets_the_shared_fields_from_the_budget(tmp_path, budget):
         assert datasets == {(str(tmp_path / "data" / split.name), split.repo_id)}
 
 
-def test_a_configuration_may_not_set_what_the_budget_sets(monkeypatch, tmp_path):
-    monkeypatch.setattr(protocol, "sweeps", lambda budget: {"act": {"greedy": ("--batch_size=256",)}})
-    with pytest.raises(ValueError, match="--batch_size is the budget's"):
+@pytest.mark.parametrize("flag", ["--batch_size=256", "--checkpoint_cpu_minutes=5,80", "--cpu_speed=2"])
+def test_a_configuration_may_not_set_what_the_budget_sets(monkeypatch, tmp_path, flag):
+    monkeypatch.setattr(protocol, "sweeps", lambda budget: {"act": {"greedy": (flag,)}})
+    with pytest.raises(ValueError, match=f"{flag.split('=')[0]} is the budget's"):
         protocol.train_flags(TrainingRun(TUNING, "act", "greedy", 1000), Budget(), tmp_path, tmp_path, tmp_path)
 
 
@@ -314,7 +315,9 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     from lerobot_pad.datasets.toy import TOY_REPO_ID
 
     out = tmp_path / "run"
-    cadence = ["--checkpoint_cpu_minutes=0.6", "--resume_cpu_minutes=0.35"]
+    # the resume point at 30 CPU-s: the resumed process's own start-up (about 10-20 CPU-s on a loaded machine)
+    # stays below what it does not train again
+    cadence = ["--checkpoint_cpu_minutes=0.8", "--resume_cpu_minutes=0.5"]
     cmd = [str(BIN / "lerobot-pad-train"), *cadence, *TINY, f"--dataset.repo_id={TOY_REPO_ID}",
            f"--dataset.root={toy_dataset_root}", "--steps=100000", f"--output_dir={out}"]
     log = tmp_path / "train.log"
@@ -341,7 +344,7 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     assert result.returncode == 0, result.stderr[-4000:]
     own = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime  # the resumed process's CPU-s
     (row,) = read_ledger(out)
-    assert row.mark_minutes == 0.6 and row.step > point.step and row.cpu_s >= 36.0
+    assert row.mark_minutes == 0.8 and row.step > point.step and row.cpu_s >= 48.0
     assert own < row.cpu_s - 5.0  # its count went on from the resume point's: it trained the rest only
     assert row.cpu_s - point.cpu_s < own - 1.0  # ... and its start-up (imports, dataset, loading) is not counted
     assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()

@@ -37,6 +37,10 @@ from pathlib import Path
 
 from lerobot_pad.cli.flags import answer_help, take_flag
 from lerobot_pad.evaluation.cpu_time import (
+    BEFORE_FLAG,
+    MARKS_FLAG,
+    RESUME_FLAG,
+    SPEED_FLAG,
     CpuCheckpoint,
     ResumePoint,
     read_ledger,
@@ -45,10 +49,6 @@ from lerobot_pad.evaluation.cpu_time import (
     write_ledger,
 )
 
-FLAG = "--checkpoint_cpu_minutes"
-SPEED_FLAG = "--cpu_speed"
-BEFORE_FLAG = "--cpu_minutes_before"
-RESUME_FLAG = "--resume_cpu_minutes"
 NEVER = 2**62  # a save_freq no step reaches
 CHECK_SECONDS = 1.0  # how often (wall clock) the CPU time is read
 
@@ -60,16 +60,16 @@ class BudgetSpent(Exception):  # noqa: N818 (not an error: the end of the budget
 def take_marks(argv: Sequence[str]) -> tuple[list[float], list[str]]:
     """(CPU-minute marks, the other arguments) from `argv`: `--checkpoint_cpu_minutes=10,20,40` or with a
     space; the marks must be positive and increasing."""
-    value, rest = take_flag(argv, FLAG)
+    value, rest = take_flag(argv, MARKS_FLAG)
     if value is None:
-        raise SystemExit(f"{FLAG}=M1,M2,... is required (CPU minutes at which to checkpoint); for a step "
+        raise SystemExit(f"{MARKS_FLAG}=M1,M2,... is required (CPU minutes at which to checkpoint); for a step "
                          "cadence run lerobot-train itself.")
     try:
         marks = [float(v) for v in value.split(",") if v.strip()]
     except ValueError:
         marks = []
     if not marks or any(m <= 0 for m in marks) or marks != sorted(set(marks)):
-        raise SystemExit(f"{FLAG} takes increasing positive CPU minutes such as 10,20,40; got {value!r}.")
+        raise SystemExit(f"{MARKS_FLAG} takes increasing positive CPU minutes such as 10,20,40; got {value!r}.")
     return marks, rest
 
 
@@ -119,7 +119,7 @@ class CpuCadence:
         if getattr(cfg, "resume", False):
             self.resume_from(Path(getattr(cfg, "checkpoint_path", None) or self.last_link))
         if not self.marks:
-            print(f"{self.output_dir}: every {FLAG} mark is already checkpointed ({self.rows[-1]}); nothing "
+            print(f"{self.output_dir}: every {MARKS_FLAG} mark is already checkpointed ({self.rows[-1]}); nothing "
                   "to train.", flush=True)
             raise SystemExit(0)
         if self.resume_s is not None:
@@ -139,7 +139,7 @@ class CpuCadence:
                 and (Path(newest.checkpoint) / "training_state").is_dir():
             checkpoint.unlink()
             checkpoint.symlink_to(Path(newest.checkpoint).name)
-            print(f"[{FLAG[2:]}] {checkpoint} moved to {newest.checkpoint}, the ledger's newest", flush=True)
+            print(f"[{MARKS_FLAG[2:]}] {checkpoint} moved to {newest.checkpoint}, the ledger's newest", flush=True)
         name = checkpoint.resolve().name
         step = int(name) if name.isdigit() else newest.step  # LeRobot names a checkpoint by its step
         found = [c for c in saved if c.step == step]
@@ -220,7 +220,7 @@ class CpuCadence:
             self.next_point = self.rows[-1].cpu_s + self.resume_s
         write_ledger(self.output_dir, self.all_marks, self.rows)
         what = "the run's last step" if last_step else f"{self.due:g} CPU-min"
-        print(f"[{FLAG[2:]}] {what}: checkpoint {checkpoint_dir} (step {step}, "
+        print(f"[{MARKS_FLAG[2:]}] {what}: checkpoint {checkpoint_dir} (step {step}, "
               f"{self.rows[-1].cpu_s / 60:.1f} CPU-min, {self.rows[-1].wall_s / 60:.1f} min wall)", flush=True)
         self.steps, self.data_s, self.update_s = 0, 0.0, 0.0
         self.due = None
@@ -293,7 +293,7 @@ def main(argv: list[str] | None = None) -> None:
         lerobot_train.main()
     except BudgetSpent:
         last = cadence.rows[-1]
-        print(f"[{FLAG[2:]}] done: {len(cadence.rows)} checkpoints, the last at step {last.step} "
+        print(f"[{MARKS_FLAG[2:]}] done: {len(cadence.rows)} checkpoints, the last at step {last.step} "
               f"({last.cpu_s / 60:.1f} CPU-min); see {cadence.output_dir / 'cpu_time.json'}", flush=True)
 
 

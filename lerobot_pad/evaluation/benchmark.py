@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, read_resume_point
+from lerobot_pad.evaluation.cpu_time import CADENCE_FLAGS, CpuCheckpoint, read_ledger, read_resume_point
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
 from lerobot_pad.evaluation.protocol import (
@@ -169,8 +169,7 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
         config = Path(newest.checkpoint) / "pretrained_model" / "train_config.json" if newest else None
         fresh = [layout.script("lerobot-pad-train"), *flags()]
         if config is not None and config.exists() and all(c.cpu_speed for c in saved):
-            cadence = [f for f in fresh if f.startswith(("--resume_cpu_minutes=", "--checkpoint_cpu_minutes=",
-                                                         "--cpu_speed="))]
+            cadence = [f for f in fresh if f.split("=", 1)[0] in CADENCE_FLAGS]
             job.cmd = [fresh[0], f"--config_path={config}", "--resume=true", *cadence]
         else:
             shutil.rmtree(out, ignore_errors=True)

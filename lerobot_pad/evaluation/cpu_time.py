@@ -16,6 +16,12 @@ from pathlib import Path
 from lerobot_pad.atomic import write_text
 
 LEDGER = "cpu_time.json"  # in a training run's output_dir
+# lerobot-pad-train's CPU-time flags (lerobot_pad.cli.train), named here for the commands that pass them
+MARKS_FLAG = "--checkpoint_cpu_minutes"  # the CPU minutes at which checkpoints are cut
+SPEED_FLAG = "--cpu_speed"  # this machine's CPU seconds per reference second
+BEFORE_FLAG = "--cpu_minutes_before"  # CPU minutes spent before the run (a pretraining it starts from)
+RESUME_FLAG = "--resume_cpu_minutes"  # CPU minutes between resume points
+CADENCE_FLAGS = (RESUME_FLAG, MARKS_FLAG, SPEED_FLAG)  # what a resumed run is given again beside its config
 _TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from lerobot_pad.evaluation.cpu_time import BEFORE_FLAG, MARKS_FLAG, RESUME_FLAG, SPEED_FLAG
+
 METHODS = ("pad", "diffusion", "act")
 
 
@@ -61,10 +63,10 @@ class Budget:
 
 # The flags every run gets from the budget and the split, and those the protocol sets for some runs (which
 # episodes, the minutes of a pretraining); a configuration setting any of them is refused.
-SHARED_FLAGS = ("--cpu_speed", "--dataset.repo_id", "--dataset.root", "--batch_size", "--num_workers", "--seed",
-                "--steps", "--output_dir", "--save_freq", "--dataset.use_imagenet_stats", "--policy.device",
-                "--policy.push_to_hub", "--resume_cpu_minutes")
-RUN_FLAGS = ("--dataset.episodes", "--cpu_minutes_before")
+SHARED_FLAGS = (MARKS_FLAG, SPEED_FLAG, RESUME_FLAG, "--dataset.repo_id", "--dataset.root", "--batch_size",
+                "--num_workers", "--seed", "--steps", "--output_dir", "--save_freq", "--dataset.use_imagenet_stats",
+                "--policy.device", "--policy.push_to_hub")
+RUN_FLAGS = ("--dataset.episodes", BEFORE_FLAG)
 
 
 def _camera_and_state(image_size: int) -> str:
@@ -180,15 +182,15 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
              for f in flags]
     if episodes is not None:
         flags.append(f"--dataset.episodes=[{','.join(str(e) for e in episodes)}]")
-    before = [f"--cpu_minutes_before={start_minutes:g}"] if run.start is not None else []
+    before = [f"{BEFORE_FLAG}={start_minutes:g}"] if run.start is not None else []
     return [*flags, f"--dataset.repo_id={dataset_repo_id(run.dataset_name)}",
             f"--dataset.root={data_root / run.dataset_name}",
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
             "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
-            f"--resume_cpu_minutes={budget.resume_cpu_minutes:g}", *before,
-            f"--checkpoint_cpu_minutes={','.join(f'{m:g}' for m in run_marks(run, budget))}",
-            f"--cpu_speed={cpu_speed:g}"]
+            f"{RESUME_FLAG}={budget.resume_cpu_minutes:g}", *before,
+            f"{MARKS_FLAG}={','.join(f'{m:g}' for m in run_marks(run, budget))}",
+            f"{SPEED_FLAG}={cpu_speed:g}"]
 
 
 def tuning_runs(budget: Budget) -> list[TrainingRun]:
