@@ -249,7 +249,8 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
         ckpt = out / "train" / name / "checkpoints" / f"{recipe.record['runs'][name]['checkpoint_step']:06d}"
         assert c.cmd[2:] == [f"--policy.path={ckpt / 'pretrained_model'}", "--tasks", TASKS,
                              "--eval.n_episodes", "5", "--eval.batch_size", "1", "--name", name,
-                             "--output_dir", str(out / "eval" / name), "--policy.device=cpu"]
+                             "--output_dir", str(out / "eval" / name), "--policy.device=cpu",
+                             "--image_size=64"]  # the frames the demos stored, as in training
         assert c.log == out / f"eval_{name}.log" and c.env["OMP_NUM_THREADS"] == "1"
     for c in launcher.of("lerobot-pad-evaluate-dataset"):
         assert c.cmd[1:3] == ["--policy.path", recipe.record["runs"][Path(c.cmd[2]).parts[-4]]["checkpoint"]]

@@ -12,9 +12,10 @@ figures on held-out demos -> one success table (Markdown, CSV, bar chart) and <o
         --dataset.root=data/video --dataset.repo_id=local/video" \\
         --adapt_run "adapted=--batch_size=32 --dataset.use_imagenet_stats=false"   # then the demos
 
-Evaluation is lerobot-eval run as lerobot-pad-eval, without videos: LeRobot's env renders its 480x480
-camera for the policy at every step anyway, and an episode that fails runs all 500 steps (1-2 minutes
-alone on 2 cores). 5 episodes per task is the fair protocol's minimum.
+Evaluation is lerobot-eval run as lerobot-pad-eval, without videos, the env's 480x480 camera frames
+resized to --image_size as the demos stored them (lerobot-pad-eval --image_size): LeRobot's env renders
+its camera at every step anyway, and an episode that fails runs all 500 steps (1-2 minutes alone on 2
+cores). 5 episodes per task by default; lerobot-pad-benchmark's fair comparison evaluates 10.
 LeRobot saves no checkpoint when interrupted: the steps after a run's last checkpoint are lost.
 A later invocation with some --stages needs the same --runs/--extra_run names (only names matter after
 training: the checkpoint trained for each is read from recipe.json).

@@ -380,7 +380,8 @@ class Recipe:
             jobs.append((run.name, [suite, "run", f"--policy.path={ckpt}", "--tasks", self.s.tasks,
                                     "--eval.n_episodes", n, "--eval.batch_size", str(self.s.eval_batch_size),
                                     "--name", run.name,
-                                    "--output_dir", str(eval_dir), "--policy.device=cpu"], log))
+                                    "--output_dir", str(eval_dir), "--policy.device=cpu",
+                                    f"--image_size={self.s.image_size}"], log))  # the demos' frames
         codes = self.run_all(jobs, self.s.eval_jobs, one_thread=True)
         for name, code in codes.items():
             record = self.run_record(name)
