@@ -669,3 +669,54 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     assert not any(name.startswith(f"train/{done.name}") or name.startswith(f"eval/{done.name}") for name in started)
     assert f"train/{cut.name}" in started
     assert len(read_results(tmp_path / "results")[0]) == len(episodes)  # the committed rows survived the rewrite
+
+
+def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
+    """A held-out seed whose methods ran on two machines is trained again on one: its runs complete on
+    another machine are redone beside the runs still to do, and the tables leave such a seed out."""
+    from lerobot_pad.evaluation.fair_results import read_results, redone_on_this_machine, seeds_across_machines
+
+    budget = Budget()
+    layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
+    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
+    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning)}
+
+    def complete(method, seed, speed):
+        config = winning[method]
+        training = [{"split": "heldout", "method": method, "config": config, "seed": seed, "mark_minutes": m,
+                     "step": 10, "cpu_s": 60.0 * m, "cpu_speed": speed, "wall_s": 70.0 * m, "data_s": 0.1,
+                     "update_s": 1.0} for m in budget.cpu_minutes]
+        episodes = [dict(_episode("heldout", config, seed, m, t, e, int(method == "pad")), cpu_speed=speed)
+                    for m in budget.cpu_minutes for t in HELDOUT.tasks for e in range(budget.eval_episodes)]
+        return episodes, training
+
+    def committed_of(*done):
+        episodes, training = [], []
+        for method, seed, speed in done:
+            e, t = complete(method, seed, speed)
+            episodes, training = episodes + e, training + t
+        write_results(tmp_path / "results", episodes, training, budget, TUNING.tasks, HELDOUT.tasks, winning)
+        return read_results(tmp_path / "results")
+
+    # seed 1: PAD done on machine A, the rest to do on machine B: PAD is trained again on B
+    committed = committed_of(("pad", 1, 1.058))
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.891) == {runs["pad", 1].name}
+    assert redone_on_this_machine(layout, runs.values(), committed, 1.058) == set()  # back on machine A
+    # every method of seed 1 on one machine: nothing is redone, whichever machine this is
+    committed = committed_of(*((m, 1, 0.891) for m in METHODS))
+    assert redone_on_this_machine(layout, runs.values(), committed, 1.2) == set()
+    # seed 2 done on two machines: the runs of the other machine are redone
+    committed = committed_of(("pad", 2, 1.058), ("diffusion", 2, 0.891), ("act", 2, 0.891))
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.891) == {runs["pad", 2].name}
+
+    def heldout_table() -> str:
+        text = (tmp_path / "results" / "results.md").read_text()
+        return text[text.index("## Held-out"):text.index("## Training")]
+
+    text = (tmp_path / "results" / "results.md").read_text()
+    assert seeds_across_machines(committed[1], "heldout") == {2: [0.891, 1.058]}
+    assert "Left out of the tables below, trained on more than one machine: heldout seed 2 (CPU speeds 0.891, 1.058)" in text
+    assert "| pad |" not in heldout_table()  # seed 2 was the only seed: no comparison row
+    committed = committed_of(*((m, 1, 0.891) for m in METHODS), ("pad", 2, 1.058), ("diffusion", 2, 0.891))
+    assert "| pad | pad | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
+    assert "| diffusion | dp_64 | 40 | 1 | 0% |" in heldout_table()

@@ -19,7 +19,10 @@
 Jobs run one per core, pinned to it (OMP_NUM_THREADS=1), so each run's CPU seconds are its own. They
 are counted in the reference machine's seconds (--cpu_speed, measured at the start), so that runs made on
 different machines got the same compute; the rows in --results_dir carry the work from one machine to
-the next (a run complete there is not run again).
+the next (a run complete there is not run again). That calibration does not make two machines equal, so the
+runs of one training seed are compared on one machine: a complete run whose seed has runs still to do, or
+runs made on another machine, is trained again with them (and the tables leave out a seed that spans
+machines).
 """
 
 from __future__ import annotations
@@ -47,6 +50,7 @@ from lerobot_pad.evaluation.fair_results import (
     gather_offline,
     is_complete,
     read_results,
+    redone_on_this_machine,
     write_results,
 )
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
@@ -146,13 +150,14 @@ def main(argv: list[str] | None = None) -> int:
     failed: list[str] = []
 
     committed = read_results(args.results_dir)  # what earlier machines finished and committed
+    redone: set[str] = set()  # committed runs trained again here, beside the rest of their seed
 
     def results(winning: dict[str, str] | None) -> None:
         runs = tuning_runs(budget)
         if winning:
             runs += heldout_runs(winning) + few_demo.few_demo_runs(winning, budget)
-        episodes, training = gather(layout, runs, committed)
-        offline = gather_offline(layout, runs, committed)
+        episodes, training = gather(layout, runs, committed, redone)
+        offline = gather_offline(layout, runs, committed, redone)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
                                   winning, offline):
             print(f"wrote {path}")
@@ -176,7 +181,9 @@ def main(argv: list[str] | None = None) -> int:
         brings that run's training along (done already where its checkpoint is on this machine)."""
         jobs, names = [], set()
         for run in runs:
-            if is_complete(layout, run, *committed):
+            if run.name in redone:
+                print(f"trained again on this machine, with the rest of its seed: {run.name}", flush=True)
+            elif is_complete(layout, run, *committed):
                 print(f"done already (rows in {args.results_dir}): {run.name}", flush=True)
                 continue
             if run.start is not None and f"train/{run.start.name}" not in names:
@@ -196,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
+            compared = (heldout_runs(winning) if "heldout" in stages else []) + (
+                few_demo.few_demo_runs(winning, budget) if "fewdemo" in stages else [])
+            redone |= redone_on_this_machine(layout, compared, committed, speed)
             jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
             if "fewdemo" in stages:
                 jobs += few_demo_data(layout) + jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)

@@ -8,7 +8,7 @@ import csv
 import json
 import statistics
 from collections import defaultdict
-from collections.abc import Iterable, Sequence
+from collections.abc import Collection, Iterable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -61,6 +61,42 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
 
+def _machine(rows: Iterable[dict], key: tuple[str, str, int]) -> float | None:
+    """The CPU speed that a run's training rows record: the measured machine they were trained on."""
+    speeds = {round(float(r["cpu_speed"]), 6) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
+    return speeds.pop() if len(speeds) == 1 else None
+
+
+def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]],
+                           speed: float) -> set[str]:
+    """The names of the runs complete in the `committed` rows that are trained again on this machine (whose
+    measured CPU speed is `speed`), so that the runs of one training seed of a split are compared on one
+    machine: every complete run of a seed whose runs are not all complete on a single machine, but those
+    made on this one. The reference-second calibration (lerobot_pad.evaluation.cpu_speed) does not make two
+    machines equal (docs/results.md: 334 and 225 diffusion-policy steps at the same 10 reference minutes)."""
+    groups: dict[tuple[str, int], list[TrainingRun]] = defaultdict(list)
+    for run in runs:
+        groups[run.split.name, run.seed].append(run)
+    redo = set()
+    for group in groups.values():
+        machines = {run.name: _machine(committed[1], _run_key(run)) if is_complete(layout, run, *committed)
+                    else "incomplete" for run in group}
+        if len(set(machines.values())) > 1:  # some runs still to do, or done on several machines
+            redo |= {name for name, machine in machines.items()
+                     if machine != "incomplete" and machine != round(speed, 6)}
+    return redo
+
+
+def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, list[float]]:
+    """{training seed: the CPU speeds of its machines} of the seeds of `split` whose runs were trained on
+    more than one machine: their comparison is left out of the tables (`redone_on_this_machine`)."""
+    speeds: dict[int, set[float]] = defaultdict(set)
+    for row in training:
+        if row["split"] == split and row.get("cpu_speed"):
+            speeds[int(row["seed"])].add(round(float(row["cpu_speed"]), 6))
+    return {seed: sorted(found) for seed, found in sorted(speeds.items()) if len(found) > 1}
+
+
 def read_results(results_dir: Path) -> tuple[list[dict], list[dict], list[dict]]:
     """(episode rows, training rows, offline rows) committed in `results_dir` (none where it holds no CSV)."""
     paths = [Path(results_dir) / name for name in ("episodes.csv", "training.csv", "offline.csv")]
@@ -73,14 +109,15 @@ def episode_index(row: dict, first_seed: int) -> int:
     return row["seed"] - first_seed if row.get("seed") is not None else row["episode"]
 
 
-def gather(layout: Any, runs: Iterable[TrainingRun],
-           committed: Sequence[Sequence[dict]] = ((), (), ())) -> tuple[list[dict], list[dict]]:
+def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]] = ((), (), ()),
+           redone: Collection[str] = ()) -> tuple[list[dict], list[dict]]:
     """(episode rows, training rows) of every run: a run complete in the `committed` rows (an earlier
-    machine's, read back from the results folder) keeps them; any other run gives the completed evaluations
-    and checkpoints found under the layout's folders (an incomplete committed run is being redone there)."""
+    machine's, read back from the results folder) keeps them, unless it is among the `redone` runs' names;
+    any other run gives the completed evaluations and checkpoints found under the layout's folders (an
+    incomplete or redone committed run is being trained again there)."""
     episodes, training = [], []
     for run in runs:
-        if is_complete(layout, run, *committed):
+        if run.name not in redone and is_complete(layout, run, *committed):
             episodes += [r for r in committed[0] if _run_of(r) == _run_key(run)]
             training += [r for r in committed[1] if _run_of(r) == _run_key(run)]
             continue
@@ -108,15 +145,16 @@ def gather(layout: Any, runs: Iterable[TrainingRun],
     return episodes, training
 
 
-def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]] = ((), (), ())
-                   ) -> list[dict]:
+def gather_offline(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]] = ((), (), ()),
+                   redone: Collection[str] = ()) -> list[dict]:
     """Offline rows of every run that has them: a run complete in the `committed` rows (episodes, training,
-    offline) keeps its committed offline rows; any other gives the figures found under the layout's folders."""
+    offline) and not `redone` keeps its committed offline rows; any other gives the figures found under the
+    layout's folders."""
     rows = []
     for run in runs:
         if not run.offline:
             continue
-        if is_complete(layout, run, *committed):
+        if run.name not in redone and is_complete(layout, run, *committed):
             rows += [r for r in committed[2] if _run_of(r) == _run_key(run)]
             continue
         for checkpoint in read_ledger(layout.train_dir(run)):
@@ -356,24 +394,31 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     if chosen:
         written.append(write_text(results_dir / "winners.json", json.dumps(chosen, indent=2) + "\n"))
     winning = winning or {m: w["config"] for m, w in chosen.items()}
+    across = {split: seeds_across_machines(training, split) for split in (HELDOUT.name, few_demo.FEW_DEMO.name)}
+    compared = [r for r in episodes if int(r["seed"]) not in across.get(r["split"], {})]
+    left_out = "; ".join(f"{split} seed {seed} (CPU speeds {', '.join(f'{v:g}' for v in speeds)})"
+                         for split, seeds in across.items() for seed, speeds in seeds.items())
+    machines = ("Each training seed's runs were trained on one machine." if not left_out else
+                f"Left out of the tables below, trained on more than one machine: {left_out}.")
     mismatches = pairing_mismatches(episodes)
     pairing = (f"Paired: every evaluated episode's initial state is the same across all runs and checkpoints "
                f"that evaluated it ({len({(r['split'], r['task'], r['episode']) for r in episodes})} episodes)."
                if not mismatches else "NOT paired:\n\n" + "\n".join(f"- {m}" for m in mismatches))
     text = ["# Fair comparison: tables built from episodes.csv and training.csv", "",
             "Built by `lerobot-pad-benchmark --stages table`; the protocol is in docs/results.md.", "", pairing, "",
+            machines, "",
             "## Tuning sweep (tuning tasks, tuning seeds)", "", tuning_markdown(tuning, budget, tuning_tasks),
             "Winners: " + (", ".join(f"{m}: {c}" for m, c in winning.items()) or "not yet (sweep incomplete)"), "",
             "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
-            heldout_markdown(episodes, winning, budget.cpu_minutes, heldout_tasks),
+            heldout_markdown(compared, winning, budget.cpu_minutes, heldout_tasks),
             "## Training: steps and seconds per step at each CPU mark", "", training_markdown(training)]
     if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
         text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "
                        "held-out task; the protocol is in docs/results.md)", "",
-                       few_demo_markdown(episodes, offline, few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
+                       few_demo_markdown(compared, offline, few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
                                          few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name)]
     written.append(write_text(results_dir / "results.md", "\n".join(text)))
-    curve = learning_curve(episodes, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
+    curve = learning_curve(compared, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
     if curve:
         written.append(curve)
     return written
