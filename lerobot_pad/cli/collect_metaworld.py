@@ -21,6 +21,7 @@ import warnings
 from lerobot_pad.cli.flags import Switch, refuse_renamed
 from lerobot_pad.features import DEPTH
 from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID, DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE, INSTRUCTION_SOURCES
+from lerobot_pad.metaworld.scene import SCENES
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -60,6 +61,14 @@ def _parser() -> argparse.ArgumentParser:
         help=f"Also record {DEPTH}: the same camera's depth, pixel for pixel, from the same render (no "
         f"extra cost), at --image_size; distance along the camera axis, {DEPTH_NEAR}-{DEPTH_FAR} m mapped "
         "linearly to [0, 1] (clipped), 8 bits, as PNG frames (also with --video) repeated in 3 channels.",
+    )
+    parser.add_argument(
+        "--scene",
+        choices=SCENES,
+        default="default",
+        help="How the env renders: 'default', its own scene; 'fast', without shadows, reflections and "
+        "multisampling (several times cheaper to render, other pictures: evaluate with lerobot-pad-eval "
+        "--scene=fast).",
     )
     parser.add_argument(
         "--instruction",
@@ -140,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
             keep_failures=args.keep_failures,
             max_attempts=args.max_attempts,
             depth=args.depth,
+            scene=args.scene,
         ),
     )
     try:

@@ -16,8 +16,10 @@ initial state (hand, objects, goal), success, steps and return (lerobot_pad.eval
 episodes succeeded, so two policies would not face the same episodes. --image_size=N gives the policy
 the env's camera frames resized to N x N exactly as lerobot-pad-collect-metaworld --image_size N stored
 its demos (LeRobot's Meta-World env renders 480x480, and a policy that does not resize, such as ACT, would
-otherwise see other frames than in training; lerobot_pad.evaluation.camera_size); the episode log records
-it. Every other flag is lerobot-eval's.
+otherwise see other frames than in training; lerobot_pad.evaluation.camera_size). --scene=fast renders the
+env's fast scene, as lerobot-pad-collect-metaworld --scene fast recorded its demos (no shadows, reflections
+or multisampling: several times cheaper; lerobot_pad.metaworld.scene). The episode log records both. Every
+other flag is lerobot-eval's.
 """
 
 from __future__ import annotations
@@ -34,6 +36,7 @@ FLAG = "--max_episodes_rendered"
 EPISODE_LOG = "--episode_log"
 PAIRED = "--paired_episodes"
 IMAGE_SIZE = "--image_size"
+SCENE = "--scene"
 
 
 def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
@@ -59,6 +62,13 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"{IMAGE_SIZE} takes the side in pixels of the stored demos' frames (e.g. 96), "
                          f"got {image_flag!r}.")
     image_size = None if image_flag is None else int(image_flag)
+    from lerobot_pad.metaworld.scene import SCENES, metaworld_scene
+
+    scene, rest = take_flag(rest, SCENE)
+    scene = scene or "default"
+    if scene not in SCENES:
+        raise SystemExit(f"{SCENE} takes one of {', '.join(SCENES)} (the scene the demos were recorded in), "
+                         f"got {scene!r}.")
     evaluate = lerobot_eval.eval_policy_all
     if "max_episodes_rendered" not in inspect.signature(evaluate).parameters:
         raise SystemExit(
@@ -82,8 +92,9 @@ def main(argv: list[str] | None = None) -> None:
                 stack.enter_context(paired_episodes())
             if image_size is not None:
                 stack.enter_context(stored_camera_size(image_size))
+            stack.enter_context(metaworld_scene(scene))
             if episode_log_path:
-                stack.enter_context(episode_log(Path(episode_log_path), image_size=image_size))
+                stack.enter_context(episode_log(Path(episode_log_path), image_size=image_size, scene=scene))
             lerobot_eval.main()
     finally:
         lerobot_eval.eval_policy_all = evaluate

@@ -31,10 +31,11 @@ def initial_state(env: Any) -> list[float]:
 
 
 @contextlib.contextmanager
-def episode_log(path: Path, image_size: int | None = None) -> Iterator[Path]:
+def episode_log(path: Path, image_size: int | None = None, scene: str = "default") -> Iterator[Path]:
     """While open, every LeRobot Meta-World env in this process appends one row per episode to `path`
     (created or appended to). An episode still open when the block ends is written with `ended: false`.
-    Each row records `image_size`, the side the policy's camera frames were resized to (None: the env's)."""
+    Each row records `image_size`, the side the policy's camera frames were resized to (None: the env's),
+    and the `scene` the env rendered (`lerobot_pad.metaworld.scene`)."""
     env_class = compat.MetaworldEnv
     reset, step, close = env_class.reset, env_class.step, env_class.close
     path = Path(path)
@@ -58,7 +59,7 @@ def episode_log(path: Path, image_size: int | None = None) -> Iterator[Path]:
         task = self.task
         open_rows[id(self)] = {"task": task, "episode": counts.get(task, 0), "seed": kwargs.get("seed"),
                                "initial_state": initial_state(self), "success": False, "steps": 0,
-                               "return": 0.0, "image_size": image_size}
+                               "return": 0.0, "image_size": image_size, "scene": scene}
         counts[task] = counts.get(task, 0) + 1
         return result
 

@@ -38,6 +38,7 @@ from lerobot_pad.datasets.metaworld.writer import (
 )
 from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
 from lerobot_pad.metaworld.rendering import check_rendering
+from lerobot_pad.metaworld.scene import SCENES
 from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,
     INSTRUCTION_SOURCES,
@@ -87,6 +88,8 @@ class CollectConfig:
             )
         if self.recording.max_attempts < 1:
             raise CollectionError(f"--max_attempts must be at least 1, got {self.recording.max_attempts}.")
+        if self.recording.scene not in SCENES:
+            raise CollectionError(f"--scene must be one of {SCENES}, got {self.recording.scene!r}.")
         if self.instruction not in INSTRUCTION_SOURCES:
             raise CollectionError(
                 f"--instruction must be one of {INSTRUCTION_SOURCES}, got {self.instruction!r}."

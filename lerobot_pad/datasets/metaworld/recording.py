@@ -29,6 +29,7 @@ from PIL import Image
 
 from lerobot_pad.compat import MetaworldEnvConfig, metaworld_base_env
 from lerobot_pad.metaworld.constants import DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE
+from lerobot_pad.metaworld.scene import apply_scene
 from lerobot_pad.metaworld.tasks import TASK_NAME_TO_ID
 
 if TYPE_CHECKING:
@@ -64,6 +65,8 @@ class RecordingSettings:
         keep_failures: Keep episodes the expert fails (one attempt per episode) instead of retrying.
         max_attempts: Attempts at one episode before giving it up, when failures are not kept.
         depth: Also record the camera's depth (see `depth_frame`), from the same render as the image.
+        scene: How the env renders (`lerobot_pad.metaworld.scene`): "default", the env's own scene, or
+            "fast", without shadows, reflections and multisampling; evaluate with the same.
     """
 
     image_size: int = ENV_IMAGE_SIZE
@@ -72,6 +75,7 @@ class RecordingSettings:
     keep_failures: bool = False
     max_attempts: int = 10
     depth: bool = False
+    scene: str = "default"
 
 
 @dataclass(frozen=True)
@@ -256,6 +260,7 @@ class ExpertRecorder:
             # Built with the keyword arguments lerobot-eval passes (obs_type, render_mode).
             gym_kwargs = MetaworldEnvConfig(task=task).gym_kwargs
             self._env = _expert_view_env_class()(task=task, depth=self.settings.depth, **gym_kwargs)
+            apply_scene(self._env, self.settings.scene)
         return self._env
 
     def close(self) -> None:

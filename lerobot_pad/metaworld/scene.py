@@ -1,0 +1,69 @@
+"""How LeRobot's Meta-World env renders its camera: the env's own scene, or a fast one.
+
+The env's scene (a 4096 shadow map, 4x multisampling, reflections) makes every render of the 480x480
+camera cost a few hundred milliseconds of CPU under Mesa's software EGL, and rendering dominates a CPU
+evaluation: lerobot-eval renders every step, and a failed episode runs 500 of them. The fast scene turns
+shadows, reflections and multisampling off (`benchmarks/bench_scene.py` prints both costs). Its pictures
+differ (no shadows, harder edges), so a policy is evaluated in the scene its demos were recorded in:
+`lerobot-pad-collect-metaworld --scene fast` and `lerobot-pad-eval --scene=fast`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+from lerobot_pad import compat
+
+SCENES = ("default", "fast")
+
+
+def apply_scene(env: Any, scene: str) -> None:
+    """Makes LeRobot's MetaworldEnv `env` render `scene` from its first render on ("default": as it is).
+
+    Raises:
+        ValueError: `scene` is not one of SCENES.
+        RuntimeError: `env` has rendered already (its render context was made for the env's own scene).
+    """
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; choose among {', '.join(SCENES)}")
+    base = compat.metaworld_base_env(env)
+    if scene == "default" or getattr(base, "_lerobot_pad_scene", None) == scene:
+        return
+    import mujoco
+
+    renderer = base.mujoco_renderer
+    if renderer._viewers:
+        raise RuntimeError(f"the {scene} scene must be set before the env's first render: it rendered already")
+    base.model.vis.quality.offsamples = 0  # read when the render context is made, at the first render
+    make_viewer = renderer._get_viewer
+
+    def viewer_of_scene(render_mode: str | None) -> Any:
+        viewer = make_viewer(render_mode)
+        if render_mode != "human":
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+            viewer.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        return viewer
+
+    renderer._get_viewer = viewer_of_scene  # the renderer looks its viewer up at every render
+    base._lerobot_pad_scene = scene
+
+
+@contextlib.contextmanager
+def metaworld_scene(scene: str) -> Iterator[None]:
+    """While open, every LeRobot MetaworldEnv renders `scene` (set on its first reset, before it renders)."""
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; choose among {', '.join(SCENES)}")
+    env_class = compat.MetaworldEnv
+    reset = env_class.reset
+
+    def reset_in_scene(self, *args, **kwargs):
+        apply_scene(self, scene)
+        return reset(self, *args, **kwargs)
+
+    env_class.reset = reset_in_scene
+    try:
+        yield
+    finally:
+        env_class.reset = reset
