@@ -457,11 +457,15 @@ def test_a_cut_evaluation_goes_on_after_the_episodes_it_finished(tmp_path):
     job.prepare(job)
     assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd
 
-    def episode(i: int, number: int, ended: bool = True) -> str:
+    def episode(i: int, number: int, ended: bool = True, scene: str = HELDOUT.scene) -> str:
         return json.dumps({"task": task, "episode": number, "seed": seed + i, "initial_state": [i], "success": True,
-                           "steps": 50, "return": 1.0, "image_size": size, "ended": ended}) + "\n"
+                           "steps": 50, "return": 1.0, "image_size": size, "scene": scene, "ended": ended}) + "\n"
 
     log = layout.eval_dir(run, 10.0, task) / "episodes.jsonl"
+    assert f"--scene={HELDOUT.scene}" in job.cmd and HELDOUT.scene == "fast"  # the held-out demos' scene
+    log.write_text("".join(episode(i, i, scene="default") for i in range(4)))
+    job.prepare(job)  # episodes rendered in another scene than the split's are not kept
+    assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd
     log.write_text("".join(episode(i, i) for i in range(4)) + episode(4, 4, ended=False))
     job.prepare(job)  # the session was cut during episode 4
     assert f"--seed={seed + 4}" in job.cmd and f"--eval.n_episodes={n - 4}" in job.cmd
@@ -589,7 +593,7 @@ def _episode(split, config, seed, mark, task, episode, success):
     return {"split": split, "method": next(m for m, c in protocol.sweeps(Budget()).items() if config in c),
             "config": config, "seed": seed, "mark_minutes": mark, "step": 100, "cpu_s": 60.0 * mark, "task": task,
             "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]",
-            "image_size": Budget().image_size}
+            "image_size": Budget().image_size, "scene": protocol.SPLITS[split].scene}
 
 
 def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_mean_and_range(tmp_path):
@@ -720,3 +724,25 @@ def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
     committed = committed_of(*((m, 1, 0.891) for m in METHODS), ("pad", 2, 1.058), ("diffusion", 2, 0.891))
     assert "| pad | pad | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
     assert "| diffusion | dp_64 | 40 | 1 | 0% |" in heldout_table()
+
+
+def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path):
+    """The held-out demos and evaluations render the fast scene, the tuning split's the env's own; an episode
+    evaluated in another scene than its split's does not count."""
+    from lerobot_pad.evaluation import few_demo
+    from lerobot_pad.evaluation.benchmark import collect_job
+    from lerobot_pad.evaluation.fair_results import is_complete
+
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    held, tuning = collect_job(layout, HELDOUT).cmd, collect_job(layout, TUNING).cmd
+    assert held[held.index("--scene") + 1] == HELDOUT.scene == "fast" and "--scene" not in tuning
+    video = collect_job(layout, TUNING, few_demo.TUNING_VIDEO, scene=few_demo.FEW_DEMO.scene).cmd
+    assert video[video.index("--scene") + 1] == "fast" and few_demo.FEW_DEMO.scene == "fast"
+    run = TrainingRun(HELDOUT, "pad", "pad", 1)
+    training = [{"split": "heldout", "method": "pad", "config": "pad", "seed": 1, "mark_minutes": m, "step": 10,
+                 "cpu_s": 60.0 * m, "cpu_speed": 1.0} for m in Budget().cpu_minutes]
+    episodes = [_episode("heldout", "pad", 1, m, t, e, 1) for m in Budget().cpu_minutes for t in HELDOUT.tasks
+                for e in range(Budget().eval_episodes)]
+    assert is_complete(layout, run, episodes, training)
+    assert not is_complete(layout, run, [dict(r, scene="default") for r in episodes], training)
+    assert not is_complete(layout, run, [{k: v for k, v in r.items() if k != "scene"} for r in episodes], training)

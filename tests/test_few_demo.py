@@ -56,7 +56,8 @@ def test_the_runs_are_the_sweep_winners_on_the_held_out_split_with_three_demos_p
 
 def test_the_mixture_takes_the_robot_demos_and_every_other_demo_as_video(tmp_path):
     cmd = few_demo.mix_command("mix", tmp_path)
-    heldout, tuning = f"{tmp_path / HELDOUT.name}={HELDOUT.repo_id}", f"{tmp_path / TUNING.name}={TUNING.repo_id}"
+    heldout = f"{tmp_path / HELDOUT.name}={HELDOUT.repo_id}"
+    tuning = f"{tmp_path / few_demo.TUNING_VIDEO}=local/fair_{few_demo.TUNING_VIDEO}"  # in the experiment's scene
     assert cmd[cmd.index("--robot") + 1] == f"{tmp_path / few_demo.ROBOT}=local/fair_{few_demo.ROBOT}"
     videos = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video"]
     skips = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--video_skip_episodes_per_task"]
@@ -191,7 +192,7 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
     assert cli.main(["--stages", "fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[:5] == ["data/tuning", "data/heldout", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
+    assert started[:5] == [f"data/{few_demo.TUNING_VIDEO}", "data/heldout", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
                            f"data/{few_demo.MIXTURE}"]
     trains = [n for n in started if n.startswith("train/")]
     assert len(trains) == len(set(trains)) == 7 * 3
@@ -203,7 +204,7 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     started.clear()  # both stages: one list, the held-out runs first
     assert cli.main(["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[0] == f"train/heldout/{WINNERS['pad']}/seed1" and started.index("data/tuning") > started.index(
+    assert started[0] == f"train/heldout/{WINNERS['pad']}/seed1" and started.index(f"data/{few_demo.TUNING_VIDEO}") > started.index(
         f"eval/heldout/{WINNERS['act']}/seed3/cpu40min/window-open-v3")
     assert "train/few_demo/pad_robot/seed3" in started
 
@@ -226,7 +227,8 @@ def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):
                                                                                (40.0, "0.3000")]
     episodes = [{"split": "few_demo", "method": "pad", "config": "pad_robot", "seed": 1, "mark_minutes": 40.0,
                  "step": 400, "cpu_s": 2400.0, "cpu_speed": 1.0, "task": task, "episode": e, "success": int(e < 7),
-                 "steps": 50, "return": 1.0, "initial_state": f"[{e}]", "image_size": budget.image_size}
+                 "steps": 50, "return": 1.0, "initial_state": f"[{e}]", "image_size": budget.image_size,
+                 "scene": few_demo.FEW_DEMO.scene}
                 for task in HELDOUT.tasks for e in range(10)]
     write_results(tmp_path / "results", episodes, [], budget, TUNING.tasks, HELDOUT.tasks, dict(WINNERS), offline)
     text = (tmp_path / "results" / "results.md").read_text()

@@ -123,13 +123,15 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
 
 
 def few_demo_data(layout: Layout) -> list:
-    """The few-demo experiment's datasets: the splits' demos, its robot demos, its test demos, the mixture."""
-    return [collect_job(layout, TUNING), collect_job(layout, HELDOUT),
+    """The few-demo experiment's datasets: the held-out demos, the tuning demos in its scene, its robot
+    demos, its test demos, the mixture."""
+    tuning_video = collect_job(layout, TUNING, few_demo.TUNING_VIDEO, scene=few_demo.FEW_DEMO.scene)
+    return [tuning_video, collect_job(layout, HELDOUT),
             collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK, HELDOUT.demo_seed),
             collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK, few_demo.TEST_SEED),
             mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(layout.script("lerobot-pad-mix-datasets"),
                                                                    layout.data_root),
-                    after=(f"data/{TUNING.name}", f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
+                    after=(tuning_video.name, f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
 
 
 def main(argv: list[str] | None = None) -> int:

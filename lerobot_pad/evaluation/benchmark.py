@@ -97,9 +97,10 @@ class Layout:
 
 
 def collect_job(layout: Layout, split: Split, folder: str | None = None, episodes_per_task: int | None = None,
-                seed: int | None = None) -> Job:
-    """Expert demos of the split's tasks: the budget's number per task with the split's demo seed, or
-    `episodes_per_task` with `seed` into the data root's `folder` (default: the split's name)."""
+                seed: int | None = None, scene: str | None = None) -> Job:
+    """Expert demos of the split's tasks in the split's scene: the budget's number per task with the split's
+    demo seed, or `episodes_per_task` with `seed` (in `scene`) into the data root's `folder` (default: the
+    split's name)."""
     folder = folder or split.name
     per_task = layout.budget.demos_per_task if episodes_per_task is None else episodes_per_task
     root = layout.data_root / folder
@@ -107,6 +108,7 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
            str(per_task), "--dataset.root", str(root), "--dataset.repo_id", dataset_repo_id(folder),
            "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed if seed is None else seed),
            "--workers", "0", "--no_progress"]
+    cmd += ["--scene", scene or split.scene] if (scene or split.scene) != "default" else []
 
     def done() -> bool:
         info = root / "meta" / "info.json"
@@ -241,14 +243,16 @@ def of_checkpoint(out: Path, row: CpuCheckpoint) -> bool:
     return recorded is None or recorded == evaluated_checkpoint(row)
 
 
-def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int) -> list[dict]:
-    """The episodes an evaluation cut off in `out` finished, to keep: the ended ones on frames of
-    `image_size`, with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes depend on their
-    seed alone), of the same `checkpoint`; at most n - 1, so that lerobot-eval runs at least one."""
+def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int,
+                       split: Split = TUNING) -> list[dict]:
+    """The episodes an evaluation cut off in `out` finished, to keep: the ended ones on the `split`'s frames
+    (`image_size`, its scene), with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes
+    depend on their seed alone), of the same `checkpoint`; at most n - 1, so that lerobot-eval runs at
+    least one."""
     log_path = out / "episodes.jsonl"
     if not log_path.exists() or recorded_checkpoint(out) != checkpoint:
         return []
-    ended = [r for r in read_episodes(log_path) if r["ended"] and r.get("image_size") == image_size]
+    ended = [r for r in read_episodes(log_path) if r["ended"] and split.on_its_frames(r, image_size)]
     kept = []
     for i, row in enumerate(ended[: n - 1]):
         if row.get("seed") != first_seed + i:
@@ -264,6 +268,7 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
     jobs = []
     n = layout.episodes(run.split)
     size = layout.budget.image_size
+    scene = [f"--scene={run.split.scene}"] if run.split.scene != "default" else []
     for mark in sorted(layout.eval_marks(run), reverse=True):
         for task in run.split.tasks:
             out = layout.eval_dir(run, mark, task)
@@ -274,7 +279,8 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                 return [layout.script("lerobot-pad-eval"), f"--policy.path={policy}", "--policy.device=cpu",
                         "--env.type=metaworld", f"--env.task={task}", f"--eval.n_episodes={count}",
                         "--eval.batch_size=1", f"--seed={first}", f"--output_dir={out}",
-                        f"--episode_log={log_path}", "--paired_episodes=true", f"--image_size={size}"]
+                        f"--episode_log={log_path}", "--paired_episodes=true", f"--image_size={size}",
+                        *scene]
 
             def done(out: Path = out, log_path: Path = log_path, run: TrainingRun = run, mark: float = mark) -> bool:
                 """Every episode evaluated, on frames of the demos' size (an older evaluation is redone), of the
@@ -282,13 +288,13 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                 row = mark_checkpoint(layout, run, mark)
                 return row is not None and (out / "eval_info.json").exists() and log_path.exists() and \
                     of_checkpoint(out, row) and \
-                    sum(r["ended"] and r.get("image_size") == size for r in read_episodes(log_path)) >= n
+                    sum(r["ended"] and run.split.on_its_frames(r, size) for r in read_episodes(log_path)) >= n
 
             def prepare(job: Job, run: TrainingRun = run, mark: float = mark, out: Path = out,
                         command: Callable[..., list[str]] = command) -> None:
                 row = needed_checkpoint(layout, run, mark)
                 checkpoint = evaluated_checkpoint(row)
-                kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n)
+                kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n, run.split)
                 # the episodes cut off or of another checkpoint go, the kept ones are replaced in one step
                 write_text(out / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
                 for path in out.iterdir():

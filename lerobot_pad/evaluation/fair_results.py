@@ -23,9 +23,10 @@ from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, Tr
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
 # image_size: the side of the camera frames the policy was given (lerobot-pad-eval --image_size), the stored
-# demos'; empty for an evaluation on the env's own 480x480 frames, which does not count.
+# demos'; empty for an evaluation on the env's own 480x480 frames, which does not count. scene: how the env
+# rendered (lerobot_pad.metaworld.scene); an episode counts in its split's scene only (empty: the default).
 EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "task",
-                  "episode", "success", "steps", "return", "initial_state", "image_size")
+                  "episode", "success", "steps", "return", "initial_state", "image_size", "scene")
 # The offline figures (lerobot-pad-evaluate-dataset) of a checkpoint, each its error over the model-free
 # baseline's: the mean action for actions, copying the current frame for frames (one ratio per future frame).
 OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio",
@@ -56,7 +57,7 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
         return False
     ended = defaultdict(set)
     for r in episodes:
-        if _run_of(r) == key and r.get("image_size") == layout.budget.image_size:
+        if _run_of(r) == key and run.split.on_its_frames(r, layout.budget.image_size):
             ended[float(r["mark_minutes"]), r["task"]].add(int(r["episode"]))
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
@@ -133,15 +134,15 @@ def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequenc
                 if not (log.parent / "eval_info.json").exists() or not log.exists() or not of_checkpoint(log.parent, row):
                     continue  # running, cut off, or of a checkpoint the run no longer has
                 for ep in read_episodes(log):
-                    if not ep["ended"] or ep.get("image_size") != layout.budget.image_size:
-                        continue  # cut off, or on frames of another size than the demos': being redone
+                    if not ep["ended"] or not run.split.on_its_frames(ep, layout.budget.image_size):
+                        continue  # cut off, or on other frames than the demos' (size, scene): being redone
                     episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
                                      "cpu_speed": row.cpu_speed,
                                      "task": ep["task"], "episode": episode_index(ep, run.split.eval_seed),
                                      "success": int(ep["success"]),
                                      "steps": ep["steps"], "return": ep["return"],
                                      "initial_state": json.dumps(ep["initial_state"]),
-                                     "image_size": ep.get("image_size")})
+                                     "image_size": ep.get("image_size"), "scene": ep.get("scene") or "default"})
     return episodes, training
 
 

@@ -30,9 +30,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, Split, TrainingRun, dataset_repo_id, sweeps
+from lerobot_pad.evaluation.protocol import HELDOUT, Budget, Split, TrainingRun, dataset_repo_id, sweeps
 
-FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds)
+FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds,
+                 scene=HELDOUT.scene)
 ROBOT_DEMOS_PER_TASK = 3
 ROBOT_FRACTION = 0.7
 # the mixer repeats the robot demos to keep the fraction with more video: the 12 demos (670 frames) take 28
@@ -41,6 +42,7 @@ MAX_ROBOT_REPEATS = 30
 ROBOT = "few_demo_robot"  # the robot demos' folder in the benchmark's data root
 MIXTURE = "few_demo_mix"  # the co-training dataset's folder
 TEST = "few_demo_test"  # the offline figures' demos
+TUNING_VIDEO = "few_demo_tuning_video"  # the tuning split's demos again, rendered in the experiment's scene
 TEST_DEMOS_PER_TASK, TEST_SEED = 3, 777
 MARKS = (10.0, 20.0, 40.0)
 ENV_EVAL_MARKS = (40.0,)
@@ -79,10 +81,10 @@ def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
 def mix_command(script: str, data_root: Path) -> list[str]:
     """lerobot-pad-mix-datasets writing the co-training mixture: the robot demos, and as video the
     fair comparison's other demos of the held-out tasks and all of the tuning tasks'."""
-    heldout, tuning = data_root / HELDOUT.name, data_root / TUNING.name
+    heldout, tuning = data_root / HELDOUT.name, data_root / TUNING_VIDEO
     return [script, "--robot", f"{data_root / ROBOT}={dataset_repo_id(ROBOT)}",
             "--video", f"{heldout}={HELDOUT.repo_id}", "--video_skip_episodes_per_task", str(ROBOT_DEMOS_PER_TASK),
-            "--video", f"{tuning}={TUNING.repo_id}", "--video_skip_episodes_per_task", "0",
+            "--video", f"{tuning}={dataset_repo_id(TUNING_VIDEO)}", "--video_skip_episodes_per_task", "0",
             "--robot_fraction", f"{ROBOT_FRACTION:g}", "--max_robot_repeats", str(MAX_ROBOT_REPEATS),
             "--dataset.root", str(data_root / MIXTURE),
             "--dataset.repo_id", dataset_repo_id(MIXTURE), "--no_progress"]

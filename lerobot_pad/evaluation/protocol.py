@@ -30,18 +30,25 @@ class Split:
     eval_seed: int
     train_seeds: tuple[int, ...]
     demo_seed: int = 0  # lerobot-pad-collect-metaworld --seed of the demos
+    scene: str = "default"  # how the env renders its demos and evaluations (lerobot_pad.metaworld.scene)
 
     @property
     def repo_id(self) -> str:
         return dataset_repo_id(self.name)
 
+    def on_its_frames(self, row: dict, image_size: int) -> bool:
+        """Whether an evaluated episode's row was given the split's frames: the env's camera resized to
+        `image_size` (the demos'), rendered in the split's scene (a row without one: the default scene)."""
+        return row.get("image_size") == image_size and (row.get("scene") or "default") == self.scene
+
 
 # The tasks PAD's CPU config was tuned on, with the lerobot-eval seed and training seed of those rounds.
 TUNING = Split("tuning", ("button-press-topdown-v3", "drawer-close-v3", "door-close-v3"), eval_seed=1000,
                train_seeds=(1000,))
-# Easy MT50 tasks no round of tuning trained or evaluated on.
+# Easy MT50 tasks no round of tuning trained or evaluated on; rendered in the fast scene (docs/results.md:
+# a held-out seed's evaluations cost a few CPU-hours in the env's own, more than a session gives).
 HELDOUT = Split("heldout", ("button-press-v3", "handle-press-v3", "plate-slide-v3", "window-open-v3"),
-                eval_seed=500_000, train_seeds=(1, 2, 3))
+                eval_seed=500_000, train_seeds=(1, 2, 3), scene="fast")
 SPLITS = {s.name: s for s in (TUNING, HELDOUT)}
 
 
