@@ -740,9 +740,16 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
     assert video[video.index("--scene") + 1] == "fast" and few_demo.FEW_DEMO.scene == "fast"
     run = TrainingRun(HELDOUT, "pad", "pad", 1)
     training = [{"split": "heldout", "method": "pad", "config": "pad", "seed": 1, "mark_minutes": m, "step": 10,
-                 "cpu_s": 60.0 * m, "cpu_speed": 1.0} for m in Budget().cpu_minutes]
+                 "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
+                for m in Budget().cpu_minutes]
     episodes = [_episode("heldout", "pad", 1, m, t, e, 1) for m in Budget().cpu_minutes for t in HELDOUT.tasks
                 for e in range(Budget().eval_episodes)]
     assert is_complete(layout, run, episodes, training)
     assert not is_complete(layout, run, [dict(r, scene="default") for r in episodes], training)
     assert not is_complete(layout, run, [{k: v for k, v in r.items() if k != "scene"} for r in episodes], training)
+    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
+    for rows, shown in ((episodes, True), ([dict(r, scene="default") for r in episodes], False)):
+        write_results(tmp_path / "results", rows, training, Budget(), TUNING.tasks, HELDOUT.tasks, winning)
+        text = (tmp_path / "results" / "results.md").read_text()
+        assert ("| pad | pad | 40 | 1 | 100% |" in text[text.index("## Held-out"):]) == shown  # its scene only
+        assert (tmp_path / "results" / "curve.png").exists() == shown

@@ -384,7 +384,8 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
                   tuning_tasks: Sequence[str], heldout_tasks: Sequence[str],
                   winning: dict[str, str] | None = None, offline: Sequence[dict] = ()) -> list[Path]:
     """Writes episodes.csv, training.csv, offline.csv (when there are offline rows), winners.json (when the
-    sweep is complete), results.md and curve.png into `results_dir` from the rows; returns what it wrote."""
+    sweep is complete), results.md and curve.png (removed while no method has a complete held-out mark) into
+    `results_dir` from the rows; returns what it wrote."""
     results_dir.mkdir(parents=True, exist_ok=True)
     written = [write_csv(results_dir / "episodes.csv", EPISODE_FIELDS, episodes),
                write_csv(results_dir / "training.csv", TRAINING_FIELDS, training)]
@@ -396,7 +397,9 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
         written.append(write_text(results_dir / "winners.json", json.dumps(chosen, indent=2) + "\n"))
     winning = winning or {m: w["config"] for m, w in chosen.items()}
     across = {split: seeds_across_machines(training, split) for split in (HELDOUT.name, few_demo.FEW_DEMO.name)}
-    compared = [r for r in episodes if int(r["seed"]) not in across.get(r["split"], {})]
+    splits = {split.name: split for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
+    compared = [r for r in episodes if int(r["seed"]) not in across.get(r["split"], {})
+                and splits[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
     left_out = "; ".join(f"{split} seed {seed} (CPU speeds {', '.join(f'{v:g}' for v in speeds)})"
                          for split, seeds in across.items() for seed, speeds in seeds.items())
     machines = ("Each training seed's runs were trained on one machine." if not left_out else
@@ -422,4 +425,6 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     curve = learning_curve(compared, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
     if curve:
         written.append(curve)
+    else:  # built from the rows alone: an older curve of rows that no longer count goes
+        (results_dir / "curve.png").unlink(missing_ok=True)
     return written
