@@ -67,3 +67,21 @@ def test_the_flags_are_checked():
         eval_main(["--scene=dark", "--env.type=metaworld"])
     with pytest.raises(SystemExit):  # argparse's choices
         collect_main(["--tasks", TASK, "--scene", "dark"])
+
+
+def test_a_dataset_records_its_scene_and_is_not_appended_to_in_another(tmp_path):
+    from lerobot_pad.datasets.metaworld.collect import CollectConfig, collect
+    from lerobot_pad.datasets.metaworld.writer import CollectionError
+    from lerobot_pad.metaworld.scene import recorded_scene
+
+    def run(scene: str, episodes: int) -> CollectConfig:
+        recording = RecordingSettings(image_size=SIZE, max_episode_steps=3, keep_failures=True, scene=scene)
+        return CollectConfig(tasks=TASK, episodes_per_task=episodes, root=tmp_path / "demos", workers=0,
+                             progress=False, recording=recording)
+
+    assert collect(run("fast", 1)).episodes_saved == 1
+    assert recorded_scene(tmp_path / "demos") == "fast"
+    with pytest.raises(CollectionError, match="rendered in the fast scene; --scene default would mix"):
+        collect(run("default", 2))
+    assert collect(run("fast", 2)).episodes_saved == 1  # the same scene appends
+    assert recorded_scene(tmp_path / "nothing") == "default"  # a dataset from before scenes were recorded

@@ -11,12 +11,28 @@ differ (no shadows, harder edges), so a policy is evaluated in the scene its dem
 from __future__ import annotations
 
 import contextlib
+import json
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 from lerobot_pad import compat
+from lerobot_pad.atomic import write_text
 
 SCENES = ("default", "fast")
+SCENE_FILE = Path("meta") / "metaworld_scene.json"  # in a dataset lerobot-pad-collect-metaworld wrote
+
+
+def recorded_scene(root: Path) -> str:
+    """The scene the demos of the dataset at `root` were recorded in ("default" for one without a record:
+    every dataset collected before scenes existed)."""
+    path = Path(root) / SCENE_FILE
+    return json.loads(path.read_text())["scene"] if path.is_file() else "default"
+
+
+def record_scene(root: Path, scene: str) -> Path:
+    """Writes, in one step, that the dataset at `root` holds demos recorded in `scene`."""
+    return write_text(Path(root) / SCENE_FILE, json.dumps({"scene": scene}) + "\n")
 
 
 def apply_scene(env: Any, scene: str) -> None:

@@ -38,7 +38,7 @@ from lerobot_pad.datasets.metaworld.writer import (
 )
 from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
 from lerobot_pad.metaworld.rendering import check_rendering
-from lerobot_pad.metaworld.scene import SCENES
+from lerobot_pad.metaworld.scene import SCENES, record_scene, recorded_scene
 from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,
     INSTRUCTION_SOURCES,
@@ -99,7 +99,7 @@ class CollectConfig:
 def collect(config: CollectConfig) -> CollectionSummary:
     """Collects the missing expert episodes of `config.tasks` into the dataset at `config.dataset_root`.
 
-    Checks everything (tasks, settings, rendering, an existing dataset's features and instructions)
+    Checks everything (tasks, settings, rendering, an existing dataset's features, instructions and scene)
     before writing anything. An interrupt (SIGINT, SIGTERM) stops the run after the episode being
     written; the dataset then holds every complete episode and loads, and the summary says
     `interrupted`. Any other error propagates after the same cleanup. A run that saves no episode
@@ -119,6 +119,11 @@ def collect(config: CollectConfig) -> CollectionSummary:
     instructions = {task: task_instruction(task, config.instruction) for task in tasks}
 
     existing = open_existing_dataset(config.repo_id, root, features)
+    if existing is not None and (found := recorded_scene(root)) != config.recording.scene:
+        raise CollectionError(
+            f"{root} holds demos rendered in the {found} scene; --scene {config.recording.scene} would mix two "
+            f"pictures in one dataset. Pass --scene {found}, or collect into another --dataset.root."
+        )
     saved_before = (
         saved_episodes_per_task(existing, instructions) if existing else dict.fromkeys(ALL_TASKS, 0)
     )
@@ -139,6 +144,7 @@ def collect(config: CollectConfig) -> CollectionSummary:
         if root_existed:  # empty, or a dataset without episodes (left by a killed run)
             shutil.rmtree(root)
         dataset = create_dataset(config.repo_id, root, features, config.image_writer_threads)
+        record_scene(root, config.recording.scene)
     try:
         _record_into(dataset, requests, instructions, config, summary)
     finally:
