@@ -32,7 +32,7 @@ def step_costs(task: str, steps: int, scene: str) -> tuple[float, float]:
         env = next(iter(next(iter(envs.values())).values()))
         env.reset(seed=0)
     action = np.zeros((1, 4), dtype=np.float32)
-    env.step(action)  # the first render makes its context
+    env.step(action)  # warm-up
     cpu, wall = time.process_time(), time.perf_counter()
     for _ in range(steps):
         env.step(action)

@@ -739,6 +739,17 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
     video = collect_job(layout, TUNING, few_demo.TUNING_VIDEO, scene=few_demo.FEW_DEMO.scene).cmd
     assert video[video.index("--scene") + 1] == "fast" and few_demo.FEW_DEMO.scene == "fast"
     run = TrainingRun(HELDOUT, "pad", "pad", 1)
+    # runs of the fast scene have folders of their own, so a default-scene checkpoint is never taken for one
+    assert layout.train_dir(run) == tmp_path / "train" / "fast_scene" / run.name
+    assert layout.eval_dir(run, 10.0, "x").is_relative_to(tmp_path / "eval" / "fast_scene")
+    tuning_run = TrainingRun(TUNING, "pad", "pad", 1000)
+    assert layout.train_dir(tuning_run) == tmp_path / "train" / tuning_run.name  # as before
+    info = tmp_path / "data" / "heldout" / "meta" / "info.json"  # the default scene's demos: not done
+    info.parent.mkdir(parents=True)
+    info.write_text(json.dumps({"total_episodes": 80}))
+    assert not collect_job(layout, HELDOUT).done()
+    (info.parent / "metaworld_scene.json").write_text(json.dumps({"scene": "fast"}))
+    assert collect_job(layout, HELDOUT).done()
     training = [{"split": "heldout", "method": "pad", "config": "pad", "seed": 1, "mark_minutes": m, "step": 10,
                  "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
                 for m in Budget().cpu_minutes]

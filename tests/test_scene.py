@@ -65,6 +65,8 @@ def test_the_flags_are_checked():
 
     with pytest.raises(SystemExit, match="--scene takes one of default, fast"):
         eval_main(["--scene=dark", "--env.type=metaworld"])
+    with pytest.raises(SystemExit, match="async envs"):  # they would render the env's own scene
+        eval_main(["--scene=fast", "--eval.use_async_envs=true", "--env.type=metaworld"])
     with pytest.raises(SystemExit):  # argparse's choices
         collect_main(["--tasks", TASK, "--scene", "dark"])
 

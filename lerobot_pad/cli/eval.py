@@ -37,6 +37,7 @@ EPISODE_LOG = "--episode_log"
 PAIRED = "--paired_episodes"
 IMAGE_SIZE = "--image_size"
 SCENE = "--scene"
+ASYNC = "--eval.use_async_envs"
 
 
 def take_render_flag(argv: list[str]) -> tuple[int, list[str]]:
@@ -82,6 +83,12 @@ def main(argv: list[str] | None = None) -> None:
         return evaluate(*args, **kwargs)
 
     lerobot_eval.eval_policy_all = evaluate_rendering  # eval_main looks it up when it runs
+    if scene != "default" or paired == "true" or episode_log_path:  # patches of this process's env class
+        async_flag, rest = take_flag(rest, ASYNC)
+        if async_flag not in (None, "false"):
+            raise SystemExit(f"{SCENE}, {PAIRED} and {EPISODE_LOG} act in this process: lerobot-eval's async envs "
+                             f"(LeRobot 0.5+ starts them in new processes) would not see them; drop {ASYNC}.")
+        rest = [*rest, f"{ASYNC}=false"]
     sys.argv = [sys.argv[0], *rest]  # lerobot-eval's draccus parser reads sys.argv
     try:
         with contextlib.ExitStack() as stack:
@@ -92,7 +99,8 @@ def main(argv: list[str] | None = None) -> None:
                 stack.enter_context(paired_episodes())
             if image_size is not None:
                 stack.enter_context(stored_camera_size(image_size))
-            stack.enter_context(metaworld_scene(scene))
+            if scene != "default":
+                stack.enter_context(metaworld_scene(scene))
             if episode_log_path:
                 stack.enter_context(episode_log(Path(episode_log_path), image_size=image_size, scene=scene))
             lerobot_eval.main()

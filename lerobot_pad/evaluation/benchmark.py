@@ -33,6 +33,7 @@ from lerobot_pad.evaluation.protocol import (
     run_marks,
     train_flags,
 )
+from lerobot_pad.metaworld.scene import recorded_scene
 
 
 class BenchmarkError(RuntimeError):
@@ -66,15 +67,21 @@ class Layout:
     def data_root(self) -> Path:
         return self.output_dir / "data"
 
+    @staticmethod
+    def _scene(run: TrainingRun) -> str:
+        """The folder of the runs of a split's scene: none for the env's own, so that the runs of another
+        scene never take a checkpoint or an evaluation of the default scene's for their own."""
+        return "" if run.split.scene == "default" else f"{run.split.scene}_scene"
+
     def train_dir(self, run: TrainingRun) -> Path:
-        return self.output_dir / "train" / run.name
+        return self.output_dir / "train" / self._scene(run) / run.name
 
     def eval_dir(self, run: TrainingRun, mark: float, task: str) -> Path:
-        return self.output_dir / "eval" / run.name / f"cpu{mark:g}min" / task
+        return self.output_dir / "eval" / self._scene(run) / run.name / f"cpu{mark:g}min" / task
 
     def offline_path(self, run: TrainingRun, mark: float) -> Path:
         """The offline figures (lerobot-pad-evaluate-dataset --json) of the run's checkpoint at `mark`."""
-        return self.output_dir / "eval" / run.name / f"cpu{mark:g}min" / "offline.json"
+        return self.output_dir / "eval" / self._scene(run) / run.name / f"cpu{mark:g}min" / "offline.json"
 
     def script(self, name: str) -> str:
         path = self.bin_dir / name
@@ -110,9 +117,10 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
            "--workers", "0", "--no_progress"]
     cmd += ["--scene", scene or split.scene] if (scene or split.scene) != "default" else []
 
-    def done() -> bool:
+    def done() -> bool:  # demos of another scene there: not done, and the collector says what to do
         info = root / "meta" / "info.json"
-        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks)
+        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks) \
+            and recorded_scene(root) == (scene or split.scene)
 
     return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
 

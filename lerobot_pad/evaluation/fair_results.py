@@ -84,7 +84,7 @@ def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: 
                     else "incomplete" for run in group}
         if len(set(machines.values())) > 1:  # some runs still to do, or done on several machines
             redo |= {name for name, machine in machines.items()
-                     if machine != "incomplete" and machine != round(speed, 6)}
+                     if machine != "incomplete" and machine != round(float(f"{speed:g}"), 6)}  # as rows hold it
     return redo
 
 
@@ -419,7 +419,8 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
         text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "
                        "held-out task; the protocol is in docs/results.md)", "",
-                       few_demo_markdown(compared, offline, few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
+                       few_demo_markdown(compared, [r for r in offline if int(r["seed"]) not in across.get(
+                                             r["split"], {})], few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
                                          few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name)]
     written.append(write_text(results_dir / "results.md", "\n".join(text)))
     curve = learning_curve(compared, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
