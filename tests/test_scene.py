@@ -87,3 +87,17 @@ def test_a_dataset_records_its_scene_and_is_not_appended_to_in_another(tmp_path)
         collect(run("default", 2))
     assert collect(run("fast", 2)).episodes_saved == 1  # the same scene appends
     assert recorded_scene(tmp_path / "nothing") == "default"  # a dataset from before scenes were recorded
+
+
+def test_a_mixture_takes_the_scene_its_sources_record_and_refuses_two(tmp_path):
+    from lerobot_pad.metaworld.scene import common_scene, record_scene
+
+    robot, video, bridge = (tmp_path / name for name in ("robot", "video", "bridge"))
+    for root in (robot, video, bridge):
+        (root / "meta").mkdir(parents=True)
+    assert common_scene([robot, bridge]) is None  # no source records a scene: the mixture records none
+    record_scene(robot, "fast")
+    assert common_scene([robot, bridge]) == "fast"  # a dataset of real video records no scene
+    record_scene(video, "default")
+    with pytest.raises(ValueError, match="rendered in different scenes"):
+        common_scene([robot, video, bridge])

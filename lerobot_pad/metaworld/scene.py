@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,11 +23,32 @@ SCENES = ("default", "fast")
 SCENE_FILE = Path("meta") / "metaworld_scene.json"  # in a dataset lerobot-pad-collect-metaworld wrote
 
 
-def recorded_scene(root: Path) -> str:
-    """The scene the demos of the dataset at `root` were recorded in ("default" for one without a record:
-    every dataset collected before scenes existed)."""
+def scene_record(root: Path) -> str | None:
+    """The scene the dataset at `root` records for its demos; None when it records none (a dataset that
+    lerobot-pad-collect-metaworld did not write, or wrote before scenes were recorded)."""
     path = Path(root) / SCENE_FILE
-    return json.loads(path.read_text())["scene"] if path.is_file() else "default"
+    return json.loads(path.read_text())["scene"] if path.is_file() else None
+
+
+def recorded_scene(root: Path) -> str:
+    """The scene the demos of the Meta-World dataset at `root` were recorded in ("default" for one without
+    a record: every dataset collected before scenes existed)."""
+    return scene_record(root) or "default"
+
+
+def common_scene(roots: Sequence[Path]) -> str | None:
+    """The scene that the datasets at `roots` which record one all record (None: none records one), for a
+    dataset made from them.
+
+    Raises:
+        ValueError: Two of them record different scenes: their frames are different pictures.
+    """
+    found = {str(root): scene for root in roots if (scene := scene_record(root)) is not None}
+    if len(set(found.values())) > 1:
+        listed = ", ".join(f"{root} ({scene})" for root, scene in found.items())
+        raise ValueError(f"the datasets were rendered in different scenes: {listed}; collect them in one "
+                         "(lerobot-pad-collect-metaworld --scene)")
+    return next(iter(found.values()), None)
 
 
 def record_scene(root: Path, scene: str) -> Path:

@@ -32,6 +32,9 @@ writing, `meta/stats.json` is rewritten (atomically) from LeRobot's own per-epis
 `aggregate_stats`: state, action and depth over the robot episodes only, everything else over all
 episodes. Repeating robot episodes changes only the counts, not min/max/mean/std.
 
+Scenes. Meta-World sources rendered in different scenes (lerobot_pad.metaworld.scene, as their
+datasets record) are refused; the mixture records the scene its sources record.
+
 Resuming. `meta/pad_mix.json` records the request (sources, their sizes, the settings) and the plan:
 which source episode (and repeat) each output episode is. The plan is deterministic given the seed, so
 rerunning the same command continues after the last complete episode; another request for an existing
@@ -73,6 +76,7 @@ from lerobot_pad.datasets.mixing.plan import (
 from lerobot_pad.datasets.mixing.sources import Source, main_camera
 from lerobot_pad.datasets.writing import existing_info, feature_signature, save_episode
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
+from lerobot_pad.metaworld.scene import common_scene, record_scene
 
 MIX_INFO = Path("meta") / "pad_mix.json"
 PLAN_COLUMNS = ["source", "source_episode", "repeat", "frames"]
@@ -168,6 +172,10 @@ class MixJob:
                     "would be both robot demos and video: skip them in the video with "
                     "--video_skip_episodes_per_task (at least --robot_episodes_per_task)."
                 )
+        try:
+            self.scene = common_scene([source.spec.root for source in self.sources])
+        except ValueError as err:
+            raise MixingError(f"Cannot mix: {err}.") from None
         height, width = self.robot.meta.features[self.robot.camera]["shape"][:2]
         if config.image_size is None and height != width:
             raise MixingError(
@@ -308,6 +316,8 @@ class MixJob:
                 image_writer_threads=config.image_writer_threads,
             )
             write_text(root / MIX_INFO, _record_json(self.record))
+            if self.scene is not None:  # the sources' render scene (lerobot_pad.metaworld.scene)
+                record_scene(root, self.scene)
         start = time.perf_counter()
         todo = self.plan.episodes[self.episodes_done :]
         with (
