@@ -529,3 +529,18 @@ def test_a_few_demos_per_task_and_the_other_episodes_as_video(tmp_path):
     dataset = LeRobotDataset("local/few", root=root)
     flags = torch.stack([dataset[i][POSE_IS_PAD] for i in range(len(dataset))]).flatten()
     assert 0 < float((~flags).float().mean()) < 1
+
+
+def test_sources_of_two_scenes_are_refused_and_the_mixture_records_theirs(sources, tmp_path):
+    import shutil
+
+    from lerobot_pad.metaworld.scene import record_scene, scene_record
+
+    robot, video = (Path(shutil.copytree(s, tmp_path / s.name)) for s in sources)
+    record_scene(robot, "fast")  # demos of the fast scene; the video records none (real video, say)
+    summary = mix_datasets(config(robot, [video], tmp_path / "mix"))
+    assert summary.episodes_written == len(summary.plan.episodes) and scene_record(tmp_path / "mix") == "fast"
+    assert scene_record(tmp_path / "plain") is None
+    record_scene(video, "default")
+    with pytest.raises(MixingError, match="rendered in different scenes"):
+        MixJob(config(robot, [video], tmp_path / "other"))
