@@ -108,19 +108,19 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
     """Expert demos of the split's tasks in the split's scene: the budget's number per task with the split's
     demo seed, or `episodes_per_task` with `seed` (in `scene`) into the data root's `folder` (default: the
     split's name)."""
-    folder = folder or split.name
+    folder, scene = folder or split.name, scene or split.scene
     per_task = layout.budget.demos_per_task if episodes_per_task is None else episodes_per_task
     root = layout.data_root / folder
     cmd = [layout.script("lerobot-pad-collect-metaworld"), "--tasks", ",".join(split.tasks), "--episodes_per_task",
            str(per_task), "--dataset.root", str(root), "--dataset.repo_id", dataset_repo_id(folder),
            "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed if seed is None else seed),
            "--workers", "0", "--no_progress"]
-    cmd += ["--scene", scene or split.scene] if (scene or split.scene) != "default" else []
+    cmd += ["--scene", scene] if scene != "default" else []
 
     def done() -> bool:  # demos of another scene there: not done, and the collector says what to do
         info = root / "meta" / "info.json"
         return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks) \
-            and recorded_scene(root) == (scene or split.scene)
+            and recorded_scene(root) == scene
 
     return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
 
@@ -251,10 +251,9 @@ def of_checkpoint(out: Path, row: CpuCheckpoint) -> bool:
     return recorded is None or recorded == evaluated_checkpoint(row)
 
 
-def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size: int, n: int,
-                       split: Split = TUNING) -> list[dict]:
+def resumable_episodes(out: Path, checkpoint: dict, split: Split, image_size: int, n: int) -> list[dict]:
     """The episodes an evaluation cut off in `out` finished, to keep: the ended ones on the `split`'s frames
-    (`image_size`, its scene), with seeds `first_seed`, `first_seed` + 1, ... in order (paired episodes
+    (`image_size`, its scene), with the split's evaluation seed and the next ones in order (paired episodes
     depend on their seed alone), of the same `checkpoint`; at most n - 1, so that lerobot-eval runs at
     least one."""
     log_path = out / "episodes.jsonl"
@@ -263,7 +262,7 @@ def resumable_episodes(out: Path, checkpoint: dict, first_seed: int, image_size:
     ended = [r for r in read_episodes(log_path) if r["ended"] and split.on_its_frames(r, image_size)]
     kept = []
     for i, row in enumerate(ended[: n - 1]):
-        if row.get("seed") != first_seed + i:
+        if row.get("seed") != split.eval_seed + i:
             break
         kept.append({**row, "episode": i})
     return kept
@@ -302,7 +301,7 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
                         command: Callable[..., list[str]] = command) -> None:
                 row = needed_checkpoint(layout, run, mark)
                 checkpoint = evaluated_checkpoint(row)
-                kept = resumable_episodes(out, checkpoint, run.split.eval_seed, size, n, run.split)
+                kept = resumable_episodes(out, checkpoint, run.split, size, n)
                 # the episodes cut off or of another checkpoint go, the kept ones are replaced in one step
                 write_text(out / "episodes.jsonl", "".join(json.dumps(r) + "\n" for r in kept))
                 for path in out.iterdir():

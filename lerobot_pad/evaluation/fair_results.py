@@ -62,9 +62,18 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
 
+# Every split a row can belong to, by name (the few-demo runs have a split of their own).
+_SPLITS = {split.name: split for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
+
+
+def _machine_key(speed: float | str) -> float:
+    """A measured CPU speed as training rows hold it (`--cpu_speed={:g}`): the machine it names."""
+    return round(float(f"{float(speed):g}"), 6)
+
+
 def _machine(rows: Iterable[dict], key: tuple[str, str, int]) -> float | None:
     """The CPU speed that a run's training rows record: the measured machine they were trained on."""
-    speeds = {round(float(r["cpu_speed"]), 6) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
+    speeds = {_machine_key(r["cpu_speed"]) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
     return speeds.pop() if len(speeds) == 1 else None
 
 
@@ -84,7 +93,7 @@ def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: 
                     else "incomplete" for run in group}
         if len(set(machines.values())) > 1:  # some runs still to do, or done on several machines
             redo |= {name for name, machine in machines.items()
-                     if machine != "incomplete" and machine != round(float(f"{speed:g}"), 6)}  # as rows hold it
+                     if machine != "incomplete" and machine != _machine_key(speed)}
     return redo
 
 
@@ -94,7 +103,7 @@ def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, lis
     speeds: dict[int, set[float]] = defaultdict(set)
     for row in training:
         if row["split"] == split and row.get("cpu_speed"):
-            speeds[int(row["seed"])].add(round(float(row["cpu_speed"]), 6))
+            speeds[int(row["seed"])].add(_machine_key(row["cpu_speed"]))
     return {seed: sorted(found) for seed, found in sorted(speeds.items()) if len(found) > 1}
 
 
@@ -202,7 +211,7 @@ def pairing_mismatches(episodes: Iterable[dict]) -> list[str]:
     """Episodes (lerobot-eval seed, task, episode) whose initial state differs between the runs that
     evaluated them, across splits that share an evaluation seed (the few-demo runs face the held-out
     split's episodes); [] means every method and checkpoint faced the same episodes."""
-    first_seed = {split.name: split.eval_seed for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
+    first_seed = {name: split.eval_seed for name, split in _SPLITS.items()}
     states: dict[tuple, dict[str, list[str]]] = defaultdict(lambda: defaultdict(list))
     for row in episodes:
         who = f"{row['config']}/seed{row['seed']}@{row['mark_minutes']:g}"
@@ -397,9 +406,12 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
         written.append(write_text(results_dir / "winners.json", json.dumps(chosen, indent=2) + "\n"))
     winning = winning or {m: w["config"] for m, w in chosen.items()}
     across = {split: seeds_across_machines(training, split) for split in (HELDOUT.name, few_demo.FEW_DEMO.name)}
-    splits = {split.name: split for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
-    compared = [r for r in episodes if int(r["seed"]) not in across.get(r["split"], {})
-                and splits[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
+
+    def one_machine(row: dict) -> bool:
+        return int(row["seed"]) not in across.get(row["split"], {})
+
+    compared = [r for r in episodes if one_machine(r)
+                and _SPLITS[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
     left_out = "; ".join(f"{split} seed {seed} (CPU speeds {', '.join(f'{v:g}' for v in speeds)})"
                          for split, seeds in across.items() for seed, speeds in seeds.items())
     machines = ("Each training seed's runs were trained on one machine." if not left_out else
@@ -419,8 +431,8 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
         text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "
                        "held-out task; the protocol is in docs/results.md)", "",
-                       few_demo_markdown(compared, [r for r in offline if int(r["seed"]) not in across.get(
-                                             r["split"], {})], few_demo.REPORTED, few_demo.ENV_EVAL_MARKS,
+                       few_demo_markdown(compared, [r for r in offline if one_machine(r)], few_demo.REPORTED,
+                                         few_demo.ENV_EVAL_MARKS,
                                          few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name)]
     written.append(write_text(results_dir / "results.md", "\n".join(text)))
     curve = learning_curve(compared, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
