@@ -747,9 +747,18 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
     info = tmp_path / "data" / "heldout" / "meta" / "info.json"  # the default scene's demos: not done
     info.parent.mkdir(parents=True)
     info.write_text(json.dumps({"total_episodes": 80}))
-    assert not collect_job(layout, HELDOUT).done()
+    job = collect_job(layout, HELDOUT)
+    assert not job.done()
+    job.prepare(job)  # before collecting: the other scene's demos are kept aside, not mixed with the new ones
+    assert not info.exists() and (tmp_path / "data" / "heldout.default_scene" / "meta" / "info.json").exists()
+    info.parent.mkdir(parents=True)
+    info.write_text(json.dumps({"total_episodes": 80}))
+    with pytest.raises(BenchmarkError, match="heldout.default_scene exists already"):
+        job.prepare(job)  # nothing is overwritten
     (info.parent / "metaworld_scene.json").write_text(json.dumps({"scene": "fast"}))
     assert collect_job(layout, HELDOUT).done()
+    job.prepare(job)  # this scene's demos stay where they are
+    assert info.exists()
     training = [{"split": "heldout", "method": "pad", "config": "pad", "seed": 1, "mark_minutes": m, "step": 10,
                  "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
                 for m in Budget().cpu_minutes]

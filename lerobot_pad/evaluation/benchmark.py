@@ -117,12 +117,24 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
            "--workers", "0", "--no_progress"]
     cmd += ["--scene", scene] if scene != "default" else []
 
-    def done() -> bool:  # demos of another scene there: not done, and the collector says what to do
+    def done() -> bool:  # demos of another scene there: not done, and moved aside before collecting
         info = root / "meta" / "info.json"
         return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks) \
             and recorded_scene(root) == scene
 
-    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done)
+    def keep_another_scenes_demos(job: Job) -> None:
+        """Demos of another scene at `root` (an earlier protocol's) are moved to `<root>.<scene>_scene`, kept
+        for their runs, so that the collector starts this scene's dataset instead of refusing to mix them."""
+        if (root / "meta" / "info.json").exists() and (found := recorded_scene(root)) != scene:
+            aside = root.with_name(f"{root.name}.{found}_scene")
+            if aside.exists():
+                raise BenchmarkError(f"{root} holds demos of the {found} scene and {aside} exists already: move "
+                                     f"one of them out of {layout.data_root}, then rerun")
+            root.rename(aside)
+            print(f"{root} held demos of the {found} scene: kept as {aside}", flush=True)
+
+    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done,
+               prepare=keep_another_scenes_demos)
 
 
 def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -> Job:
