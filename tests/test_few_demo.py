@@ -192,7 +192,7 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
     assert cli.main(["--stages", "fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[:5] == [f"data/{few_demo.TUNING_VIDEO}", "data/heldout", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
+    assert started[:5] == ["data/heldout", f"data/{few_demo.TUNING_VIDEO}", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
                            f"data/{few_demo.MIXTURE}"]
     trains = [n for n in started if n.startswith("train/")]
     assert len(trains) == len(set(trains)) == 7 * 3
@@ -204,9 +204,15 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     started.clear()  # both stages: one list, the held-out runs first
     assert cli.main(["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[0] == f"train/heldout/{WINNERS['pad']}/seed1" and started.index(f"data/{few_demo.TUNING_VIDEO}") > started.index(
-        f"eval/heldout/{WINNERS['act']}/seed3/cpu40min/window-open-v3")
+    assert started[:2] == ["data/heldout", f"train/heldout/{WINNERS['pad']}/seed1"]
+    assert started.index(f"data/{few_demo.TUNING_VIDEO}") > started.index(f"eval/heldout/{WINNERS['act']}/seed3/cpu40min/window-open-v3")
     assert "train/few_demo/pad_robot/seed3" in started
+
+    for stage, data in (("heldout", "data/heldout"), ("tune", "data/tuning")):  # alone: its demos still come first
+        started.clear()
+        assert cli.main(["--stages", stage, "--output_dir", str(tmp_path / "out"), "--results_dir",
+                         str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
+        assert started[0] == data and started.count(data) == 1 and started[1].startswith("train/")
 
 
 def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):

@@ -123,10 +123,10 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
 
 
 def few_demo_data(layout: Layout) -> list:
-    """The few-demo experiment's datasets: the held-out demos, the tuning demos in its scene, its robot
-    demos, its test demos, the mixture."""
+    """The few-demo experiment's datasets beside the held-out demos: the tuning demos in its scene, its
+    robot demos, its test demos, the mixture."""
     tuning_video = collect_job(layout, TUNING, few_demo.TUNING_VIDEO, scene=few_demo.FEW_DEMO.scene)
-    return [tuning_video, collect_job(layout, HELDOUT),
+    return [tuning_video,
             collect_job(layout, few_demo.FEW_DEMO, few_demo.ROBOT, few_demo.ROBOT_DEMOS_PER_TASK, HELDOUT.demo_seed),
             collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK, few_demo.TEST_SEED),
             mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(layout.script("lerobot-pad-mix-datasets"),
@@ -200,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
             codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
             failed += [n for n, c in codes.items() if c]
         if "tune" in stages:
-            codes = run_jobs(jobs_of(tuning_runs(budget)), cores, finished=lambda name, ok: results(chosen()))
+            jobs = [collect_job(layout, TUNING), *jobs_of(tuning_runs(budget))]  # demos first (done: skipped)
+            codes = run_jobs(jobs, cores, finished=lambda name, ok: results(chosen()))
             failed += [n for n, c in codes.items() if c]
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
@@ -208,7 +209,8 @@ def main(argv: list[str] | None = None) -> int:
             compared = (heldout_runs(winning) if "heldout" in stages else []) + (
                 few_demo.few_demo_runs(winning, budget) if "fewdemo" in stages else [])
             redone |= redone_on_this_machine(layout, compared, committed, speed)
-            jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
+            jobs = [collect_job(layout, HELDOUT)]  # the demos every run of both stages needs (done: skipped)
+            jobs += jobs_of(heldout_runs(winning)) if "heldout" in stages else []
             if "fewdemo" in stages:
                 jobs += few_demo_data(layout) + jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
