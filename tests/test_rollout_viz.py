@@ -105,6 +105,23 @@ def test_cli_rollout_mode(checkpoint, tmp_path, capsys):
         assert (tmp_path / "reach-v3" / f"episode_{episode:04d}_step_00000.png").is_file()
 
 
+def test_rollout_shows_the_env_in_the_demos_scene_and_frame_size(checkpoint, rollout, tmp_path):
+    """--scene and --image_size: the env frame the policy acts on is rendered in that scene and resized to
+    that side before the policy sees it, as under lerobot-pad-eval's flags of the same names."""
+
+    def first_frame(*flags: str) -> np.ndarray:
+        out = tmp_path / "_".join(flags)
+        main(["--policy.path", str(checkpoint), "--env.task=reach-v3", "--max_steps", "1", *flags,
+              "--output_dir", str(out)])
+        return _tile(np.asarray(Image.open(out / "reach-v3" / "episode_0000_step_00000.png")), 0, 0)
+
+    default = _tile(np.asarray(Image.open(rollout[1][0].grids[0])), 0, 0)
+    fast, fast_small = first_frame("--scene", "fast"), first_frame("--scene", "fast", "--image_size", "24")
+    assert np.abs(fast - default).mean() > 1.0  # no shadows, no multisampling: another picture
+    assert np.abs(fast_small - fast).mean() > 1.0  # the 24 px frame, scaled up to the tile: blurred
+    assert np.abs(fast_small - default).mean() > 1.0
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
@@ -115,9 +132,12 @@ def test_cli_rollout_mode(checkpoint, tmp_path, capsys):
         (["--dataset.root", "data", "--eval.n_episodes", "2"], "--eval.n_episodes cannot be used with --dataset.root"),
         (["--env.task=reach-v2"], "use 'reach-v3'"),
         (["--env.task=reach-v3", "--max_steps", "0"], "max_steps must be at least 1"),
+        (["--env.task=reach-v3", "--scene", "dark"], "scene must be one of default, fast"),
+        (["--env.task=reach-v3", "--image_size", "0"], "image_size must be at least 1"),
+        (["--dataset.root", "data", "--scene", "fast"], "--scene cannot be used with --dataset.root"),
     ],
     ids=["neither", "both", "dataset-flag-in-rollout", "rollout-flag-in-dataset", "rollout-episodes-in-dataset",
-         "unknown-task", "bad-max-steps"],
+         "unknown-task", "bad-max-steps", "bad-scene", "bad-image-size", "rollout-scene-in-dataset"],
 )
 def test_cli_rejects_a_wrong_mode_with_a_clear_message(args, message, tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:

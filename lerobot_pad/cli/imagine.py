@@ -12,7 +12,11 @@ actions do, above what they did); a policy trained with --policy.noise_levels=in
 Rollout mode, while the policy acts in LeRobot's Meta-World env (lerobot-eval's own rollout; one MP4 per
 episode with the env frame beside the imagined ones, a PNG grid per replan; see lerobot_pad.viz.rollout):
 
-    lerobot-pad-imagine --policy.path=<pretrained_model> --env.task=reach-v3 [--eval.n_episodes=1] [--max_steps N]
+    lerobot-pad-imagine --policy.path=<pretrained_model> --env.task=reach-v3 [--eval.n_episodes=1] [--max_steps N] \
+        [--scene fast] [--image_size 96]
+
+--scene and --image_size show the env as lerobot-pad-eval's flags of the same names do: in the scene the
+demos were recorded in, its frames at the demos' size.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import argparse
 from lerobot_pad.cli.flags import refuse_renamed
 
 DATASET_ONLY = ("repo_id", "episode", "every", "mode")
-ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps")
+ROLLOUT_ONLY = ("env_type", "n_episodes", "max_steps", "tile", "fps", "scene", "image_size")
 FLAGS = {"repo_id": "dataset.repo_id", "env_type": "env.type", "n_episodes": "eval.n_episodes"}  # dest -> flag
 RENAMED = {"--checkpoint": "--policy.path", "--dataset_root": "--dataset.root", "--repo_id": "--dataset.repo_id",
            "--n_episodes": "--eval.n_episodes", "--num_inference_steps": "--policy.num_inference_steps",
@@ -55,6 +59,12 @@ def _parser() -> argparse.ArgumentParser:
     rollout.add_argument("--max_steps", type=int, default=None, help="cut episodes after N steps (default: the env's 500)")
     rollout.add_argument("--tile", type=int, default=None, help="side of each picture in pixels (default 128)")
     rollout.add_argument("--fps", type=int, default=None, help="video frame rate (default 20; lerobot-eval uses 80)")
+    rollout.add_argument("--scene", default=None,
+                         help="the env's scene, as lerobot-pad-eval --scene: the one the demos were recorded in "
+                         "(default: the env's own)")
+    rollout.add_argument("--image_size", type=int, default=None,
+                         help="camera frames resized to N x N as the demos were stored, as lerobot-pad-eval "
+                         "--image_size (default: the env's 480)")
     parser.add_argument("--policy.num_inference_steps", dest="num_inference_steps", type=int, default=None,
                         help="denoising steps (default: the checkpoint's)")
     parser.add_argument("--output_dir", default="outputs/imagined")
@@ -97,6 +107,7 @@ def main(argv: list[str] | None = None) -> None:
                 output_dir=args.output_dir, seed=DEFAULT_SEED if args.seed is None else args.seed,
                 max_steps=args.max_steps, num_inference_steps=args.num_inference_steps, device=args.device,
                 tile=DEFAULT_TILE if args.tile is None else args.tile, fps=DEFAULT_FPS if args.fps is None else args.fps,
+                scene=args.scene or "default", image_size=args.image_size,
             )
         except (RolloutSettingsError, UnknownTaskError, RenderingUnavailableError) as e:
             parser.exit(2, f"{parser.prog}: error: {e}\n")

@@ -25,6 +25,7 @@ lerobot-eval's own videos cannot carry these frames: they are `env.render()` ima
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -197,6 +198,8 @@ def imagine_rollout(
     device: str = "cpu",
     tile: int = DEFAULT_TILE,
     fps: int = DEFAULT_FPS,
+    scene: str = "default",
+    image_size: int | None = None,
 ) -> list[RolloutEpisode]:
     """Runs a PAD checkpoint in LeRobot's Meta-World env and writes what it imagines (see the module docstring).
 
@@ -208,6 +211,11 @@ def imagine_rollout(
         max_steps: Cut episodes after this many steps (default: the env's limit, 500).
         num_inference_steps: DDIM steps per prediction (default: the checkpoint's).
         tile: Side in pixels of every picture in the video and the grids.
+        scene: The env's scene, as `lerobot-pad-eval --scene` renders it: the one the demos were recorded in
+            (lerobot_pad.metaworld.scene).
+        image_size: The env's camera frames resized to this side as the demos were stored, as
+            `lerobot-pad-eval --image_size` gives them (None: the env's 480x480;
+            lerobot_pad.evaluation.camera_size).
 
     Returns:
         Per episode: success (as lerobot-eval counts it), steps, sum of rewards, replans, written files.
@@ -220,14 +228,20 @@ def imagine_rollout(
 
     from lerobot_pad.compat import MetaworldEnvConfig as MetaworldEnv
     from lerobot_pad.compat import rollout
+    from lerobot_pad.evaluation.camera_size import stored_camera_size
     from lerobot_pad.metaworld.rendering import check_rendering
+    from lerobot_pad.metaworld.scene import SCENES, metaworld_scene
     from lerobot_pad.metaworld.tasks import resolve_tasks
     from lerobot_pad.modeling_pad import PadPolicy
 
     for name, value, least in (("n_episodes", n_episodes, 1), ("max_steps", max_steps, 1), ("tile", tile, 8),
-                               ("fps", fps, 1), ("num_inference_steps", num_inference_steps, 1)):
+                               ("fps", fps, 1), ("num_inference_steps", num_inference_steps, 1),
+                               ("image_size", image_size, 1)):
         if value is not None and value < least:
             raise RolloutSettingsError(f"{name} must be at least {least}, got {value}.")
+    if scene not in SCENES:
+        raise RolloutSettingsError(f"scene must be one of {', '.join(SCENES)} (the scene the demos were recorded "
+                                   f"in), got {scene!r}.")
     tasks = resolve_tasks(task)  # unknown names: an error listing the valid ones, before anything is built
     local = Path(checkpoint)
     if local.exists() and not (local / "config.json").is_file():
@@ -237,63 +251,67 @@ def imagine_rollout(
     check_rendering()
     output_dir = Path(output_dir)
 
-    # The order of lerobot-eval's eval_main: seed, envs, policy, processors (so the RNG streams match).
-    set_seed(seed)
-    env_cfg = MetaworldEnv(task=",".join(tasks))  # groups expanded here ("all" too, which LeRobot lacks)
-    envs = make_env(env_cfg, n_envs=1, use_async_envs=False)
-    try:
-        policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)
-        policy_cfg.pretrained_path = Path(checkpoint) if local.exists() else checkpoint
-        policy_cfg.device = device
-        policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg, rename_map={})
-        if not isinstance(policy, PadPolicy):
-            raise RolloutSettingsError(f"{checkpoint} holds a {policy_cfg.type!r} policy, not a PAD one.")
-        if num_inference_steps is not None:
-            # what `lerobot-eval --policy.num_inference_steps=N` does
-            policy.config.num_inference_steps = num_inference_steps
-        policy.eval()
-        preprocessor, postprocessor = make_processors(
-            policy_cfg, policy_cfg.pretrained_path, device=str(policy.config.device), rename_map={}
-        )
-        env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg, policy_cfg)
+    with contextlib.ExitStack() as frames_as_in_training:  # what lerobot-pad-eval --scene, --image_size patch
+        frames_as_in_training.enter_context(metaworld_scene(scene))  # before the env's first render
+        if image_size is not None:
+            frames_as_in_training.enter_context(stored_camera_size(image_size))
+        # The order of lerobot-eval's eval_main: seed, envs, policy, processors (so the RNG streams match).
+        set_seed(seed)
+        env_cfg = MetaworldEnv(task=",".join(tasks))  # groups expanded here ("all" too, which LeRobot lacks)
+        envs = make_env(env_cfg, n_envs=1, use_async_envs=False)
+        try:
+            policy_cfg = PreTrainedConfig.from_pretrained(checkpoint)
+            policy_cfg.pretrained_path = Path(checkpoint) if local.exists() else checkpoint
+            policy_cfg.device = device
+            policy = make_policy(cfg=policy_cfg, env_cfg=env_cfg, rename_map={})
+            if not isinstance(policy, PadPolicy):
+                raise RolloutSettingsError(f"{checkpoint} holds a {policy_cfg.type!r} policy, not a PAD one.")
+            if num_inference_steps is not None:
+                # what `lerobot-eval --policy.num_inference_steps=N` does
+                policy.config.num_inference_steps = num_inference_steps
+            policy.eval()
+            preprocessor, postprocessor = make_processors(
+                policy_cfg, policy_cfg.pretrained_path, device=str(policy.config.device), rename_map={}
+            )
+            env_preprocessor, env_postprocessor = make_env_pre_post_processors(env_cfg, policy_cfg)
 
-        results: list[RolloutEpisode] = []
-        with torch.no_grad():
-            for vec_env in (vec for group in envs.values() for vec in group.values()):
-                task_name = vec_env.call("task")[0]
-                for episode in range(n_episodes):
-                    recorder = ImaginationRecorder(policy, output_dir / task_name, episode, tile)
-                    data = rollout(
-                        env=vec_env,
-                        policy=policy,
-                        env_preprocessor=recorder.tap(env_preprocessor),
-                        env_postprocessor=env_postprocessor,
-                        preprocessor=preprocessor,
-                        postprocessor=postprocessor,
-                        seeds=[seed + episode],
-                        render_callback=recorder,
-                        max_episode_steps=max_steps,
-                    )
-                    # as eval_policy: the episode ends at its first done; success if any step succeeded
-                    steps = int(torch.argmax(data["done"][0].to(int))) + 1
-                    grids = recorder.finish()
-                    video_path = output_dir / task_name / f"episode_{episode:04d}.mp4"
-                    video = save_mp4(recorder.video_frames(), video_path, fps=fps)
-                    result = RolloutEpisode(
-                        task=task_name,
-                        episode=episode,
-                        seed=seed + episode,
-                        success=bool(data["success"][0, :steps].any()),
-                        steps=steps,
-                        sum_reward=float(data["reward"][0, :steps].sum()),
-                        replans=len(recorder.replan_steps),
-                        video=video,
-                        grids=grids,
-                    )
-                    print(result.summary())
-                    results.append(result)
-    finally:
-        close_envs(envs)
-    n = len(results)
-    logger.info("imagined rollouts: %d episodes, %d successes", n, sum(r.success for r in results))
+            results: list[RolloutEpisode] = []
+            with torch.no_grad():
+                for vec_env in (vec for group in envs.values() for vec in group.values()):
+                    task_name = vec_env.call("task")[0]
+                    for episode in range(n_episodes):
+                        recorder = ImaginationRecorder(policy, output_dir / task_name, episode, tile)
+                        data = rollout(
+                            env=vec_env,
+                            policy=policy,
+                            env_preprocessor=recorder.tap(env_preprocessor),
+                            env_postprocessor=env_postprocessor,
+                            preprocessor=preprocessor,
+                            postprocessor=postprocessor,
+                            seeds=[seed + episode],
+                            render_callback=recorder,
+                            max_episode_steps=max_steps,
+                        )
+                        # as eval_policy: the episode ends at its first done; success if any step succeeded
+                        steps = int(torch.argmax(data["done"][0].to(int))) + 1
+                        grids = recorder.finish()
+                        video_path = output_dir / task_name / f"episode_{episode:04d}.mp4"
+                        video = save_mp4(recorder.video_frames(), video_path, fps=fps)
+                        result = RolloutEpisode(
+                            task=task_name,
+                            episode=episode,
+                            seed=seed + episode,
+                            success=bool(data["success"][0, :steps].any()),
+                            steps=steps,
+                            sum_reward=float(data["reward"][0, :steps].sum()),
+                            replans=len(recorder.replan_steps),
+                            video=video,
+                            grids=grids,
+                        )
+                        print(result.summary())
+                        results.append(result)
+        finally:
+            close_envs(envs)
+        n = len(results)
+        logger.info("imagined rollouts: %d episodes, %d successes", n, sum(r.success for r in results))
     return results
