@@ -497,6 +497,40 @@ def test_a_job_done_since_the_stage_began_is_not_run(tmp_path):
     assert run_jobs(jobs, cores=[0], launch=launch, sleep=lambda s: None) == {"a": 0}
 
 
+def test_a_job_that_cannot_start_fails_alone_and_the_rest_run_on(tmp_path, capsys):
+    """A BenchmarkError from a job's `prepare` (e.g. a folder it would overwrite) fails that job and skips
+    what needs it; the jobs already running are not stopped."""
+    finished: set[str] = set()
+
+    def launch(cmd, env, log, cpus):
+        finished.add(cmd[0])
+        return FakeProcess(0, polls=5)
+
+    def refuse(job):
+        raise BenchmarkError("data/x exists already: move it")
+
+    jobs = [Job("long", ["long"], tmp_path / "l.log", lambda: "long" in finished),
+            Job("x", ["x"], tmp_path / "x.log", lambda: "x" in finished, prepare=refuse),
+            Job("after_x", ["after_x"], tmp_path / "a.log", lambda: "after_x" in finished, after=("x",)),
+            Job("other", ["other"], tmp_path / "o.log", lambda: "other" in finished)]
+    assert run_jobs(jobs, cores=[0, 1], launch=launch, sleep=lambda s: None) == {"x": 1, "long": 0, "other": 0}
+    printed = capsys.readouterr().out
+    assert "FAILED: x: data/x exists already: move it" in printed and "skipped: after_x" in printed
+
+
+def test_a_stage_lists_the_data_its_jobs_need_and_only_that():
+    from lerobot_pad.evaluation.benchmark import with_their_data
+
+    def job(name, *after):
+        return Job(name, [name], Path(name), lambda: False, after=after)
+
+    data = [job("data/a"), job("data/b"), job("data/mix", "data/a", "data/b"), job("data/unused")]
+    listed = with_their_data(data, [job("train/1", "data/mix"), job("eval/1", "train/1")])
+    assert [j.name for j in listed] == ["data/a", "data/b", "data/mix", "train/1", "eval/1"]
+    assert [j.name for j in with_their_data(data, [job("train/2", "data/b")])] == ["data/b", "train/2"]
+    assert with_their_data(data, []) == []  # every run committed already: no demos collected for nothing
+
+
 # -- evaluation pairing ------------------------------------------------------------------------------
 def _evaluate(checkpoint: Path, out: Path, seed: int) -> list[dict]:
     from lerobot_pad.evaluation.episode_log import read_episodes

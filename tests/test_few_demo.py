@@ -113,9 +113,37 @@ def test_a_mixture_is_done_only_if_made_from_the_same_sources_and_settings(data_
         return mix_job(layout, few_demo.MIXTURE, cmd, after=())
 
     assert job("0.5", "10", video).done()  # the fixture's mixture
-    assert not job("0.5", "30", video).done()  # another plan: the tool runs (and refuses to overwrite)
+    assert not job("0.5", "30", video).done()  # another plan: set aside before the mixer runs
     assert not job("0.7", "10", video).done()
     assert not job("0.5", "10", video, video).done()
+    cmd = ["mix", "--robot", robot, "--video", video, "--robot_fraction", "0.5", "--max_robot_repeats", "10"]
+    assert not mix_job(layout, few_demo.MIXTURE, cmd, after=(), scene="fast").done()  # of the default scene
+
+
+def test_another_mixture_is_set_aside_before_mixing(data_root, tmp_path):
+    import shutil
+
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    root = tmp_path / "data" / few_demo.MIXTURE
+    shutil.copytree(data_root / few_demo.MIXTURE, root)
+    robot, video = f"{data_root / few_demo.ROBOT}=local/robot", f"{data_root / HELDOUT.name}=local/heldout"
+
+    def job(repeats: str, scene: str = "default"):
+        cmd = ["mix", "--robot", robot, "--video", video, "--robot_fraction", "0.5", "--max_robot_repeats", repeats]
+        return mix_job(layout, few_demo.MIXTURE, cmd, after=(), scene=scene)
+
+    same = job("10")
+    same.prepare(same)  # this request's mixture stays, for the mixer to finish or find done
+    assert same.done() and root.exists()
+    other = job("30")
+    other.prepare(other)  # other settings: kept aside, so that the mixer starts afresh
+    assert not root.exists() and (tmp_path / "data" / f"{few_demo.MIXTURE}.other_request" / "meta" / "info.json").exists()
+    shutil.copytree(data_root / few_demo.MIXTURE, root)
+    with pytest.raises(BenchmarkError, match="other_request exists already"):
+        other.prepare(other)  # nothing is overwritten
+    fast = job("10", scene="fast")
+    fast.prepare(fast)  # frames of another scene than the experiment's
+    assert not root.exists() and (tmp_path / "data" / f"{few_demo.MIXTURE}.default_scene").exists()
 
 
 def test_the_adapted_run_fine_tunes_the_pretraining_checkpoint_and_counts_its_minutes(data_root, tmp_path):
@@ -213,6 +241,24 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
         assert cli.main(["--stages", stage, "--output_dir", str(tmp_path / "out"), "--results_dir",
                          str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
         assert started[0] == data and started.count(data) == 1 and started[1].startswith("train/")
+
+
+def test_every_job_a_stage_lists_comes_after_jobs_of_the_same_list(tmp_path, monkeypatch):
+    """run_jobs counts a job missing from its list as done: each stage's list holds what its jobs need."""
+    from lerobot_pad.cli import benchmark as cli
+
+    lists: list[list] = []
+    monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: lists.append(list(jobs)) or {})
+    winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
+    for stages in ("collect", "tune", "heldout", "fewdemo", "heldout,fewdemo", "collect,tune,heldout,fewdemo"):
+        lists.clear()
+        assert cli.main(["--stages", stages, "--output_dir", str(tmp_path / "out"), "--results_dir",
+                         str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
+        for jobs in lists:
+            names = [j.name for j in jobs]
+            assert len(names) == len(set(names)), stages
+            for at, job in enumerate(jobs):
+                assert all(a in names[:at] for a in job.after), (stages, job.name, job.after)
 
 
 def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):

@@ -44,6 +44,7 @@ from lerobot_pad.evaluation.benchmark import (
     offline_jobs,
     run_jobs,
     train_job,
+    with_their_data,
 )
 from lerobot_pad.evaluation.fair_results import (
     gather,
@@ -131,7 +132,7 @@ def few_demo_data(layout: Layout) -> list:
             collect_job(layout, few_demo.FEW_DEMO, few_demo.TEST, few_demo.TEST_DEMOS_PER_TASK, few_demo.TEST_SEED),
             mix_job(layout, few_demo.MIXTURE, few_demo.mix_command(layout.script("lerobot-pad-mix-datasets"),
                                                                    layout.data_root),
-                    after=(tuning_video.name, f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"))]
+                    after=(tuning_video.name, f"data/{HELDOUT.name}", f"data/{few_demo.ROBOT}"), scene=few_demo.FEW_DEMO.scene)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,23 +199,24 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if "collect" in stages:
             codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
-            failed += [n for n, c in codes.items() if c]
+            failed += [n for n, c in codes.items() if c and n not in failed]
         if "tune" in stages:
-            jobs = [collect_job(layout, TUNING), *jobs_of(tuning_runs(budget))]  # demos first (done: skipped)
+            jobs = with_their_data([collect_job(layout, TUNING)], jobs_of(tuning_runs(budget)))
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(chosen()))
-            failed += [n for n, c in codes.items() if c]
+            failed += [n for n, c in codes.items() if c and n not in failed]
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
             compared = (heldout_runs(winning) if "heldout" in stages else []) + (
                 few_demo.few_demo_runs(winning, budget) if "fewdemo" in stages else [])
             redone |= redone_on_this_machine(layout, compared, committed, speed)
-            jobs = [collect_job(layout, HELDOUT)]  # the demos every run of both stages needs (done: skipped)
-            jobs += jobs_of(heldout_runs(winning)) if "heldout" in stages else []
+            jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
             if "fewdemo" in stages:
-                jobs += few_demo_data(layout) + jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST)
+                jobs += with_their_data(few_demo_data(layout),
+                                        jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST))
+            jobs = with_their_data([collect_job(layout, HELDOUT)], jobs)  # the demos both stages train on
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
-            failed += [n for n, c in codes.items() if c]
+            failed += [n for n, c in codes.items() if c and n not in failed]
         if {"table", "heldout", "fewdemo"} & set(stages):
             results(chosen())
     except BenchmarkError as err:

@@ -118,30 +118,45 @@ def collect_job(layout: Layout, split: Split, folder: str | None = None, episode
     cmd += ["--scene", scene] if scene != "default" else []
 
     def done() -> bool:  # demos of another scene there: not done, and moved aside before collecting
-        info = root / "meta" / "info.json"
-        return info.exists() and json.loads(info.read_text()).get("total_episodes", 0) >= per_task * len(split.tasks) \
-            and recorded_scene(root) == scene
+        return _episodes(root) >= per_task * len(split.tasks) and recorded_scene(root) == scene
 
     def keep_another_scenes_demos(job: Job) -> None:
-        """Demos of another scene at `root` (an earlier protocol's) are moved to `<root>.<scene>_scene`, kept
-        for their runs, so that the collector starts this scene's dataset instead of refusing to mix them."""
-        if (root / "meta" / "info.json").exists() and (found := recorded_scene(root)) != scene:
-            aside = root.with_name(f"{root.name}.{found}_scene")
-            if aside.exists():
-                raise BenchmarkError(f"{root} holds demos of the {found} scene and {aside} exists already: move "
-                                     f"one of them out of {layout.data_root}, then rerun")
-            root.rename(aside)
-            print(f"{root} held demos of the {found} scene: kept as {aside}", flush=True)
+        """Demos of another scene at `root` (an earlier protocol's) are set aside, so that the collector starts
+        this scene's dataset instead of refusing to mix the two."""
+        if _episodes(root) and (found := recorded_scene(root)) != scene:
+            set_aside(root, f"{found}_scene", f"demos of the {found} scene")
 
     return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"collect_{folder}.log", done,
                prepare=keep_another_scenes_demos)
 
 
-def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -> Job:
+def _episodes(root: Path) -> int:
+    """The episodes the LeRobotDataset at `root` holds (0: none there)."""
+    info = root / "meta" / "info.json"
+    return int(json.loads(info.read_text()).get("total_episodes", 0)) if info.exists() else 0
+
+
+def set_aside(root: Path, label: str, what: str) -> None:
+    """Moves the benchmark's dataset at `root`, which holds `what`, to `<root>.<label>`: kept, not read again
+    (move it back by hand to use it), so that the job making `root` starts afresh.
+
+    Raises:
+        BenchmarkError: `<root>.<label>` exists already (nothing is overwritten).
+    """
+    aside = root.with_name(f"{root.name}.{label}")
+    if aside.exists():
+        raise BenchmarkError(f"{root} holds {what} and {aside} exists already: move one of them out of "
+                             f"{root.parent}, then rerun")
+    root.rename(aside)
+    print(f"{root} held {what}: kept as {aside}", flush=True)
+
+
+def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str], scene: str = "default") -> Job:
     """lerobot-pad-mix-datasets writing the data root's `folder` (`cmd`, resumable); done when the
-    mixture holds every episode of its plan and that plan was made from the same sources and settings as
-    `cmd`'s, which names --robot, each --video, --robot_fraction and --max_robot_repeats (another mixture
-    there is left for the tool to refuse, with its message)."""
+    mixture holds every episode of its plan, that plan was made from the same sources and settings as
+    `cmd`'s, which names --robot, each --video, --robot_fraction and --max_robot_repeats, and its frames are
+    of `scene`. Another mixture there (other sources or settings, or another scene's frames) is set aside
+    before mixing."""
     from lerobot_pad.datasets.mixing.job import MIX_INFO
 
     root = layout.data_root / folder
@@ -149,20 +164,30 @@ def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str]) -
     def value(flag: str) -> str:
         return cmd[cmd.index(flag) + 1]
 
-    def done() -> bool:
-        info, plan = root / "meta" / "info.json", root / MIX_INFO
-        if not (info.exists() and plan.exists()):
-            return False
-        recorded = json.loads(plan.read_text())
-        request = recorded["request"]
+    def same_request() -> bool:
+        request = json.loads((root / MIX_INFO).read_text())["request"]
         sources = [request["robot"]["root"], *(v["root"] for v in request["videos"])]
         wanted = [value("--robot").split("=")[0], *(cmd[i + 1].split("=")[0] for i, a in enumerate(cmd) if a == "--video")]
         settings = (float(value("--robot_fraction")), int(value("--max_robot_repeats")))
-        if sources != wanted or (request["robot_fraction"], request["max_robot_repeats"]) != settings:
-            return False
-        return json.loads(info.read_text()).get("total_episodes", 0) >= len(recorded["plan"]["episodes"])
+        return sources == wanted and (request["robot_fraction"], request["max_robot_repeats"]) == settings
 
-    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"data_{folder}.log", done, after=tuple(after))
+    def done() -> bool:
+        if not ((root / MIX_INFO).exists() and _episodes(root)) or recorded_scene(root) != scene or not same_request():
+            return False
+        return _episodes(root) >= len(json.loads((root / MIX_INFO).read_text())["plan"]["episodes"])
+
+    def keep_another_mixture(job: Job) -> None:
+        """A mixture of another scene, or made from other sources or settings, is set aside (the mixer would
+        refuse to write into it); one of this request, part-written, is left for the mixer to finish."""
+        if not _episodes(root):
+            return
+        if (found := recorded_scene(root)) != scene:
+            set_aside(root, f"{found}_scene", f"a mixture of the {found} scene")
+        elif (root / MIX_INFO).exists() and not same_request():
+            set_aside(root, "other_request", "a mixture of other sources or settings")
+
+    return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"data_{folder}.log", done, after=tuple(after),
+               prepare=keep_another_mixture)
 
 
 def train_job(layout: Layout, run: TrainingRun) -> Job:
@@ -357,6 +382,17 @@ def offline_jobs(layout: Layout, run: TrainingRun, test_folder: str) -> list[Job
     return jobs
 
 
+def with_their_data(data: list[Job], jobs: list[Job]) -> list[Job]:
+    """`jobs`, after the jobs of `data` that they need (named in their `after`, or in that of a data job
+    they need): a dataset no job uses is not made."""
+    wanted, kept = {a for job in jobs for a in job.after}, []
+    for job in reversed(data):  # a data job comes after the ones it needs
+        if job.name in wanted:
+            kept.insert(0, job)
+            wanted |= set(job.after)
+    return kept + jobs
+
+
 def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_process,
              sleep: Callable[[float], None] = time.sleep, poll_seconds: float = 2.0,
              grace_seconds: float = 60.0,
@@ -389,7 +425,12 @@ def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_
                     print(f"done already: {job.name}", flush=True)
                     continue
                 if job.prepare is not None:
-                    job.prepare(job)
+                    try:
+                        job.prepare(job)
+                    except BenchmarkError as err:  # this job cannot start; the others run on
+                        state[job.name], codes[job.name] = "failed", 1
+                        print(f"FAILED: {job.name}: {err}", flush=True)
+                        continue
                 core = free.pop(0)
                 print(f"+ [core {core}] {shlex.join(job.cmd)}  > {job.log}", flush=True)
                 live[job.name] = (launch(job.cmd, child_env(), job.log, cpus={core}), core)
