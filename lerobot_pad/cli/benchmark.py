@@ -199,11 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if "collect" in stages:
             codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
-            failed += [n for n, c in codes.items() if c and n not in failed]
+            failed += [n for n, c in codes.items() if c]
         if "tune" in stages:
             jobs = with_their_data([collect_job(layout, TUNING)], jobs_of(tuning_runs(budget)))
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(chosen()))
-            failed += [n for n, c in codes.items() if c and n not in failed]
+            failed += [n for n, c in codes.items() if c]
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
@@ -216,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
                                         jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST))
             jobs = with_their_data([collect_job(layout, HELDOUT)], jobs)  # the demos both stages train on
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
-            failed += [n for n, c in codes.items() if c and n not in failed]
+            failed += [n for n, c in codes.items() if c]
         if {"table", "heldout", "fewdemo"} & set(stages):
             results(chosen())
     except BenchmarkError as err:
@@ -228,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
     if failed:
-        print(f"failed: {', '.join(failed)} (see {args.output_dir / 'logs'}); rerun to retry them", file=sys.stderr)
+        print(f"failed: {', '.join(dict.fromkeys(failed))} (see {args.output_dir / 'logs'}); rerun to retry them", file=sys.stderr)
     return 1 if failed else 0
 
 

@@ -164,17 +164,23 @@ def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str], s
     def value(flag: str) -> str:
         return cmd[cmd.index(flag) + 1]
 
-    def same_request() -> bool:
-        request = json.loads((root / MIX_INFO).read_text())["request"]
+    wanted = [value("--robot").split("=")[0], *(cmd[i + 1].split("=")[0] for i, a in enumerate(cmd) if a == "--video")]
+    settings = (float(value("--robot_fraction")), int(value("--max_robot_repeats")))
+
+    def recorded() -> dict | None:
+        """The request and plan the mixture at `root` records (None: none there)."""
+        path = root / MIX_INFO
+        return json.loads(path.read_text()) if path.exists() else None
+
+    def same_request(record: dict) -> bool:
+        request = record["request"]
         sources = [request["robot"]["root"], *(v["root"] for v in request["videos"])]
-        wanted = [value("--robot").split("=")[0], *(cmd[i + 1].split("=")[0] for i, a in enumerate(cmd) if a == "--video")]
-        settings = (float(value("--robot_fraction")), int(value("--max_robot_repeats")))
         return sources == wanted and (request["robot_fraction"], request["max_robot_repeats"]) == settings
 
     def done() -> bool:
-        if not ((root / MIX_INFO).exists() and _episodes(root)) or recorded_scene(root) != scene or not same_request():
-            return False
-        return _episodes(root) >= len(json.loads((root / MIX_INFO).read_text())["plan"]["episodes"])
+        record, episodes = recorded(), _episodes(root)
+        return record is not None and episodes > 0 and recorded_scene(root) == scene and same_request(record) \
+            and episodes >= len(record["plan"]["episodes"])
 
     def keep_another_mixture(job: Job) -> None:
         """A mixture of another scene, or made from other sources or settings, is set aside (the mixer would
@@ -183,7 +189,7 @@ def mix_job(layout: Layout, folder: str, cmd: list[str], after: Sequence[str], s
             return
         if (found := recorded_scene(root)) != scene:
             set_aside(root, f"{found}_scene", f"a mixture of the {found} scene")
-        elif (root / MIX_INFO).exists() and not same_request():
+        elif (record := recorded()) is not None and not same_request(record):
             set_aside(root, "other_request", "a mixture of other sources or settings")
 
     return Job(f"data/{folder}", cmd, layout.output_dir / "logs" / f"data_{folder}.log", done, after=tuple(after),
