@@ -11,12 +11,14 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
+from tqdm import tqdm
 
 from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
 from lerobot_pad.evaluation import protocol
@@ -24,6 +26,7 @@ from lerobot_pad.evaluation.benchmark import BenchmarkError, Job, Layout, eval_j
 from lerobot_pad.evaluation.cpu_time import (
     CpuCheckpoint,
     checkpoint_at,
+    machine_cpu_seconds,
     read_ledger,
     read_resume_point,
     tree_cpu_seconds,
@@ -118,8 +121,10 @@ class FakeLeRobotTrain:
     def __init__(self, output_dir: Path, cpu_per_step: float, resume: bool = False, cpu_per_save: float = 0.0,
                  cut_at: int | None = None) -> None:
         self.cpu_now, self.cpu_per_step, self.cpu_per_save, self.cut_at = 0.0, cpu_per_step, cpu_per_save, cut_at
-        self.cfg = SimpleNamespace(output_dir=output_dir, save_freq=10, resume=resume)
+        self.cfg = SimpleNamespace(output_dir=output_dir, save_freq=10, resume=resume, steps=10**6)
         self.saved: list[int] = []
+        self.tqdm = tqdm  # LeRobot's module imports tqdm's class and makes its bar with it
+        self.shown: list[float] = []  # the bar's count after each step
 
         class Config:
             def validate(self):
@@ -142,11 +147,14 @@ class FakeLeRobotTrain:
         self.cfg = config
         config.validate()
         step = first_step
+        self.bar = self.tqdm(total=config.steps - step, desc="Training", unit="step", position=0, leave=True)
         for _ in range(steps):
             if step == self.cut_at:
                 raise KeyboardInterrupt  # the session ends
             self.update_policy()
             step += 1
+            self.bar.update(1)
+            self.shown.append(self.bar.n)
             if step % config.save_freq == 0:
                 checkpoints = Path(config.output_dir) / "checkpoints"
                 self.save_checkpoint(checkpoint_dir=checkpoints / f"{step:06d}", step=step)
@@ -282,6 +290,121 @@ def test_the_marks_flag_is_checked():
             take_marks(bad)
 
 
+def test_the_training_bar_counts_cpu_minutes_toward_the_last_mark_and_shows_the_step(tmp_path):
+    loop = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0)
+    clock = iter(range(0, 10**6, 2))
+    install(loop, loop.config_class, CpuCadence([0.5, 1.0], clock=lambda: next(clock), cpu=lambda: loop.cpu_now))
+    with pytest.raises(BudgetSpent):
+        loop.train(steps=1000)
+    bar = loop.bar.bar
+    # 7 CPU-s a step: the bar follows what the cadence read at its checks (after step 5: 35 s) up to the
+    # last mark, which step 9 passed (63 s)
+    assert bar.total == 1.0 and bar.unit == "CPU-min" and bar.n == 1.0 and loop.bar.step == 9
+    assert loop.shown == pytest.approx([7 * k / 60 for k in range(1, 9)] + [1.0])
+    assert "1.00/1 CPU-min" in str(bar) and "step 9" in str(bar)
+
+    # resumed from step 9 at 63 CPU-s toward a third mark: the bar starts there, at LeRobot's step
+    again = FakeLeRobotTrain(tmp_path, cpu_per_step=7.0, resume=True)
+    clock2 = iter(range(0, 10**6, 2))
+    install(again, again.config_class, CpuCadence([0.5, 1.0, 1.5], clock=lambda: next(clock2),
+                                                  cpu=lambda: again.cpu_now))
+    with pytest.raises(BudgetSpent):
+        again.train(steps=1000, first_step=9)
+    assert again.bar.bar.total == 1.5 and again.bar.bar.initial == pytest.approx(1.05)
+    assert again.bar.step == 13 and again.bar.bar.n == 1.5
+
+    # 15 CPU-s spent before this run (a pretraining): the bar starts there
+    before = FakeLeRobotTrain(tmp_path / "adapt", cpu_per_step=7.0)
+    clock3 = iter(range(0, 10**6, 2))
+    install(before, before.config_class, CpuCadence([0.5], clock=lambda: next(clock3), cpu=lambda: before.cpu_now,
+                                                    minutes_before=0.25))
+    with pytest.raises(BudgetSpent):
+        before.train(steps=1000)
+    assert before.bar.bar.initial == 0.25 and before.shown[0] == pytest.approx((15 + 7) / 60)
+
+
+class LoadedMachine(FakeLeRobotTrain):
+    """The fake loop on a machine where the run waits a quarter of its time for a core (1.25 wall seconds
+    per CPU second of its own) while other processes keep `rates[i]` cores busy during its i-th interval
+    between marks, and the hypervisor takes a tenth of a core."""
+
+    def __init__(self, output_dir: Path, rates: Sequence[float], **kwargs) -> None:
+        super().__init__(output_dir, cpu_per_step=7.0, cpu_per_save=3.0, **kwargs)
+        self.rates, self.wall, self.others, self.stolen = list(rates), 0.0, 0.0, 0.0
+        self.cadence: CpuCadence | None = None
+
+    def advance(self, cpu: float) -> None:
+        wall = 1.25 * cpu
+        self.cpu_now += cpu
+        self.wall += wall
+        self.others += self.rates[len(self.cadence.rows)] * wall
+        self.stolen += 0.1 * wall
+
+    def update_policy(self, *args, **kwargs):
+        self.advance(self.cpu_per_step)
+        return None, {}
+
+    def save_checkpoint(self, checkpoint_dir, step, **kwargs):
+        self.saved.append(step)
+        self.advance(self.cpu_per_save)
+        checkpoint_dir.mkdir(parents=True)
+
+    def machine(self) -> tuple[float, float]:
+        return self.cpu_now + self.others + 500.0, self.stolen + 20.0  # since boot: earlier work as well
+
+    def install(self, marks: Sequence[float]) -> None:
+        self.cadence = CpuCadence(marks, clock=lambda: self.wall, cpu=lambda: self.cpu_now, cpu_speed=2.0,
+                                  resume_minutes=0.25, machine=self.machine)
+        install(self, self.config_class, self.cadence)
+
+
+def test_each_checkpoint_records_the_cores_other_processes_and_the_hypervisor_took(tmp_path):
+    loop = LoadedMachine(tmp_path, rates=[1.0, 0.5])
+    loop.install([0.5, 1.0])  # reference minutes at speed 2: 60 and 120 CPU-s of this machine
+    with pytest.raises(BudgetSpent):
+        loop.train(steps=1000)
+    rows = read_ledger(tmp_path)
+    assert len(loop.saved) > len(rows)  # resume points were saved within the intervals, and they do not split them
+    # per wall second, in this machine's CPU seconds: one core, then half of one, busy with others
+    assert [(r.other_cores, r.stolen_cores) for r in rows] == [(1.0, 0.1), (0.5, 0.1)]
+
+    # resumed (another process): its first interval begins when it starts
+    again = LoadedMachine(tmp_path, rates=[0.0, 0.0, 0.25], resume=True)
+    again.install([0.5, 1.0, 1.5])
+    with pytest.raises(BudgetSpent):
+        again.train(steps=1000, first_step=rows[-1].step)
+    assert [(r.other_cores, r.stolen_cores) for r in read_ledger(tmp_path)][2] == (0.25, 0.1)
+
+    quiet = FakeLeRobotTrain(tmp_path / "unknown", cpu_per_step=7.0)
+    clock = iter(range(0, 10**6, 2))
+    install(quiet, quiet.config_class, CpuCadence([0.5], clock=lambda: next(clock), cpu=lambda: quiet.cpu_now,
+                                                  machine=lambda: None))  # no /proc/stat
+    with pytest.raises(BudgetSpent):
+        quiet.train(steps=1000)
+    assert [(r.other_cores, r.stolen_cores) for r in read_ledger(tmp_path / "unknown")] == [(None, None)]
+
+
+def test_the_machines_cpu_seconds_are_read_from_proc_stat(tmp_path):
+    stat = tmp_path / "stat"
+    # user nice system idle iowait irq softirq steal guest guest_nice, in clock ticks
+    stat.write_text("cpu  1000 200 300 9000 400 60 70 80 90 0\ncpu0 500 100 150 4500 200 30 35 40 45 0\n")
+    ticks = os.sysconf("SC_CLK_TCK")
+    assert machine_cpu_seconds(stat) == pytest.approx(((1000 + 200 + 300 + 60 + 70) / ticks, 80 / ticks))
+    assert machine_cpu_seconds(tmp_path / "missing") is None
+    if Path("/proc/stat").exists():
+        busy, stolen = machine_cpu_seconds()
+        assert busy > 0 and stolen >= 0
+
+
+def test_a_ledger_with_fields_this_version_does_not_know_still_reads(tmp_path):
+    write_ledger(tmp_path, [1.0], [CpuCheckpoint(1.0, 10, 60.0, 61.0, 0.01, 0.5, "c", 1.0, 0.5, 0.0)])
+    data = json.loads((tmp_path / "cpu_time.json").read_text())
+    data["checkpoints"][0]["a_later_field"] = 3
+    (tmp_path / "cpu_time.json").write_text(json.dumps(data))
+    (row,) = read_ledger(tmp_path)
+    assert row.step == 10 and row.other_cores == 0.5
+
+
 def _env() -> dict[str, str]:
     env = dict(os.environ, HF_HUB_OFFLINE="1", WANDB_MODE="disabled", OMP_NUM_THREADS="1")
     env.pop("PYTEST_CURRENT_TEST", None)
@@ -302,6 +425,7 @@ def test_lerobot_pad_train_checkpoints_at_a_cpu_mark_through_lerobot_train(toy_d
            f"--output_dir={out}"]
     result = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-4000:]
+    assert "0.05/0.05 CPU-min" in result.stderr  # lerobot-train's bar counts toward the last mark, not --steps
     (row,) = read_ledger(out)
     assert row.mark_minutes == 0.05 and row.cpu_s >= 3.0 and row.step >= 1 and row.update_s > 0
     assert Path(row.checkpoint) == out / "checkpoints" / f"{row.step:06d}"
@@ -315,9 +439,9 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     from lerobot_pad.datasets.toy import TOY_REPO_ID
 
     out = tmp_path / "run"
-    # the resume point at 30 CPU-s: the resumed process's own start-up (about 10-20 CPU-s on a loaded machine)
-    # stays below what it does not train again
-    cadence = ["--checkpoint_cpu_minutes=0.8", "--resume_cpu_minutes=0.5"]
+    # the resume point at 45 CPU-s: the resumed process's own start-up (10-25 CPU-s on a loaded machine, more
+    # on LeRobot 0.7) stays well below what it does not train again
+    cadence = ["--checkpoint_cpu_minutes=1.0", "--resume_cpu_minutes=0.75"]
     cmd = [str(BIN / "lerobot-pad-train"), *cadence, *TINY, f"--dataset.repo_id={TOY_REPO_ID}",
            f"--dataset.root={toy_dataset_root}", "--steps=100000", f"--output_dir={out}"]
     log = tmp_path / "train.log"
@@ -344,7 +468,7 @@ def test_lerobot_pad_train_killed_after_a_resume_point_resumes_from_it(toy_datas
     assert result.returncode == 0, result.stderr[-4000:]
     own = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime  # the resumed process's CPU-s
     (row,) = read_ledger(out)
-    assert row.mark_minutes == 0.8 and row.step > point.step and row.cpu_s >= 48.0
+    assert row.mark_minutes == 1.0 and row.step > point.step and row.cpu_s >= 60.0
     assert own < row.cpu_s - 5.0  # its count went on from the resume point's: it trained the rest only
     assert row.cpu_s - point.cpu_s < own - 1.0  # ... and its start-up (imports, dataset, loading) is not counted
     assert (out / "checkpoints" / "last").resolve() == Path(row.checkpoint).resolve()
@@ -655,6 +779,22 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
     written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
     assert "Paired" in (tmp_path / "results.md").read_text()
+
+
+def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_path):
+    from lerobot_pad.evaluation.fair_results import TRAINING_FIELDS, read_csv
+
+    row = {"split": "tuning", "method": "pad", "config": "pad", "seed": 1000, "mark_minutes": 10.0, "step": 10,
+           "cpu_s": 600.0, "cpu_speed": 1.0, "wall_s": 700.0, "data_s": 0.1, "update_s": 1.0}
+    unmeasured = dict(row, other_cores=None, stolen_cores=None)  # as gather gives a ledger without them
+    write_results(tmp_path / "old", [], [unmeasured], Budget(), TUNING.tasks, HELDOUT.tasks)
+    # what code before the load columns writes, and can read and rewrite
+    assert (tmp_path / "old" / "training.csv").read_text().splitlines()[0].split(",") == list(TRAINING_FIELDS)
+    write_results(tmp_path / "new", [], [dict(row, other_cores=0.5, stolen_cores=0.06), dict(unmeasured, seed=1)],
+                  Budget(), TUNING.tasks, HELDOUT.tasks)
+    rows = read_csv(tmp_path / "new" / "training.csv")
+    assert [(r["other_cores"], r["stolen_cores"]) for r in rows] == [(0.5, 0.06), (None, None)]
+    assert "| 2 | 10 | 11.7 | 0.100 | 1.000 | 0.50 | 0.06 |" in (tmp_path / "new" / "results.md").read_text()
 
 
 def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path):

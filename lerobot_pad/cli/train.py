@@ -7,9 +7,12 @@ instead of a step cadence, for comparing policies at equal compute.
 The run saves LeRobot's usual checkpoint (checkpoints/<step>/, `last` moved to it) at the end of the
 step during which the CPU time of its process tree (lerobot-train and its data workers) passes each
 mark, and ends after the last one. <output_dir>/cpu_time.json lists them: mark, step, CPU and wall
-seconds, and the mean seconds per step spent waiting for data (`data_s`) and updating (`update_s`).
+seconds, the mean seconds per step spent waiting for data (`data_s`) and updating (`update_s`), and the
+cores other processes kept busy (`other_cores`) and the hypervisor took (`stolen_cores`) since the
+previous checkpoint (other load changes what a CPU second computes).
 lerobot-train's own --save_freq is ignored; every other flag is lerobot-train's. A run resumed with
-`--resume=true` continues its CPU count from its last checkpoint's.
+`--resume=true` continues its CPU count from its last checkpoint's. lerobot-train's progress bar counts
+the CPU minutes toward the last mark (`Training: 12.3/40 CPU-min ... step 1234`) instead of its --steps.
 
 --cpu_speed=F counts the CPU time in the reference machine's seconds: this machine's seconds / F, where
 F is what `python -m lerobot_pad.evaluation.cpu_speed` measures (lerobot-pad-benchmark passes it), so
@@ -43,6 +46,7 @@ from lerobot_pad.evaluation.cpu_time import (
     SPEED_FLAG,
     CpuCheckpoint,
     ResumePoint,
+    machine_cpu_seconds,
     read_ledger,
     read_resume_point,
     tree_cpu_seconds,
@@ -79,8 +83,10 @@ class CpuCadence:
     (save_freq 1) for one step."""
 
     def __init__(self, marks: Sequence[float], clock=time.monotonic, cpu=tree_cpu_seconds,
-                 cpu_speed: float = 1.0, minutes_before: float = 0.0, resume_minutes: float | None = None) -> None:
+                 cpu_speed: float = 1.0, minutes_before: float = 0.0, resume_minutes: float | None = None,
+                 machine=machine_cpu_seconds) -> None:
         self.marks, self.clock, self.cpu, self.cpu_speed = list(marks), clock, cpu, cpu_speed
+        self.machine = machine  # () -> (busy, stolen) CPU seconds of the whole machine, or None
         self.all_marks = list(marks)
         self.cfg = None
         self.rows: list[CpuCheckpoint] = []
@@ -96,12 +102,15 @@ class CpuCadence:
         self.exclude_startup = False  # resumed: this process's start-up is not the run's (the uncut run paid it once)
         self.start = clock()
         self.next_check = self.start
+        self.since = (self.start, cpu(), machine())  # (wall, own CPU, machine CPU) where the interval began
         self.due: float | None = None  # the mark whose checkpoint the next save is
         self.done = False
         self.steps = 0
+        self.last_cpu_s = self.offset  # the CPU seconds read at the last check, for the progress bar
         self.data_s = self.update_s = 0.0
         self.update_begin = self.start  # when the running update began (set by before_update)
         self.update_end: float | None = None
+        self.bar: CpuMinutesBar | None = None  # lerobot-train's progress bar, once the loop has made it
 
     @property
     def output_dir(self) -> Path:
@@ -118,6 +127,7 @@ class CpuCadence:
         cfg.save_freq = NEVER
         if getattr(cfg, "resume", False):
             self.resume_from(Path(getattr(cfg, "checkpoint_path", None) or self.last_link))
+            self.last_cpu_s = self.offset
         if not self.marks:
             print(f"{self.output_dir}: every {MARKS_FLAG} mark is already checkpointed ({self.rows[-1]}); nothing "
                   "to train.", flush=True)
@@ -157,6 +167,18 @@ class CpuCadence:
             if self.resume_s is not None and folder.is_dir() and not folder.is_symlink() and folder.name not in named:
                 shutil.rmtree(folder, ignore_errors=True)
 
+    def load_since(self) -> tuple[float | None, float | None]:
+        """(cores other processes kept busy, cores the hypervisor took), mean over the wall time since the
+        interval began (the previous mark's checkpoint, or this process's start), which then begins again;
+        (None, None) where the machine's CPU cannot be read. Both in this machine's CPU seconds, and at
+        least 0 (a child reaped between two reads of the process tree, a steal counter that went back)."""
+        (wall0, own0, machine0), now, own, machine = self.since, self.clock(), self.cpu(), self.machine()
+        self.since = (now, own, machine)
+        if machine0 is None or machine is None or now <= wall0:
+            return None, None
+        other, stolen = (machine[0] - machine0[0]) - (own - own0), machine[1] - machine0[1]
+        return round(max(other, 0.0) / (now - wall0), 2), round(max(stolen, 0.0) / (now - wall0), 2)
+
     def cpu_s(self) -> float:
         """The run's CPU seconds so far, in reference seconds."""
         return self.offset + (self.cpu() - self.excluded) / self.cpu_speed
@@ -180,7 +202,7 @@ class CpuCadence:
         self.steps += 1
         if self.due is None and not self.point_due and now >= self.next_check:
             self.next_check = now + CHECK_SECONDS
-            cpu_s = self.cpu_s()
+            cpu_s = self.last_cpu_s = self.cpu_s()
             passed = [m for m in self.marks if cpu_s >= 60 * m]
             if passed:  # two marks passed in one step (a slow start): one checkpoint for the last
                 self.due = passed[-1]
@@ -210,10 +232,12 @@ class CpuCadence:
         if last_step:
             self.due = round(self.cpu_s() / 60, 2)
         n = max(self.steps, 1)
+        other, stolen = self.load_since()
         self.rows.append(CpuCheckpoint(
             mark_minutes=self.due, step=int(step), cpu_s=round(self.cpu_s(), 2),
             wall_s=round(self.wall_offset + self.clock() - self.start, 2), data_s=round(self.data_s / n, 4),
-            update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir), cpu_speed=self.cpu_speed))
+            update_s=round(self.update_s / n, 4), checkpoint=str(checkpoint_dir), cpu_speed=self.cpu_speed,
+            other_cores=other, stolen_cores=stolen))
         if self.point is not None:  # older than this mark's checkpoint: deleted once `last` moved on
             self.stale, self.point = Path(self.point.checkpoint), None
         if self.resume_s is not None:
@@ -228,9 +252,45 @@ class CpuCadence:
         self.done = not self.marks
 
 
+class CpuMinutesBar:
+    """lerobot-train's "Training" progress bar, in the run's CPU minutes toward its last mark: the loop's
+    `update(1)` per step moves it to the CPU time read at the cadence's last check, and its postfix
+    shows the step."""
+
+    OWN = ("total", "initial", "unit", "unit_scale", "bar_format", "miniters")  # what this bar sets itself
+
+    def __init__(self, cadence: CpuCadence, make_bar, step: int, **kwargs) -> None:
+        self.cadence, self.step = cadence, step
+        total = cadence.all_marks[-1]
+        kwargs = {k: v for k, v in kwargs.items() if k not in self.OWN}
+        # miniters=0: redrawn every tqdm mininterval however little the CPU count moved, so the step stays fresh
+        self.bar = make_bar(total=total, initial=min(cadence.last_cpu_s / 60, total), unit="CPU-min", miniters=0,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:g} CPU-min "
+                                       "[{elapsed}<{remaining}{postfix}]", **kwargs)
+        self.bar.set_postfix_str(f"step {step}", refresh=False)
+
+    def update(self, steps: int = 1) -> None:
+        self.step += steps
+        self.bar.set_postfix_str(f"step {self.step}", refresh=False)
+        self.move_to(self.cadence.last_cpu_s)
+
+    def move_to(self, cpu_s: float) -> None:
+        """To `cpu_s` CPU seconds, at most the last mark (its step passes it by a little); tqdm throttles
+        the redraw."""
+        self.bar.update(min(cpu_s / 60, self.bar.total) - self.bar.n)
+
+    def close(self) -> None:
+        self.bar.close()
+
+    def __getattr__(self, name: str):  # anything else the loop may ask of a tqdm bar
+        if name == "bar":
+            raise AttributeError(name)
+        return getattr(self.bar, name)
+
+
 def install(module, train_config_class, cadence: CpuCadence) -> None:
-    """Wraps `module`'s (lerobot.scripts.lerobot_train) update_policy and save_checkpoint, which its
-    train() looks up when it calls them, and `train_config_class.validate`."""
+    """Wraps `module`'s (lerobot.scripts.lerobot_train) update_policy, save_checkpoint and tqdm (for its
+    "Training" bar), which its train() looks up when it calls them, and `train_config_class.validate`."""
     update, save, validate = module.update_policy, module.save_checkpoint, train_config_class.validate
 
     @functools.wraps(update)
@@ -255,6 +315,23 @@ def install(module, train_config_class, cadence: CpuCadence) -> None:
 
     module.update_policy, module.save_checkpoint = update_policy, save_checkpoint
     train_config_class.validate = validate_and_configure
+    make_bar = getattr(module, "tqdm", None)
+    if make_bar is None:
+        return
+
+    def training_bar(*args, **kwargs):
+        if kwargs.get("desc") != "Training" or args or cadence.cfg is None or "total" not in kwargs:
+            return make_bar(*args, **kwargs)
+        # LeRobot's bar counts the steps left from the step the run starts at: cfg.steps - total (+ initial)
+        step = int(kwargs.get("initial") or 0) + int(cadence.cfg.steps) - int(kwargs["total"])
+        try:
+            cadence.bar = CpuMinutesBar(cadence, make_bar, step=step, **kwargs)
+        except Exception as error:  # noqa: BLE001 (a bar LeRobot asks for differently: its own, not a failed run)
+            print(f"[{MARKS_FLAG[2:]}] lerobot-train's bar kept in steps ({type(error).__name__}: {error})", flush=True)
+            return make_bar(*args, **kwargs)
+        return cadence.bar
+
+    module.tqdm = training_bar
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -293,6 +370,9 @@ def main(argv: list[str] | None = None) -> None:
         lerobot_train.main()
     except BudgetSpent:
         last = cadence.rows[-1]
+        if cadence.bar is not None:  # the loop's own close() is skipped when the budget ends it
+            cadence.bar.move_to(last.cpu_s)
+            cadence.bar.close()
         print(f"[{MARKS_FLAG[2:]}] done: {len(cadence.rows)} checkpoints, the last at step {last.step} "
               f"({last.cpu_s / 60:.1f} CPU-min); see {cadence.output_dir / 'cpu_time.json'}", flush=True)
 

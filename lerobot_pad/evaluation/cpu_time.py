@@ -2,8 +2,10 @@
 lerobot-train and its data workers), the ledger of checkpoints a run saved at CPU-time marks, and the
 checkpoint of each run at an equal CPU budget.
 
-A run's CPU seconds count what it computed, whatever else shares the machine: two runs given the same
-CPU seconds got the same compute even when one waited for a core longer than the other."""
+A run's CPU seconds do not count the time it waited for a core, but what else runs on the machine still
+changes what a CPU second computes (shared caches and memory; measured in docs/results.md), so each
+checkpoint also records how many cores other processes kept busy, and the hypervisor took, since the
+previous one."""
 
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import json
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 from lerobot_pad.atomic import write_text
@@ -59,6 +62,20 @@ def tree_cpu_seconds(pid: int | None = None) -> float:
     return total
 
 
+def machine_cpu_seconds(stat: Path = Path("/proc/stat")) -> tuple[float, float] | None:
+    """(busy, stolen) CPU seconds of the whole machine since boot, summed over its cores, from /proc/stat:
+    busy is user (guest time included), nice, system, irq and softirq time; stolen is time the hypervisor
+    gave the machine's virtual cores to something else. None where it cannot be read (not Linux)."""
+    try:
+        values = stat.read_text().split("\n", 1)[0].split()
+    except OSError:
+        return None
+    if values[:1] != ["cpu"] or len(values) < 9:
+        return None
+    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in values[1:9])
+    return (user + nice + system + irq + softirq) / _TICK, steal / _TICK
+
+
 @dataclass(frozen=True)
 class CpuCheckpoint:
     """A checkpoint a run saved when its CPU time, counted in reference seconds
@@ -76,6 +93,12 @@ class CpuCheckpoint:
     checkpoint: str
     cpu_speed: float | None = None  # the machine's CPU seconds per reference second (cpu_s is in reference
     # seconds); None: a ledger written before CPU speeds were measured, on an unknown machine
+    other_cores: float | None = None  # mean cores other processes kept busy since the previous checkpoint
+    # (in a resumed run: since it resumed); None: not measured
+    stolen_cores: float | None = None  # mean cores the hypervisor took meanwhile; None: not measured
+
+
+LOAD_FIELDS = ("other_cores", "stolen_cores")  # a checkpoint's measured load, absent from older ledgers
 
 
 @dataclass(frozen=True)
@@ -91,11 +114,14 @@ class ResumePoint:
 
 
 def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:
-    """The checkpoints in `output_dir`/cpu_time.json, oldest first ([] when there is none)."""
+    """The checkpoints in `output_dir`/cpu_time.json, oldest first ([] when there is none). Fields this
+    version does not know (a newer lerobot-pad-train's) are left out."""
     path = Path(output_dir) / LEDGER
     if not path.exists():
         return []
-    return [CpuCheckpoint(**row) for row in json.loads(path.read_text())["checkpoints"]]
+    known = {f.name for f in dataclass_fields(CpuCheckpoint)}
+    return [CpuCheckpoint(**{k: v for k, v in row.items() if k in known})
+            for row in json.loads(path.read_text())["checkpoints"]]
 
 
 def read_resume_point(output_dir: Path) -> ResumePoint | None:

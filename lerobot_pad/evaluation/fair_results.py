@@ -16,7 +16,7 @@ from typing import Any
 from lerobot_pad.atomic import replacing, write_text
 from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.benchmark import of_checkpoint
-from lerobot_pad.evaluation.cpu_time import read_ledger
+from lerobot_pad.evaluation.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, sweeps
 
@@ -33,7 +33,7 @@ OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "f
                    "inverse_dynamics_action_first_ratio")
 OFFLINE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", *OFFLINE_FIGURES)
 TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "wall_s",
-                   "data_s", "update_s")
+                   "data_s", "update_s")  # then LOAD_FIELDS, once a row has measured them
 
 
 def _run_of(row: dict) -> tuple[str, str, int]:
@@ -202,8 +202,9 @@ def read_csv(path: Path) -> list[dict]:
                 row[key] = float(row[key])
         if "image_size" in row:
             row["image_size"] = int(row["image_size"]) if row["image_size"] else None
-        if "cpu_speed" in row:
-            row["cpu_speed"] = float(row["cpu_speed"]) if row["cpu_speed"] else None
+        for key in ("cpu_speed", *LOAD_FIELDS):  # empty: not measured
+            if key in row:
+                row[key] = float(row[key]) if row[key] else None
     return rows
 
 
@@ -334,17 +335,26 @@ def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs
 
 
 def training_markdown(training: Sequence[dict]) -> str:
-    """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds)."""
+    """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds), and the
+    cores other processes kept busy and the hypervisor took meanwhile (mean over the runs that measured
+    it; "-": none did)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in training:
         groups[(row["split"], row["method"], row["config"], row["mark_minutes"])].append(row)
-    lines = ["| split | method | configuration | CPU-min | runs | steps | wall min | data_s / step | update_s / step |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    lines = ["| split | method | configuration | CPU-min | runs | steps | wall min | data_s / step | update_s / step "
+             "| other cores busy | cores stolen |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def load(rows: list[dict], name: str) -> str:
+        measured = [r[name] for r in rows if r.get(name) is not None]
+        return f"{statistics.mean(measured):.2f}" if measured else "-"
+
     for (split, method, config, mark), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], METHODS.index(
             kv[0][1]), kv[0][2], kv[0][3])):
         mean = {k: statistics.mean(r[k] for r in rows) for k in ("step", "wall_s", "data_s", "update_s")}
         lines.append(f"| {split} | {method} | {config} | {mark:g} | {len(rows)} | {mean['step']:.0f} | "
-                     f"{mean['wall_s'] / 60:.1f} | {mean['data_s']:.3f} | {mean['update_s']:.3f} |")
+                     f"{mean['wall_s'] / 60:.1f} | {mean['data_s']:.3f} | {mean['update_s']:.3f} | "
+                     f"{load(rows, 'other_cores')} | {load(rows, 'stolen_cores')} |")
     return "\n".join(lines) + "\n"
 
 
@@ -379,7 +389,8 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
     if not drawn:
         plt.close(fig)
         return None
-    ax.set(xlabel="training CPU minutes", ylabel="success, held-out tasks (%)", ylim=(-2, 102), xticks=list(marks))
+    ax.set(xlabel="training CPU minutes (reference machine)", ylabel="success, held-out tasks (%)",
+           ylim=(-2, 102), xticks=list(marks))
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -396,8 +407,13 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     sweep is complete), results.md and curve.png (removed while no method has a complete held-out mark) into
     `results_dir` from the rows; returns what it wrote."""
     results_dir.mkdir(parents=True, exist_ok=True)
+    # the load columns only once a row measured them: a training.csv without them is what code before them
+    # writes and rewrites (a benchmark still running an older commit)
+    load = tuple(f for f in LOAD_FIELDS if any(r.get(f) not in (None, "") for r in training))
+    unmeasured = [f for f in LOAD_FIELDS if f not in load]
     written = [write_csv(results_dir / "episodes.csv", EPISODE_FIELDS, episodes),
-               write_csv(results_dir / "training.csv", TRAINING_FIELDS, training)]
+               write_csv(results_dir / "training.csv", TRAINING_FIELDS + load,
+                         [{k: v for k, v in r.items() if k not in unmeasured} for r in training])]
     if offline:
         written.append(write_csv(results_dir / "offline.csv", OFFLINE_FIELDS, offline))
     tuning = [r for r in episodes if r["split"] == "tuning"]
