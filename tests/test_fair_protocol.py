@@ -22,7 +22,15 @@ from tqdm import tqdm
 
 from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
 from lerobot_pad.evaluation import protocol
-from lerobot_pad.evaluation.benchmark import BenchmarkError, Job, Layout, eval_jobs, run_jobs, train_job
+from lerobot_pad.evaluation.benchmark import (
+    BenchmarkError,
+    Job,
+    Layout,
+    eval_jobs,
+    run_jobs,
+    train_job,
+    trainings_first,
+)
 from lerobot_pad.evaluation.cpu_time import (
     CpuCheckpoint,
     checkpoint_at,
@@ -516,6 +524,33 @@ def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path, ca
     tallies = [line.split("; ")[1] for line in capsys.readouterr().out.splitlines() if "exit" in line]
     assert tallies[-1] == "4 of 6 jobs done, 0 running"  # bad failed, c never ran
     assert sorted(int(t.split()[0]) for t in tallies) == [2, 2, 3, 4]  # the failed one does not count
+
+
+def test_a_seeds_trainings_come_before_its_evaluations_and_seeds_stay_in_order(tmp_path):
+    layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
+    runs = protocol.heldout_runs({"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"})
+    seeded = [(run.seed, job) for run in runs for job in (train_job(layout, run), *eval_jobs(layout, run))]
+    names = [job.name for job in trainings_first(seeded)]
+    assert sorted(names) == sorted(job.name for _, job in seeded)  # every job once
+    seed_of = {job.name: seed for seed, job in seeded}
+    assert [seed_of[n] for n in names] == sorted(seed_of[n] for n in names)  # seed by seed
+    first_seed = [n for n in names if seed_of[n] == 1]
+    assert first_seed[:3] == [f"train/{run.name}" for run in runs[:3]]  # all three trainings, in order
+    assert all(n.startswith("eval/") for n in first_seed[3:])
+    assert first_seed[3:] == [job.name for seed, job in seeded if seed == 1 and job.name.startswith("eval/")]
+
+    finished: set[str] = set()  # two cores: the third training takes the first free core
+    started: list[str] = []
+
+    def launch(cmd, env, log, cpus):
+        started.append(cmd[0])
+        finished.add(cmd[0])
+        return FakeProcess(0)
+
+    after = {job.name: job.after for _, job in seeded}
+    jobs = [Job(n, [n], tmp_path / "log", lambda n=n: n in finished, after=after[n]) for n in first_seed]
+    run_jobs(jobs, cores=[0, 1], launch=launch, sleep=lambda s: None)
+    assert started[:3] == first_seed[:3]
 
 
 def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks_checkpoint(tmp_path):

@@ -37,6 +37,7 @@ from pathlib import Path
 from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.benchmark import (
     BenchmarkError,
+    Job,
     Layout,
     collect_job,
     eval_jobs,
@@ -44,6 +45,7 @@ from lerobot_pad.evaluation.benchmark import (
     offline_jobs,
     run_jobs,
     train_job,
+    trainings_first,
     with_their_data,
 )
 from lerobot_pad.evaluation.fair_results import (
@@ -180,21 +182,22 @@ def main(argv: list[str] | None = None) -> int:
 
     def jobs_of(runs: list, offline_folder: str | None = None) -> list:
         """Each run's training and evaluations (and offline figures on the demos in `offline_folder`), but
-        for runs whose rows are complete in the results folder; a run that starts from another's checkpoint
-        brings that run's training along (done already where its checkpoint is on this machine)."""
-        jobs, names = [], set()
+        for runs whose rows are complete in the results folder, a seed's trainings before its other jobs; a
+        run that starts from another's checkpoint brings that run's training along (done already where its
+        checkpoint is on this machine)."""
+        seeded: list[tuple[int, Job]] = []
         for run in runs:
             if run.name in redone:
                 print(f"trained again on this machine, with the rest of its seed: {run.name}", flush=True)
             elif is_complete(layout, run, *committed):
                 print(f"done already (rows in {args.results_dir}): {run.name}", flush=True)
                 continue
-            if run.start is not None and f"train/{run.start.name}" not in names:
-                jobs.append(train_job(layout, run.start))
+            jobs = [train_job(layout, run.start)] if run.start is not None else []
             jobs += [train_job(layout, run), *eval_jobs(layout, run)]
             jobs += offline_jobs(layout, run, offline_folder) if offline_folder and run.offline else []
-            names |= {job.name for job in jobs}
-        return jobs
+            names = {job.name for _, job in seeded}
+            seeded += [(run.seed, job) for job in jobs if job.name not in names]
+        return trainings_first(seeded)
 
     try:
         if "collect" in stages:

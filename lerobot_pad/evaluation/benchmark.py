@@ -399,6 +399,16 @@ def with_their_data(data: list[Job], jobs: list[Job]) -> list[Job]:
     return kept + jobs
 
 
+def trainings_first(seeded: Sequence[tuple[int, Job]]) -> list[Job]:
+    """The (training seed, job) pairs as one job list, seed by seed in the order the seeds first appear:
+    each seed's trainings, then its other jobs, each in their own order. A seed's last training then
+    takes the first free core instead of waiting behind its other runs' evaluations, so the seed's runs
+    end sooner (one session has to train them all on one machine)."""
+    seeds = list(dict.fromkeys(seed for seed, _ in seeded))
+    return [job for seed in seeds for training in (True, False)
+            for s, job in seeded if s == seed and job.name.startswith("train/") == training]
+
+
 def run_jobs(jobs: Sequence[Job], cores: Sequence[int], launch: Launch = launch_process,
              sleep: Callable[[float], None] = time.sleep, poll_seconds: float = 2.0,
              grace_seconds: float = 60.0,
