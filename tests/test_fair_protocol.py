@@ -33,6 +33,7 @@ from lerobot_pad.evaluation.benchmark import (
 )
 from lerobot_pad.evaluation.cpu_time import (
     CpuCheckpoint,
+    ResumePoint,
     checkpoint_at,
     machine_cpu_seconds,
     read_ledger,
@@ -372,7 +373,7 @@ def test_each_checkpoint_records_the_cores_other_processes_and_the_hypervisor_to
     with pytest.raises(BudgetSpent):
         loop.train(steps=1000)
     rows = read_ledger(tmp_path)
-    assert len(loop.saved) > len(rows)  # resume points were saved within the intervals, and they do not split them
+    assert len(loop.saved) > len(rows)  # resume points were saved within the intervals
     # per wall second, in this machine's CPU seconds: one core, then half of one, busy with others
     assert [(r.other_cores, r.stolen_cores) for r in rows] == [(1.0, 0.1), (0.5, 0.1)]
 
@@ -399,18 +400,23 @@ def test_the_machines_cpu_seconds_are_read_from_proc_stat(tmp_path):
     ticks = os.sysconf("SC_CLK_TCK")
     assert machine_cpu_seconds(stat) == pytest.approx(((1000 + 200 + 300 + 60 + 70) / ticks, 80 / ticks))
     assert machine_cpu_seconds(tmp_path / "missing") is None
+    stat.write_text("cpu  1000 200 300 9000 x 60 70 80 90 0\n")  # not a number: no reading, no error
+    assert machine_cpu_seconds(stat) is None
     if Path("/proc/stat").exists():
         busy, stolen = machine_cpu_seconds()
         assert busy > 0 and stolen >= 0
 
 
 def test_a_ledger_with_fields_this_version_does_not_know_still_reads(tmp_path):
-    write_ledger(tmp_path, [1.0], [CpuCheckpoint(1.0, 10, 60.0, 61.0, 0.01, 0.5, "c", 1.0, 0.5, 0.0)])
+    write_ledger(tmp_path, [1.0], [CpuCheckpoint(1.0, 10, 60.0, 61.0, 0.01, 0.5, "c", 1.0, 0.5, 0.0)],
+                 ResumePoint(12, 70.0, 71.0, "r", 1.0))
     data = json.loads((tmp_path / "cpu_time.json").read_text())
     data["checkpoints"][0]["a_later_field"] = 3
+    data["resume_point"]["a_later_field"] = 4
     (tmp_path / "cpu_time.json").write_text(json.dumps(data))
     (row,) = read_ledger(tmp_path)
     assert row.step == 10 and row.other_cores == 0.5
+    assert read_resume_point(tmp_path) == ResumePoint(12, 70.0, 71.0, "r", 1.0)
 
 
 def _env() -> dict[str, str]:
@@ -829,7 +835,11 @@ def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_p
                   Budget(), TUNING.tasks, HELDOUT.tasks)
     rows = read_csv(tmp_path / "new" / "training.csv")
     assert [(r["other_cores"], r["stolen_cores"]) for r in rows] == [(0.5, 0.06), (None, None)]
-    assert "| 2 | 10 | 11.7 | 0.100 | 1.000 | 0.50 | 0.06 |" in (tmp_path / "new" / "results.md").read_text()
+    table = (tmp_path / "new" / "results.md").read_text()
+    assert "| 2 | 10 | 11.7 | 0.100 | 1.000 | 0.50 (1 of 2 runs) | 0.06 (1 of 2 runs) |" in table
+    write_results(tmp_path / "all", [], [dict(row, other_cores=0.5, stolen_cores=0.06)], Budget(), TUNING.tasks,
+                  HELDOUT.tasks)
+    assert "| 1 | 10 | 11.7 | 0.100 | 1.000 | 0.50 | 0.06 |" in (tmp_path / "all" / "results.md").read_text()
 
 
 def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path):

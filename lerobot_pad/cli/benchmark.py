@@ -16,11 +16,11 @@
     lerobot-pad-benchmark --stages tune,table     # the sweep only
     lerobot-pad-benchmark --stages table          # tables from what has finished so far
 
-Jobs run one per core, pinned to it (OMP_NUM_THREADS=1), so each run's CPU seconds are its own, seed by
-seed (a seed's trainings first, then its evaluations). Training CPU seconds are counted in the reference
-machine's seconds (--cpu_speed, measured at the start), so that runs made on different machines got the
-same compute; the rows in --results_dir carry the work from one machine to
-the next (a run complete there is not run again). That calibration does not make two machines equal, so the
+Jobs run seed by seed (a seed's trainings first, then its evaluations), one per core, pinned to it
+(OMP_NUM_THREADS=1), so each run's CPU seconds are its own. Training CPU seconds are counted in the
+reference machine's seconds (--cpu_speed, measured at the start), so that runs made on different machines
+got the same compute; the rows in --results_dir carry the work from one machine to the next (a run
+complete there is not run again). That calibration does not make two machines equal, so the
 runs of one training seed are compared on one machine: a complete run whose seed has runs still to do, or
 runs made on another machine, is trained again with them (and the tables leave out a seed that spans
 machines).

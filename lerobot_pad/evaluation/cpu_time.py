@@ -3,7 +3,7 @@ lerobot-train and its data workers), the ledger of checkpoints a run saved at CP
 checkpoint of each run at an equal CPU budget.
 
 A run's CPU seconds do not count the time it waited for a core, but what else runs on the machine still
-changes what a CPU second computes (shared caches and memory; measured in docs/results.md), so each
+changes what a CPU second computes (shared caches and memory; seen in docs/results.md), so each
 checkpoint also records how many cores other processes kept busy, and the hypervisor took, since the
 previous one."""
 
@@ -72,7 +72,10 @@ def machine_cpu_seconds(stat: Path = Path("/proc/stat")) -> tuple[float, float] 
         return None
     if values[:1] != ["cpu"] or len(values) < 9:
         return None
-    user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in values[1:9])
+    try:
+        user, nice, system, _idle, _iowait, irq, softirq, steal = (int(v) for v in values[1:9])
+    except ValueError:
+        return None
     return (user + nice + system + irq + softirq) / _TICK, steal / _TICK
 
 
@@ -128,7 +131,8 @@ def read_resume_point(output_dir: Path) -> ResumePoint | None:
     """The newest resume point in `output_dir`/cpu_time.json (None when there is none)."""
     path = Path(output_dir) / LEDGER
     point = json.loads(path.read_text()).get("resume_point") if path.exists() else None
-    return ResumePoint(**point) if point else None
+    known = {f.name for f in dataclass_fields(ResumePoint)}  # fields of a later version are ignored
+    return ResumePoint(**{k: v for k, v in point.items() if k in known}) if point else None
 
 
 def write_ledger(output_dir: Path, marks: Sequence[float], rows: Sequence[CpuCheckpoint],

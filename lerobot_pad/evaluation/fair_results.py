@@ -337,7 +337,7 @@ def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs
 def training_markdown(training: Sequence[dict]) -> str:
     """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds), and the
     cores other processes kept busy and the hypervisor took meanwhile (mean over the runs that measured
-    it; "-": none did)."""
+    it, with their number where not every run did; "-": none did)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in training:
         groups[(row["split"], row["method"], row["config"], row["mark_minutes"])].append(row)
@@ -347,7 +347,10 @@ def training_markdown(training: Sequence[dict]) -> str:
 
     def load(rows: list[dict], name: str) -> str:
         measured = [r[name] for r in rows if r.get(name) is not None]
-        return f"{statistics.mean(measured):.2f}" if measured else "-"
+        if not measured:
+            return "-"
+        mean = f"{statistics.mean(measured):.2f}"
+        return mean if len(measured) == len(rows) else f"{mean} ({len(measured)} of {len(rows)} runs)"
 
     for (split, method, config, mark), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], METHODS.index(
             kv[0][1]), kv[0][2], kv[0][3])):
