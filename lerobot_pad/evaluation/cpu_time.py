@@ -122,17 +122,20 @@ def read_ledger(output_dir: Path) -> list[CpuCheckpoint]:
     path = Path(output_dir) / LEDGER
     if not path.exists():
         return []
-    known = {f.name for f in dataclass_fields(CpuCheckpoint)}
-    return [CpuCheckpoint(**{k: v for k, v in row.items() if k in known})
-            for row in json.loads(path.read_text())["checkpoints"]]
+    return [_known_fields(CpuCheckpoint, row) for row in json.loads(path.read_text())["checkpoints"]]
 
 
 def read_resume_point(output_dir: Path) -> ResumePoint | None:
     """The newest resume point in `output_dir`/cpu_time.json (None when there is none)."""
     path = Path(output_dir) / LEDGER
     point = json.loads(path.read_text()).get("resume_point") if path.exists() else None
-    known = {f.name for f in dataclass_fields(ResumePoint)}  # fields of a later version are ignored
-    return ResumePoint(**{k: v for k, v in point.items() if k in known}) if point else None
+    return _known_fields(ResumePoint, point) if point else None
+
+
+def _known_fields(record: type, row: dict):
+    """`record` (a dataclass) made from a ledger's `row`, leaving out fields a later version added."""
+    known = {f.name for f in dataclass_fields(record)}
+    return record(**{k: v for k, v in row.items() if k in known})
 
 
 def write_ledger(output_dir: Path, marks: Sequence[float], rows: Sequence[CpuCheckpoint],
