@@ -5,6 +5,7 @@ pinned jobs run in order and resumed, paired evaluation episodes, and tables bui
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import resource
@@ -18,9 +19,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
+from tqdm import std as tqdm_std
 from tqdm import tqdm
 
-from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install, take_marks
+from lerobot_pad.cli.train import CHECK_SECONDS, BudgetSpent, CpuCadence, CpuMinutesBar, install, take_marks
 from lerobot_pad.evaluation import protocol
 from lerobot_pad.evaluation.benchmark import (
     BenchmarkError,
@@ -330,6 +332,23 @@ def test_the_training_bar_counts_cpu_minutes_toward_the_last_mark_and_shows_the_
     with pytest.raises(BudgetSpent):
         before.train(steps=1000)
     assert before.bar.bar.initial == 0.25 and before.shown[0] == pytest.approx((15 + 7) / 60)
+
+
+def test_the_training_bars_time_left_is_the_runs_mean_rate_though_the_cpu_count_moves_in_jumps(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr(tqdm_std, "time", lambda: now[0])  # tqdm's clock
+    cadence = SimpleNamespace(all_marks=[40.0], last_cpu_s=0.0)
+    bar = CpuMinutesBar(cadence, tqdm, step=0, desc="Training", file=io.StringIO(), mininterval=0.1)
+    # a step every 0.45 s of wall time, 1.2 CPU-s per wall second, the CPU count read every CHECK_SECONDS
+    next_check, step_s, cpu_per_s = CHECK_SECONDS, 0.45, 1.2
+    while now[0] < 300:
+        now[0] += step_s
+        if now[0] >= next_check:
+            cadence.last_cpu_s, next_check = cpu_per_s * now[0], now[0] + CHECK_SECONDS
+        bar.update(1)
+    minutes, seconds = str(bar.bar).split("<")[1].split(",")[0].split(":")  # what the bar shows: [elapsed<left, ...]
+    truth = (40 * 60 - cadence.last_cpu_s) / cpu_per_s
+    assert 60 * int(minutes) + int(seconds) == pytest.approx(truth, rel=0.05)
 
 
 class LoadedMachine(FakeLeRobotTrain):

@@ -257,14 +257,17 @@ class CpuMinutesBar:
     `update(1)` per step moves it to the CPU time read at the cadence's last check, and its postfix
     shows the step."""
 
-    OWN = ("total", "initial", "unit", "unit_scale", "bar_format", "miniters")  # what this bar sets itself
+    OWN = ("total", "initial", "unit", "unit_scale", "bar_format", "miniters", "smoothing")  # set by this bar
 
     def __init__(self, cadence: CpuCadence, make_bar, step: int, **kwargs) -> None:
         self.cadence, self.step = cadence, step
         total = cadence.all_marks[-1]
         kwargs = {k: v for k, v in kwargs.items() if k not in self.OWN}
-        # miniters=0: redrawn every tqdm mininterval however little the CPU count moved, so the step stays fresh
+        # miniters=0: redrawn every tqdm mininterval however little the CPU count moved, so the step stays
+        # fresh. smoothing=0: the time left is from the run's mean rate; tqdm's moving average would see only
+        # the steps where the CPU count (read every CHECK_SECONDS) jumped, and show a fraction of the time left
         self.bar = make_bar(total=total, initial=min(cadence.last_cpu_s / 60, total), unit="CPU-min", miniters=0,
+                            smoothing=0,
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.2f}/{total:g} CPU-min "
                                        "[{elapsed}<{remaining}{postfix}]", **kwargs)
         self.bar.set_postfix_str(f"step {step}", refresh=False)
