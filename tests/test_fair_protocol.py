@@ -956,12 +956,77 @@ def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
         return text[text.index("## Held-out"):text.index("## Training")]
 
     text = (tmp_path / "results" / "results.md").read_text()
-    assert seeds_across_machines(committed[1], "heldout") == {2: [0.891, 1.058]}
-    assert "Left out of the tables below, trained on more than one machine: heldout seed 2 (CPU speeds 0.891, 1.058)" in text
+    assert seeds_across_machines(committed[1], "heldout") == {2: ["0.891", "1.058"]}
+    assert ("Left out of the tables below, trained on more than one machine: heldout seed 2 (machines of CPU "
+            "speed 0.891, 1.058)") in text
     assert "| pad |" not in heldout_table()  # seed 2 was the only seed: no comparison row
     committed = committed_of(*((m, 1, 0.891) for m in METHODS), ("pad", 2, 1.058), ("diffusion", 2, 0.891))
     assert "| pad | pad | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
     assert "| diffusion | dp_64 | 40 | 1 | 0% |" in heldout_table()
+
+
+def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, monkeypatch):
+    """A seed's runs made on two machines that measured the same CPU speed are redone and left out of the
+    tables, once training rows carry machine ids; rows from before ids match a machine by speed, and get
+    its id where its ledgers hold their checkpoints."""
+    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad.evaluation import cpu_speed
+    from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, write_ledger
+    from lerobot_pad.evaluation.fair_results import gather, read_results, redone_on_this_machine, seeds_across_machines
+
+    # the id is made once, kept in machine.json beside the measured speed, and survives a new measurement
+    assert cli.machine_id(tmp_path / "none", create=False) is None and not (tmp_path / "none").exists()
+    monkeypatch.setattr(cpu_speed, "measure_speed", lambda: {"cpu_speed": 0.9, "seconds": 1.2, "cpu": cpu_speed.cpu_name(),
+                                                             "workload_version": cpu_speed.WORKLOAD_VERSION + 1})
+    first = cli.machine_id(tmp_path / "a")
+    assert cli.machine_speed(tmp_path / "a", None) == 0.9 and cli.machine_id(tmp_path / "a") == first
+    assert cli.machine_id(tmp_path / "b") != first  # a fresh machine's empty folder: another id
+
+    budget = Budget()
+    layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
+    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
+    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning)}
+
+    def rows_of(method, machine):
+        config = winning[method]
+        training = [{"split": "heldout", "method": method, "config": config, "seed": 1, "mark_minutes": m,
+                     "step": 10 * int(m), "cpu_s": 60.0 * m, "cpu_speed": 0.914, "machine": machine, "wall_s": 70.0 * m,
+                     "data_s": 0.1, "update_s": 1.0} for m in budget.cpu_minutes]
+        episodes = [dict(_episode("heldout", config, 1, m, t, e, 1), cpu_speed=0.914)
+                    for m in budget.cpu_minutes for t in HELDOUT.tasks for e in range(budget.eval_episodes)]
+        return episodes, training
+
+    def committed_of(*done):
+        episodes, training = [], []
+        for method, machine in done:
+            e, t = rows_of(method, machine)
+            episodes, training = episodes + e, training + t
+        write_results(tmp_path / "results", episodes, training, budget, TUNING.tasks, HELDOUT.tasks, winning)
+        return read_results(tmp_path / "results")
+
+    # PAD and the diffusion policy done on machine A, ACT to do on machine B of the same speed: both are redone
+    committed = committed_of(("pad", "aaaa"), ("diffusion", "aaaa"))
+    redo = {runs["pad", 1].name, runs["diffusion", 1].name}
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "bbbb") == redo
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "aaaa") == set()  # back on A
+    committed = committed_of(("pad", "aaaa"), ("diffusion", "aaaa"), ("act", "bbbb"))
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "aaaa") == {runs["act", 1].name}
+    assert seeds_across_machines(committed[1], "heldout") == {1: ["0.914 #aaaa", "0.914 #bbbb"]}
+    assert "heldout seed 1 (machines of CPU speed 0.914 #aaaa, 0.914 #bbbb)" in (tmp_path / "results" / "results.md").read_text()
+
+    # rows from before ids: one machine by speed, as before
+    committed = committed_of(("pad", ""), ("diffusion", ""))
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "bbbb") == set()
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.891, "bbbb") == redo
+    # PAD's checkpoints are in this machine's ledger: its committed rows get this machine's id, the
+    # diffusion policy's (trained elsewhere) keep none
+    pad = runs["pad", 1]
+    write_ledger(layout.train_dir(pad), budget.cpu_minutes, [
+        CpuCheckpoint(mark_minutes=m, step=10 * int(m), cpu_s=60.0 * m, wall_s=70.0 * m, data_s=0.1, update_s=1.0,
+                      checkpoint=str(layout.train_dir(pad) / f"{m}"), cpu_speed=0.914) for m in budget.cpu_minutes])
+    _, training = gather(layout, [pad, runs["diffusion", 1]], committed, machine="bbbb")
+    assert {r["method"]: r["machine"] for r in training} == {"pad": "bbbb", "diffusion": ""}
+    assert len(training) == 2 * len(budget.cpu_minutes)
 
 
 def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path):

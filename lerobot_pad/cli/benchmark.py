@@ -33,6 +33,7 @@ import json
 import os
 import signal
 import sys
+import uuid
 from pathlib import Path
 
 from lerobot_pad.evaluation import few_demo
@@ -113,17 +114,34 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
             raise SystemExit(f"--cpu_speed must be > 0, got {given}")
         return given
     path = output_dir / "machine.json"
-    if path.exists():
-        known = json.loads(path.read_text())
-        if known.get("cpu") == cpu_name() and known.get("workload_version") == WORKLOAD_VERSION:
-            return float(known["cpu_speed"])
+    known = json.loads(path.read_text()) if path.exists() else {}
+    if known.get("cpu") == cpu_name() and known.get("workload_version") == WORKLOAD_VERSION:
+        return float(known["cpu_speed"])
     print("measuring this machine's CPU speed (lerobot_pad.evaluation.cpu_speed) ...", flush=True)
     measured = measure_speed()
+    if known.get("machine_id") and known.get("cpu", measured["cpu"]) == measured["cpu"]:  # not another processor's
+        measured["machine_id"] = known["machine_id"]
     output_dir.mkdir(parents=True, exist_ok=True)
     write_text(path, json.dumps(measured, indent=2) + "\n")
     print(f"CPU speed {measured['cpu_speed']:g} ({measured['cpu']}): a reference CPU-minute is "
           f"{measured['cpu_speed']:g} of this machine's", flush=True)
     return float(measured["cpu_speed"])
+
+
+def machine_id(output_dir: Path, create: bool = True) -> str | None:
+    """The name of the machine that trains in `output_dir`: a random id kept in its machine.json, made the
+    first time (when `create`; None where there is none yet). Training rows gathered from this folder carry
+    it, so that two machines of the same measured CPU speed are told apart (a fresh machine starts with an
+    empty folder, so a new id)."""
+    from lerobot_pad.atomic import write_text
+
+    path = output_dir / "machine.json"
+    known = json.loads(path.read_text()) if path.exists() else {}
+    if not known.get("machine_id") and create:
+        known["machine_id"] = uuid.uuid4().hex[:12]
+        output_dir.mkdir(parents=True, exist_ok=True)
+        write_text(path, json.dumps(known, indent=2) + "\n")
+    return known.get("machine_id") or None
 
 
 def few_demo_data(layout: Layout) -> list:
@@ -150,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
-    speed = machine_speed(args.output_dir, args.cpu_speed) if {"tune", "heldout", "fewdemo"} & set(stages) else 1.0
+    trains = bool({"tune", "heldout", "fewdemo"} & set(stages))
+    speed = machine_speed(args.output_dir, args.cpu_speed) if trains else 1.0
+    machine = machine_id(args.output_dir, create=trains)
     layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget, speed)
     previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
@@ -162,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         runs = tuning_runs(budget)
         if winning:
             runs += heldout_runs(winning) + few_demo.few_demo_runs(winning, budget)
-        episodes, training = gather(layout, runs, committed, redone)
+        episodes, training = gather(layout, runs, committed, redone, machine)
         offline = gather_offline(layout, runs, committed, redone)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
                                   winning, offline):
@@ -213,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
             winning = needed_winners()
             compared = (heldout_runs(winning) if "heldout" in stages else []) + (
                 few_demo.few_demo_runs(winning, budget) if "fewdemo" in stages else [])
-            redone |= redone_on_this_machine(layout, compared, committed, speed)
+            redone |= redone_on_this_machine(layout, compared, committed, speed, machine)
             jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
             if "fewdemo" in stages:
                 jobs += with_their_data(few_demo_data(layout),

@@ -32,8 +32,10 @@ EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "
 OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio",
                    "inverse_dynamics_action_first_ratio")
 OFFLINE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", *OFFLINE_FIGURES)
-TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "wall_s",
-                   "data_s", "update_s")  # then LOAD_FIELDS, once a row has measured them
+# machine: the id of the machine the run trained on (lerobot-pad-benchmark's machine.json), empty in rows
+# gathered before machines had ids, whose CPU speed alone names their machine.
+TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "machine",
+                   "wall_s", "data_s", "update_s")  # then LOAD_FIELDS, once a row has measured them
 
 
 def _run_of(row: dict) -> tuple[str, str, int]:
@@ -67,44 +69,69 @@ _SPLITS = {split.name: split for split in (TUNING, HELDOUT, few_demo.FEW_DEMO)}
 
 
 def _machine_key(speed: float | str) -> float:
-    """A measured CPU speed as training rows hold it (`--cpu_speed={:g}`): the machine it names."""
+    """A measured CPU speed as training rows hold it (`--cpu_speed={:g}`)."""
     return round(float(f"{float(speed):g}"), 6)
 
 
-def _machine(rows: Iterable[dict], key: tuple[str, str, int]) -> float | None:
-    """The CPU speed that a run's training rows record: the measured machine they were trained on."""
-    speeds = {_machine_key(r["cpu_speed"]) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
-    return speeds.pop() if len(speeds) == 1 else None
+Machine = tuple[float, str | None]  # (CPU speed, id): a training row's machine; no id in rows from before ids
+
+
+def _machine_of(row: dict) -> Machine:
+    return _machine_key(row["cpu_speed"]), row.get("machine") or None
+
+
+def same_machine(a: Machine, b: Machine) -> bool:
+    """Whether two rows' machines may be one: the same speed, and the same id where both have one."""
+    return a[0] == b[0] and (a[1] is None or b[1] is None or a[1] == b[1])
+
+
+def _one_machine(machines: Collection[Machine]) -> bool:
+    return all(same_machine(a, b) for a in machines for b in machines)
+
+
+def _machine(rows: Iterable[dict], key: tuple[str, str, int]) -> Machine | None:
+    """The machine a run's training rows record (one with an id where some have it), None where they
+    name several."""
+    machines = {_machine_of(r) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
+    return max(machines, key=lambda m: m[1] is not None) if machines and _one_machine(machines) else None
+
+
+def _label(machine: Machine) -> str:
+    return f"{machine[0]:g}" + (f" #{machine[1]}" if machine[1] else "")
 
 
 def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]],
-                           speed: float) -> set[str]:
+                           speed: float, machine: str | None = None) -> set[str]:
     """The names of the runs complete in the `committed` rows that are trained again on this machine (whose
-    measured CPU speed is `speed`), so that the runs of one training seed of a split are compared on one
-    machine: every complete run of a seed whose runs are not all complete on a single machine, but those
-    made on this one. The reference-second calibration (lerobot_pad.evaluation.cpu_speed) does not make two
-    machines equal (docs/results.md: 334 and 225 diffusion-policy steps at the same 10 reference minutes)."""
+    measured CPU speed is `speed`, whose id is `machine`), so that the runs of one training seed of a split
+    are compared on one machine: every complete run of a seed whose runs are not all complete on a single
+    machine, but those made on this one. The reference-second calibration (lerobot_pad.evaluation.cpu_speed)
+    does not make two machines equal (docs/results.md: 334 and 225 diffusion-policy steps at the same 10
+    reference minutes)."""
     groups: dict[tuple[str, int], list[TrainingRun]] = defaultdict(list)
     for run in runs:
         groups[run.split.name, run.seed].append(run)
+    here: Machine = (_machine_key(speed), machine)
     redo = set()
     for group in groups.values():
         machines = {run.name: _machine(committed[1], _run_key(run)) if is_complete(layout, run, *committed)
                     else "incomplete" for run in group}
-        if len(set(machines.values())) > 1:  # some runs still to do, or done on several machines
-            redo |= {name for name, machine in machines.items()
-                     if machine != "incomplete" and machine != _machine_key(speed)}
+        found = list(machines.values())
+        if "incomplete" in found or None in found or not _one_machine(found):  # still to do, or several machines
+            redo |= {name for name, m in machines.items() if m != "incomplete" and (m is None or not same_machine(m, here))}
     return redo
 
 
-def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, list[float]]:
-    """{training seed: the CPU speeds of its machines} of the seeds of `split` whose runs were trained on
-    more than one machine: their comparison is left out of the tables (`redone_on_this_machine`)."""
-    speeds: dict[int, set[float]] = defaultdict(set)
+def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, list[str]]:
+    """{training seed: its machines (CPU speed, and #id where the rows have one)} of the seeds of `split`
+    whose runs were trained on more than one machine: their comparison is left out of the tables
+    (`redone_on_this_machine`)."""
+    machines: dict[int, set[Machine]] = defaultdict(set)
     for row in training:
         if row["split"] == split and row.get("cpu_speed"):
-            speeds[int(row["seed"])].add(_machine_key(row["cpu_speed"]))
-    return {seed: sorted(found) for seed, found in sorted(speeds.items()) if len(found) > 1}
+            machines[int(row["seed"])].add(_machine_of(row))
+    return {seed: sorted(_label(m) for m in found) for seed, found in sorted(machines.items())
+            if not _one_machine(found)}
 
 
 def read_results(results_dir: Path) -> tuple[list[dict], list[dict], list[dict]]:
@@ -120,16 +147,22 @@ def episode_index(row: dict, first_seed: int) -> int:
 
 
 def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]] = ((), (), ()),
-           redone: Collection[str] = ()) -> tuple[list[dict], list[dict]]:
+           redone: Collection[str] = (), machine: str | None = None) -> tuple[list[dict], list[dict]]:
     """(episode rows, training rows) of every run: a run complete in the `committed` rows (an earlier
     machine's, read back from the results folder) keeps them, unless it is among the `redone` runs' names;
     any other run gives the completed evaluations and checkpoints found under the layout's folders (an
-    incomplete or redone committed run is being trained again there)."""
+    incomplete or redone committed run is being trained again there), its training rows named by this
+    machine's id `machine`. Committed rows without an id whose checkpoints the layout's ledger holds were
+    trained here, and get it too."""
     episodes, training = [], []
     for run in runs:
         if run.name not in redone and is_complete(layout, run, *committed):
             episodes += [r for r in committed[0] if _run_of(r) == _run_key(run)]
-            training += [r for r in committed[1] if _run_of(r) == _run_key(run)]
+            rows = [r for r in committed[1] if _run_of(r) == _run_key(run)]
+            here = {(c.mark_minutes, c.step, c.cpu_s) for c in read_ledger(layout.train_dir(run))} if machine else set()
+            if here and all(not r.get("machine") and (r["mark_minutes"], r["step"], r["cpu_s"]) in here for r in rows):
+                rows = [{**r, "machine": machine} for r in rows]
+            training += rows
             continue
         key = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed}
         for row in read_ledger(layout.train_dir(run)):
@@ -137,7 +170,7 @@ def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequenc
                 continue
             checkpoint = asdict(row)
             checkpoint.pop("checkpoint")
-            training.append({**key, **checkpoint})
+            training.append({**key, **checkpoint, "machine": machine})
             for task in run.split.tasks:
                 log = layout.eval_dir(run, row.mark_minutes, task) / "episodes.jsonl"
                 if not (log.parent / "eval_info.json").exists() or not log.exists() or not of_checkpoint(log.parent, row):
@@ -431,8 +464,8 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
 
     compared = [r for r in episodes if one_machine(r)
                 and _SPLITS[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
-    left_out = "; ".join(f"{split} seed {seed} (CPU speeds {', '.join(f'{v:g}' for v in speeds)})"
-                         for split, seeds in across.items() for seed, speeds in seeds.items())
+    left_out = "; ".join(f"{split} seed {seed} (machines of CPU speed {', '.join(names)})"
+                         for split, seeds in across.items() for seed, names in seeds.items())
     machines = ("Each training seed's runs were trained on one machine." if not left_out else
                 f"Left out of the tables below, trained on more than one machine: {left_out}.")
     mismatches = pairing_mismatches(episodes)
