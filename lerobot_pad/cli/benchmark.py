@@ -23,7 +23,7 @@ got the same compute; the rows in --results_dir carry the work from one machine 
 complete there is not run again). That calibration does not make two machines equal, so the
 runs of one training seed are compared on one machine: a complete run whose seed has runs still to do, or
 runs made on another machine, is trained again with them (and the tables leave out a seed that spans
-machines).
+machines). A machine is named by its measured speed and a random id, both kept in <output_dir>/machine.json.
 """
 
 from __future__ import annotations
