@@ -346,9 +346,10 @@ def test_the_training_bars_time_left_is_the_runs_mean_rate_though_the_cpu_count_
         if now[0] >= next_check:
             cadence.last_cpu_s, next_check = cpu_per_s * now[0], now[0] + CHECK_SECONDS
         bar.update(1)
-    minutes, seconds = str(bar.bar).split("<")[1].split(",")[0].split(":")  # what the bar shows: [elapsed<left, ...]
+    left = str(bar.bar).split("<")[1].split(",")[0].split(":")  # what the bar shows: [elapsed<[H:]MM:SS, ...]
+    bar.close()
     truth = (40 * 60 - cadence.last_cpu_s) / cpu_per_s
-    assert 60 * int(minutes) + int(seconds) == pytest.approx(truth, rel=0.05)
+    assert sum(int(x) * 60**i for i, x in enumerate(reversed(left))) == pytest.approx(truth, rel=0.05)
 
 
 class LoadedMachine(FakeLeRobotTrain):
@@ -842,14 +843,15 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
 
 
 def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_path):
-    from lerobot_pad.evaluation.fair_results import TRAINING_FIELDS, read_csv
+    from lerobot_pad.evaluation.fair_results import read_csv
 
     row = {"split": "tuning", "method": "pad", "config": "pad", "seed": 1000, "mark_minutes": 10.0, "step": 10,
            "cpu_s": 600.0, "cpu_speed": 1.0, "wall_s": 700.0, "data_s": 0.1, "update_s": 1.0}
     unmeasured = dict(row, other_cores=None, stolen_cores=None)  # as gather gives a ledger without them
     write_results(tmp_path / "old", [], [unmeasured], Budget(), TUNING.tasks, HELDOUT.tasks)
-    # what code before the load columns writes, and can read and rewrite
-    assert (tmp_path / "old" / "training.csv").read_text().splitlines()[0].split(",") == list(TRAINING_FIELDS)
+    # what code before the load columns and machine ids writes, and can read and rewrite
+    assert (tmp_path / "old" / "training.csv").read_text().splitlines()[0] == (
+        "split,method,config,seed,mark_minutes,step,cpu_s,cpu_speed,wall_s,data_s,update_s")
     write_results(tmp_path / "new", [], [dict(row, other_cores=0.5, stolen_cores=0.06), dict(unmeasured, seed=1)],
                   Budget(), TUNING.tasks, HELDOUT.tasks)
     rows = read_csv(tmp_path / "new" / "training.csv")
@@ -956,9 +958,9 @@ def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
         return text[text.index("## Held-out"):text.index("## Training")]
 
     text = (tmp_path / "results" / "results.md").read_text()
-    assert seeds_across_machines(committed[1], "heldout") == {2: ["0.891", "1.058"]}
-    assert ("Left out of the tables below, trained on more than one machine: heldout seed 2 (machines of CPU "
-            "speed 0.891, 1.058)") in text
+    assert seeds_across_machines(committed[1], "heldout") == {2: [(0.891, None), (1.058, None)]}
+    assert ("Left out of the tables below, trained on more than one machine: heldout seed 2 (machines by CPU "
+            "speed and id: 0.891, 1.058)") in text
     assert "| pad |" not in heldout_table()  # seed 2 was the only seed: no comparison row
     committed = committed_of(*((m, 1, 0.891) for m in METHODS), ("pad", 2, 1.058), ("diffusion", 2, 0.891))
     assert "| pad | pad | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
@@ -972,12 +974,18 @@ def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, mon
     from lerobot_pad.cli import benchmark as cli
     from lerobot_pad.evaluation import cpu_speed
     from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, write_ledger
-    from lerobot_pad.evaluation.fair_results import gather, read_results, redone_on_this_machine, seeds_across_machines
+    from lerobot_pad.evaluation.fair_results import (
+        read_results,
+        redone_on_this_machine,
+        seeds_across_machines,
+        stamp_trained_here,
+    )
 
     # the id is made once, kept in machine.json beside the measured speed, and survives a new measurement
     assert cli.machine_id(tmp_path / "none", create=False) is None and not (tmp_path / "none").exists()
-    monkeypatch.setattr(cpu_speed, "measure_speed", lambda: {"cpu_speed": 0.9, "seconds": 1.2, "cpu": cpu_speed.cpu_name(),
-                                                             "workload_version": cpu_speed.WORKLOAD_VERSION + 1})
+    newer = {"cpu_speed": 0.9, "seconds": 1.2, "cpu": cpu_speed.cpu_name(),
+             "workload_version": cpu_speed.WORKLOAD_VERSION + 1}  # a new workload: measured again
+    monkeypatch.setattr(cpu_speed, "measure_speed", lambda: dict(newer))
     first = cli.machine_id(tmp_path / "a")
     assert cli.machine_speed(tmp_path / "a", None) == 0.9 and cli.machine_id(tmp_path / "a") == first
     assert cli.machine_id(tmp_path / "b") != first  # a fresh machine's empty folder: another id
@@ -1011,22 +1019,64 @@ def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, mon
     assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "aaaa") == set()  # back on A
     committed = committed_of(("pad", "aaaa"), ("diffusion", "aaaa"), ("act", "bbbb"))
     assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "aaaa") == {runs["act", 1].name}
-    assert seeds_across_machines(committed[1], "heldout") == {1: ["0.914 #aaaa", "0.914 #bbbb"]}
-    assert "heldout seed 1 (machines of CPU speed 0.914 #aaaa, 0.914 #bbbb)" in (tmp_path / "results" / "results.md").read_text()
+    assert seeds_across_machines(committed[1], "heldout") == {1: [(0.914, "aaaa"), (0.914, "bbbb")]}
+    text = (tmp_path / "results" / "results.md").read_text()
+    assert "heldout seed 1 (machines by CPU speed and id: 0.914 #aaaa, 0.914 #bbbb)" in text
 
-    # rows from before ids: one machine by speed, as before
+    # rows from before ids: without an id here, one machine by speed, as before; with one, another machine's,
+    # but for the runs whose checkpoints this machine's ledgers hold
     committed = committed_of(("pad", ""), ("diffusion", ""))
-    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "bbbb") == set()
-    assert redone_on_this_machine(layout, runs.values(), committed, 0.891, "bbbb") == redo
-    # PAD's checkpoints are in this machine's ledger: its committed rows get this machine's id, the
-    # diffusion policy's (trained elsewhere) keep none
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914) == set()
+    assert redone_on_this_machine(layout, runs.values(), committed, 0.914, "bbbb") == redo
     pad = runs["pad", 1]
     write_ledger(layout.train_dir(pad), budget.cpu_minutes, [
         CpuCheckpoint(mark_minutes=m, step=10 * int(m), cpu_s=60.0 * m, wall_s=70.0 * m, data_s=0.1, update_s=1.0,
                       checkpoint=str(layout.train_dir(pad) / f"{m}"), cpu_speed=0.914) for m in budget.cpu_minutes])
-    _, training = gather(layout, [pad, runs["diffusion", 1]], committed, machine="bbbb")
-    assert {r["method"]: r["machine"] for r in training} == {"pad": "bbbb", "diffusion": ""}
-    assert len(training) == 2 * len(budget.cpu_minutes)
+    stamped = stamp_trained_here(layout, committed[1], "bbbb")
+    assert {r["method"]: r.get("machine") for r in stamped} == {"pad": "bbbb", "diffusion": None}
+    assert len(stamped) == len(committed[1]) and not any(r.get("machine") for r in committed[1])  # a copy
+    here = (committed[0], stamped, committed[2])
+    assert redone_on_this_machine(layout, runs.values(), here, 0.914, "bbbb") == {runs["diffusion", 1].name}
+    # a ledger that holds only some of a run's committed checkpoints: not this machine's run
+    write_ledger(layout.train_dir(pad), budget.cpu_minutes, [
+        CpuCheckpoint(mark_minutes=10.0, step=100, cpu_s=600.0, wall_s=700.0, data_s=0.1, update_s=1.0,
+                      checkpoint=str(layout.train_dir(pad) / "10"), cpu_speed=0.914)])
+    assert not any(r.get("machine") for r in stamp_trained_here(layout, committed[1], "bbbb"))
+
+
+def test_the_benchmark_names_the_rows_it_gathers_by_this_machines_id(tmp_path):
+    """lerobot-pad-benchmark gives the training rows of this machine's ledgers, and the committed rows of
+    the runs they hold, the id in machine.json; training.csv has no machine column before any row has an id."""
+    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad.evaluation import cpu_speed
+    from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, write_ledger
+    from lerobot_pad.evaluation.fair_results import read_csv
+
+    budget = Budget()
+    out, results = tmp_path / "out", tmp_path / "results"
+    layout = Layout(out, tmp_path / "cfg", BIN, budget)
+    committed_run, local_run = protocol.tuning_runs(budget)[:2]
+    for run in (committed_run, local_run):
+        write_ledger(layout.train_dir(run), layout.marks(run), [
+            CpuCheckpoint(mark_minutes=m, step=int(m), cpu_s=60.0 * m, wall_s=70.0 * m, data_s=0.1, update_s=1.0,
+                          checkpoint=str(layout.train_dir(run) / f"{m:g}"), cpu_speed=0.914)
+            for m in layout.marks(run)])
+    args = ["--stages", "table", "--output_dir", str(out), "--results_dir", str(results), "--bin_dir", str(BIN)]
+    assert cli.main(args) == 0  # no machine.json: nothing trained here under the benchmark, no id made
+    assert not (out / "machine.json").exists() and "machine" not in (results / "training.csv").read_text()
+    # committed complete (episodes of every task at every mark), as an earlier commit of this machine wrote it
+    episodes = [_episode("tuning", committed_run.config, committed_run.seed, m, t, e, 1)
+                for m in layout.eval_marks(committed_run) for t in TUNING.tasks
+                for e in range(budget.tuning_eval_episodes)]
+    write_results(results, episodes, read_csv(results / "training.csv"), budget, TUNING.tasks, HELDOUT.tasks)
+    (out / "machine.json").write_text(json.dumps({"cpu_speed": 0.914, "cpu": cpu_speed.cpu_name(),
+                                                  "workload_version": cpu_speed.WORKLOAD_VERSION}))
+    assert cli.main(args) == 0
+    name = json.loads((out / "machine.json").read_text())["machine_id"]
+    rows = read_csv(results / "training.csv")
+    assert {(r["config"], r["seed"]) for r in rows} == {(r.config, r.seed) for r in (committed_run, local_run)}
+    assert {r["machine"] for r in rows} == {name}
+    assert len(read_csv(results / "episodes.csv")) == len(episodes)  # the committed run was kept as complete
 
 
 def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path):

@@ -23,7 +23,7 @@ got the same compute; the rows in --results_dir carry the work from one machine 
 complete there is not run again). That calibration does not make two machines equal, so the
 runs of one training seed are compared on one machine: a complete run whose seed has runs still to do, or
 runs made on another machine, is trained again with them (and the tables leave out a seed that spans
-machines). A machine is named by its measured speed and a random id, both kept in <output_dir>/machine.json.
+machines). A machine is named by its CPU speed and a random id kept in <output_dir>/machine.json.
 """
 
 from __future__ import annotations
@@ -56,6 +56,7 @@ from lerobot_pad.evaluation.fair_results import (
     is_complete,
     read_results,
     redone_on_this_machine,
+    stamp_trained_here,
     write_results,
 )
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
@@ -105,7 +106,8 @@ def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
 
 def machine_speed(output_dir: Path, given: float | None) -> float:
     """This machine's CPU speed against the reference: `given`, or the one measured before into
-    `output_dir`/machine.json on the same processor, or measured now (about 10 s) and kept there."""
+    `output_dir`/machine.json on the same processor, or measured now (about 10 s) and kept there (with the
+    machine's id, `machine_id`, unless the file was another processor's)."""
     from lerobot_pad.atomic import write_text
     from lerobot_pad.evaluation.cpu_speed import WORKLOAD_VERSION, cpu_name, measure_speed
 
@@ -130,9 +132,9 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
 
 def machine_id(output_dir: Path, create: bool = True) -> str | None:
     """The name of the machine that trains in `output_dir`: a random id kept in its machine.json, made the
-    first time (when `create`; None where there is none yet). Training rows gathered from this folder carry
-    it, so that two machines of the same measured CPU speed are told apart (a fresh machine starts with an
-    empty folder, so a new id)."""
+    first time (when `create`; else None where there is none yet). Training rows gathered from this folder
+    carry it, so that two machines of the same measured CPU speed are told apart (a fresh machine starts
+    with an empty folder, so a new id). Code before ids cannot rewrite a training.csv that holds them."""
     from lerobot_pad.atomic import write_text
 
     path = output_dir / "machine.json"
@@ -170,12 +172,14 @@ def main(argv: list[str] | None = None) -> int:
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
     trains = bool({"tune", "heldout", "fewdemo"} & set(stages))
     speed = machine_speed(args.output_dir, args.cpu_speed) if trains else 1.0
-    machine = machine_id(args.output_dir, create=trains)
+    machine = machine_id(args.output_dir, create=trains or (args.output_dir / "machine.json").exists())
     layout = Layout(args.output_dir, args.configs_dir, args.bin_dir, budget, speed)
     previous = signal.signal(signal.SIGTERM, sigterm_as_interrupt)
     failed: list[str] = []
 
     committed = read_results(args.results_dir)  # what earlier machines finished and committed
+    if machine:  # rows from before machine ids, of runs whose checkpoints are here: this machine's
+        committed = (committed[0], stamp_trained_here(layout, committed[1], machine), committed[2])
     redone: set[str] = set()  # committed runs trained again here, beside the rest of their seed
 
     def results(winning: dict[str, str] | None) -> None:

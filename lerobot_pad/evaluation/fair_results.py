@@ -32,10 +32,11 @@ EPISODE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "
 OFFLINE_FIGURES = ("action_first_ratio", "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio",
                    "inverse_dynamics_action_first_ratio")
 OFFLINE_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", *OFFLINE_FIGURES)
-# machine: the id of the machine the run trained on (lerobot-pad-benchmark's machine.json), empty in rows
-# gathered before machines had ids, whose CPU speed alone names their machine.
-TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "machine",
-                   "wall_s", "data_s", "update_s")  # then LOAD_FIELDS, once a row has measured them
+TRAINING_FIELDS = ("split", "method", "config", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "wall_s",
+                   "data_s", "update_s")  # then LOAD_FIELDS, once a row has measured them; then MACHINE_FIELD
+# The id of the machine a run trained on (lerobot-pad-benchmark's machine.json), once a row has one; empty in
+# rows gathered before machines had ids, whose CPU speed alone names their machine.
+MACHINE_FIELD = "machine"
 
 
 def _run_of(row: dict) -> tuple[str, str, int]:
@@ -77,7 +78,7 @@ Machine = tuple[float, str | None]  # (CPU speed, id): a training row's machine;
 
 
 def _machine_of(row: dict) -> Machine:
-    return _machine_key(row["cpu_speed"]), row.get("machine") or None
+    return _machine_key(row["cpu_speed"]), row.get(MACHINE_FIELD) or None
 
 
 def same_machine(a: Machine, b: Machine) -> bool:
@@ -86,18 +87,32 @@ def same_machine(a: Machine, b: Machine) -> bool:
 
 
 def _one_machine(machines: Collection[Machine]) -> bool:
-    return all(same_machine(a, b) for a in machines for b in machines)
+    """One speed, and at most one id."""
+    return len({m[0] for m in machines}) <= 1 and len({m[1] for m in machines} - {None}) <= 1
 
 
 def _machine(rows: Iterable[dict], key: tuple[str, str, int]) -> Machine | None:
-    """The machine a run's training rows record (one with an id where some have it), None where they
+    """The machine a run's training rows record (the one with an id where some have it), None where they
     name several."""
     machines = {_machine_of(r) for r in rows if _run_of(r) == key and r.get("cpu_speed")}
     return max(machines, key=lambda m: m[1] is not None) if machines and _one_machine(machines) else None
 
 
-def _label(machine: Machine) -> str:
-    return f"{machine[0]:g}" + (f" #{machine[1]}" if machine[1] else "")
+def stamp_trained_here(layout: Any, training: Iterable[dict], machine: str) -> list[dict]:
+    """The committed training rows, those of a run that have no machine id given this machine's id `machine`
+    where this machine's ledger of the run holds every one of their checkpoints (the run trained here)."""
+    rows = [dict(r) for r in training]
+    runs: dict[tuple[str, str, int], list[dict]] = defaultdict(list)
+    for row in rows:
+        if not row.get(MACHINE_FIELD) and row["split"] in _SPLITS:
+            runs[_run_of(row)].append(row)
+    for (split, config, seed), of_run in runs.items():
+        run = TrainingRun(_SPLITS[split], of_run[0]["method"], config, seed)
+        here = {(c.mark_minutes, c.step, c.cpu_s) for c in read_ledger(layout.train_dir(run))}
+        if here and all((r["mark_minutes"], r["step"], r["cpu_s"]) in here for r in of_run):
+            for row in of_run:
+                row[MACHINE_FIELD] = machine
+    return rows
 
 
 def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequence[dict]],
@@ -105,9 +120,10 @@ def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: 
     """The names of the runs complete in the `committed` rows that are trained again on this machine (whose
     measured CPU speed is `speed`, whose id is `machine`), so that the runs of one training seed of a split
     are compared on one machine: every complete run of a seed whose runs are not all complete on a single
-    machine, but those made on this one. The reference-second calibration (lerobot_pad.evaluation.cpu_speed)
-    does not make two machines equal (docs/results.md: 334 and 225 diffusion-policy steps at the same 10
-    reference minutes)."""
+    machine (or one whose own rows name several), but those made on this one. With an id, a run whose rows
+    have none counts as another machine's: stamp those trained here first (`stamp_trained_here`). The
+    reference-second calibration (lerobot_pad.evaluation.cpu_speed) does not make two machines equal
+    (docs/results.md: 334 and 225 diffusion-policy steps at the same 10 reference minutes)."""
     groups: dict[tuple[str, int], list[TrainingRun]] = defaultdict(list)
     for run in runs:
         groups[run.split.name, run.seed].append(run)
@@ -117,20 +133,19 @@ def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: 
         machines = {run.name: _machine(committed[1], _run_key(run)) if is_complete(layout, run, *committed)
                     else "incomplete" for run in group}
         found = list(machines.values())
-        if "incomplete" in found or None in found or not _one_machine(found):  # still to do, or several machines
-            redo |= {name for name, m in machines.items() if m != "incomplete" and (m is None or not same_machine(m, here))}
+        if "incomplete" in found or None in found or not _one_machine(found):  # to do, or several machines
+            redo |= {name for name, m in machines.items() if m != "incomplete" and m != here}
     return redo
 
 
-def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, list[str]]:
-    """{training seed: its machines (CPU speed, and #id where the rows have one)} of the seeds of `split`
-    whose runs were trained on more than one machine: their comparison is left out of the tables
-    (`redone_on_this_machine`)."""
+def seeds_across_machines(training: Iterable[dict], split: str) -> dict[int, list[Machine]]:
+    """{training seed: its machines} of the seeds of `split` whose runs were trained on more than one
+    machine: their comparison is left out of the tables (`redone_on_this_machine`)."""
     machines: dict[int, set[Machine]] = defaultdict(set)
     for row in training:
         if row["split"] == split and row.get("cpu_speed"):
             machines[int(row["seed"])].add(_machine_of(row))
-    return {seed: sorted(_label(m) for m in found) for seed, found in sorted(machines.items())
+    return {seed: sorted(found, key=lambda m: (m[0], m[1] or "")) for seed, found in sorted(machines.items())
             if not _one_machine(found)}
 
 
@@ -152,17 +167,12 @@ def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequenc
     machine's, read back from the results folder) keeps them, unless it is among the `redone` runs' names;
     any other run gives the completed evaluations and checkpoints found under the layout's folders (an
     incomplete or redone committed run is being trained again there), its training rows named by this
-    machine's id `machine`. Committed rows without an id whose checkpoints the layout's ledger holds were
-    trained here, and get it too."""
+    machine's id `machine`."""
     episodes, training = [], []
     for run in runs:
         if run.name not in redone and is_complete(layout, run, *committed):
             episodes += [r for r in committed[0] if _run_of(r) == _run_key(run)]
-            rows = [r for r in committed[1] if _run_of(r) == _run_key(run)]
-            here = {(c.mark_minutes, c.step, c.cpu_s) for c in read_ledger(layout.train_dir(run))} if machine else set()
-            if here and all(not r.get("machine") and (r["mark_minutes"], r["step"], r["cpu_s"]) in here for r in rows):
-                rows = [{**r, "machine": machine} for r in rows]
-            training += rows
+            training += [r for r in committed[1] if _run_of(r) == _run_key(run)]
             continue
         key = {"split": run.split.name, "method": run.method, "config": run.config, "seed": run.seed}
         for row in read_ledger(layout.train_dir(run)):
@@ -170,7 +180,7 @@ def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequenc
                 continue
             checkpoint = asdict(row)
             checkpoint.pop("checkpoint")
-            training.append({**key, **checkpoint, "machine": machine})
+            training.append({**key, **checkpoint, MACHINE_FIELD: machine})
             for task in run.split.tasks:
                 log = layout.eval_dir(run, row.mark_minutes, task) / "episodes.jsonl"
                 if not (log.parent / "eval_info.json").exists() or not log.exists() or not of_checkpoint(log.parent, row):
@@ -445,10 +455,10 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
     results_dir.mkdir(parents=True, exist_ok=True)
     # the load columns only once a row measured them: a training.csv without them is what code before them
     # writes and rewrites (a benchmark still running an older commit)
-    load = tuple(f for f in LOAD_FIELDS if any(r.get(f) not in (None, "") for r in training))
-    unmeasured = [f for f in LOAD_FIELDS if f not in load]
+    extra = tuple(f for f in (*LOAD_FIELDS, MACHINE_FIELD) if any(r.get(f) not in (None, "") for r in training))
+    unmeasured = [f for f in (*LOAD_FIELDS, MACHINE_FIELD) if f not in extra]
     written = [write_csv(results_dir / "episodes.csv", EPISODE_FIELDS, episodes),
-               write_csv(results_dir / "training.csv", TRAINING_FIELDS + load,
+               write_csv(results_dir / "training.csv", TRAINING_FIELDS + extra,
                          [{k: v for k, v in r.items() if k not in unmeasured} for r in training])]
     if offline:
         written.append(write_csv(results_dir / "offline.csv", OFFLINE_FIELDS, offline))
@@ -464,17 +474,18 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
 
     compared = [r for r in episodes if one_machine(r)
                 and _SPLITS[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
-    left_out = "; ".join(f"{split} seed {seed} (machines of CPU speed {', '.join(names)})"
-                         for split, seeds in across.items() for seed, names in seeds.items())
-    machines = ("Each training seed's runs were trained on one machine." if not left_out else
-                f"Left out of the tables below, trained on more than one machine: {left_out}.")
+    left_out = "; ".join(f"{split} seed {seed} (machines by CPU speed and id: "
+                         + ", ".join(f"{speed:g}" + (f" #{name}" if name else "") for speed, name in machines) + ")"
+                         for split, seeds in across.items() for seed, machines in seeds.items())
+    on_machines = ("Each training seed's runs were trained on one machine." if not left_out else
+                   f"Left out of the tables below, trained on more than one machine: {left_out}.")
     mismatches = pairing_mismatches(episodes)
     pairing = (f"Paired: every evaluated episode's initial state is the same across all runs and checkpoints "
                f"that evaluated it ({len({(r['split'], r['task'], r['episode']) for r in episodes})} episodes)."
                if not mismatches else "NOT paired:\n\n" + "\n".join(f"- {m}" for m in mismatches))
     text = ["# Fair comparison: tables built from episodes.csv and training.csv", "",
             "Built by `lerobot-pad-benchmark --stages table`; the protocol is in docs/results.md.", "", pairing, "",
-            machines, "",
+            on_machines, "",
             "## Tuning sweep (tuning tasks, tuning seeds)", "", tuning_markdown(tuning, budget, tuning_tasks),
             "Winners: " + (", ".join(f"{m}: {c}" for m, c in winning.items()) or "not yet (sweep incomplete)"), "",
             "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
