@@ -81,13 +81,8 @@ def _machine_of(row: dict) -> Machine:
     return _machine_key(row["cpu_speed"]), row.get(MACHINE_FIELD) or None
 
 
-def same_machine(a: Machine, b: Machine) -> bool:
-    """Whether two rows' machines may be one: the same speed, and the same id where both have one."""
-    return a[0] == b[0] and (a[1] is None or b[1] is None or a[1] == b[1])
-
-
 def _one_machine(machines: Collection[Machine]) -> bool:
-    """One speed, and at most one id."""
+    """Whether the machines may be one: one speed, and at most one id (a row from before ids has none)."""
     return len({m[0] for m in machines}) <= 1 and len({m[1] for m in machines} - {None}) <= 1
 
 
