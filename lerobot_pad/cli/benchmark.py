@@ -104,6 +104,12 @@ def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
     return out
 
 
+def _machine_file(output_dir: Path) -> tuple[Path, dict]:
+    """<output_dir>/machine.json and what it holds ({} where there is none yet)."""
+    path = output_dir / "machine.json"
+    return path, json.loads(path.read_text()) if path.exists() else {}
+
+
 def machine_speed(output_dir: Path, given: float | None) -> float:
     """This machine's CPU speed against the reference: `given`, or the one measured before into
     `output_dir`/machine.json on the same processor, or measured now (about 10 s) and kept there (with the
@@ -115,8 +121,7 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
         if not given > 0:
             raise SystemExit(f"--cpu_speed must be > 0, got {given}")
         return given
-    path = output_dir / "machine.json"
-    known = json.loads(path.read_text()) if path.exists() else {}
+    path, known = _machine_file(output_dir)
     if known.get("cpu") == cpu_name() and known.get("workload_version") == WORKLOAD_VERSION:
         return float(known["cpu_speed"])
     print("measuring this machine's CPU speed (lerobot_pad.evaluation.cpu_speed) ...", flush=True)
@@ -137,8 +142,7 @@ def machine_id(output_dir: Path, create: bool = True) -> str | None:
     with an empty folder, so a new id). Code before ids cannot rewrite a training.csv that holds them."""
     from lerobot_pad.atomic import write_text
 
-    path = output_dir / "machine.json"
-    known = json.loads(path.read_text()) if path.exists() else {}
+    path, known = _machine_file(output_dir)
     if not known.get("machine_id") and create:
         known["machine_id"] = uuid.uuid4().hex[:12]
         output_dir.mkdir(parents=True, exist_ok=True)
