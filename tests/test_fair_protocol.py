@@ -840,6 +840,13 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
     written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
     assert "Paired" in (tmp_path / "results.md").read_text()
+    # the winners' paired difference on the held-out episodes: PAD's winner at 40% against a DP that solves none
+    held_pad = [dict(r, config="pad_actions8") for r in held]
+    held_dp = [_episode("heldout", "dp_96", seed, 10.0, task, e, 0) for seed in (1, 2, 3) for task in HELDOUT.tasks
+               for e in range(10)]
+    write_results(tmp_path / "diff", rows + held_pad + held_dp, [], budget, TUNING.tasks, HELDOUT.tasks)
+    text = (tmp_path / "diff" / "results.md").read_text()
+    assert "| pad_actions8 | dp_96 | 10 | 3 / 3 | 40 | +40.0 |" in text and "| pad_actions8 | act_chunk20 |" not in text
 
 
 def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_path):

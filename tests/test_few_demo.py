@@ -287,6 +287,10 @@ def test_offline_figures_are_gathered_committed_and_tabled(tmp_path):
     assert "## Few demos plus action-free video" in text
     assert "| pad | pad_robot | 40 | 1 | 70% | 70% | 70% | 70% | 70% |" in text
     assert "| pad | pad_robot | 20 | 1 | 200 | 0.40 | 0.50 | 1.10 / 0.80 / 0.70 | 1.00 / 0.70 / 0.60 | 0.30 |" in text
+    assert "| pad_robot | act_robot |" not in text  # no paired difference without the other run's episodes
+    act_episodes = [dict(r, method="act", config="act_robot", success=int(r["episode"] < 5)) for r in episodes]
+    write_results(tmp_path / "both", episodes + act_episodes, [], budget, TUNING.tasks, HELDOUT.tasks, dict(WINNERS))
+    assert "| pad_robot | act_robot | 40 | 1 / 1 | 40 | +20.0 |" in (tmp_path / "both" / "results.md").read_text()
     committed = read_results(tmp_path / "results")
     assert committed[2][0]["config"] == "pad_robot"
     training = [{"split": "few_demo", "method": "pad", "config": "pad_robot", "seed": 1, "mark_minutes": m,

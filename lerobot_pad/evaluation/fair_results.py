@@ -18,6 +18,7 @@ from lerobot_pad.evaluation import few_demo
 from lerobot_pad.evaluation.benchmark import of_checkpoint
 from lerobot_pad.evaluation.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
+from lerobot_pad.evaluation.paired_difference import differences_markdown
 from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
@@ -441,6 +442,19 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
     return path
 
 
+def _differences_section(episodes: Sequence[dict], split: str, pairs: Sequence[tuple[str, str]],
+                         marks: Sequence[float], tasks: Sequence[str]) -> list[str]:
+    """The lines of results.md that give the paired differences of `pairs` (`differences_markdown`), with
+    what they resample; none while no pair has a complete seed."""
+    table = differences_markdown(episodes, split, pairs, marks, tasks)
+    if not table:
+        return []
+    return ["Each run's success minus another's on the episodes both faced (the same initial states), in "
+            "percentage points. The interval resamples the episodes within each task, drawn once for both runs, "
+            "and each run's training seeds, drawn apart; with one seed per run it holds the episodes' "
+            "variation alone.", "", table]
+
+
 def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequence[dict], budget: Budget,
                   tuning_tasks: Sequence[str], heldout_tasks: Sequence[str],
                   winning: dict[str, str] | None = None, offline: Sequence[dict] = ()) -> list[Path]:
@@ -485,13 +499,18 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
             "Winners: " + (", ".join(f"{m}: {c}" for m, c in winning.items()) or "not yet (sweep incomplete)"), "",
             "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
             heldout_markdown(compared, winning, budget.cpu_minutes, heldout_tasks),
+            *_differences_section(compared, HELDOUT.name, [(winning["pad"], winning[m]) for m in METHODS
+                                                           if m != "pad" and {"pad", m} <= set(winning)],
+                                  budget.cpu_minutes, heldout_tasks),
             "## Training: steps and seconds per step at each CPU mark", "", training_markdown(training)]
     if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
         text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "
                        "held-out task; the protocol is in docs/results.md)", "",
                        few_demo_markdown(compared, [r for r in offline if one_machine(r)], few_demo.REPORTED,
                                          few_demo.ENV_EVAL_MARKS,
-                                         few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name)]
+                                         few_demo.FEW_DEMO.tasks, few_demo.FEW_DEMO.name),
+                       *_differences_section(compared, few_demo.FEW_DEMO.name, few_demo.DIFFERENCES,
+                                             few_demo.ENV_EVAL_MARKS, few_demo.FEW_DEMO.tasks)]
     written.append(write_text(results_dir / "results.md", "\n".join(text)))
     curve = learning_curve(compared, winning, budget.cpu_minutes, heldout_tasks, results_dir / "curve.png")
     if curve:

@@ -50,6 +50,11 @@ PRETRAIN_MINUTES = 10.0
 # (method, run) of the tables, in their order (pad_video, a pretraining, has offline figures only)
 REPORTED = (("pad", "pad_robot"), ("diffusion", "dp_robot"), ("act", "act_robot"), ("pad", "pad_cotrain"),
             ("pad", "pad_video"), ("pad", "pad_pretrain_adapt"), ("pad", "pad_cotrain_independent"))
+# (run, against) of the paired differences: what the video changes in PAD, and PAD against the baselines on
+# the same robot demos
+DIFFERENCES = (("pad_cotrain", "pad_robot"), ("pad_cotrain_independent", "pad_robot"), ("pad_pretrain_adapt", "pad_robot"),
+               ("pad_cotrain_independent", "pad_cotrain"), ("pad_robot", "act_robot"), ("pad_robot", "dp_robot"),
+               ("pad_cotrain", "act_robot"), ("pad_cotrain", "dp_robot"))
 
 
 def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:

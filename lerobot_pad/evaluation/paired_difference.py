@@ -1,0 +1,111 @@
+"""The difference in env success between two runs of the fair comparison, on the episodes both faced, with
+a bootstrap interval that resamples what varies: the episodes (the same initial states for both runs, so
+drawn once for the pair, within each task) and each run's training seeds (independent between the runs,
+so drawn apart)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+RESAMPLES = 4000
+INTERVAL = 0.95
+
+
+@dataclass(frozen=True)
+class Difference:
+    """Run `a`'s success minus run `b`'s at one CPU mark, as fractions of the episodes.
+
+    seeds_a, seeds_b: the training seeds of each run that were evaluated on every task.
+    episodes: the (task, episode) pairs every one of those seeds was evaluated on, each with one initial state.
+    difference: the mean success of `a` over its seeds and those episodes, minus `b`'s.
+    low, high: the central `INTERVAL` of the bootstrap's differences. With one seed per run they hold the
+    episodes' variation alone; the training seeds' variation needs more seeds.
+    """
+
+    a: str
+    b: str
+    mark_minutes: float
+    seeds_a: int
+    seeds_b: int
+    episodes: int
+    difference: float
+    low: float
+    high: float
+
+
+def _successes(episodes: Iterable[dict], split: str, config: str, mark: float,
+               tasks: Sequence[str]) -> dict[int, dict[tuple[str, int], int]]:
+    """{training seed: {(task, episode): success}} of one run's checkpoint, for the seeds with every task."""
+    found: dict[int, dict[tuple[str, int], int]] = defaultdict(dict)
+    for row in episodes:
+        if row["split"] == split and row["config"] == config and float(row["mark_minutes"]) == mark:
+            found[int(row["seed"])][(row["task"], int(row["episode"]))] = int(row["success"])
+    return {seed: hits for seed, hits in found.items() if {task for task, _ in hits} >= set(tasks)}
+
+
+def paired_difference(episodes: Sequence[dict], split: str, a: str, b: str, mark: float, tasks: Sequence[str],
+                      resamples: int = RESAMPLES, rng_seed: int = 0) -> Difference | None:
+    """Run `a` (a configuration's name) against run `b` at CPU mark `mark` of `split`, on the episodes of
+    `tasks` that all their complete seeds faced; None when either run has no seed evaluated on every task.
+
+    Each resample draws each task's episodes with replacement (once, for both runs: they faced the same
+    initial states), and each run's training seeds with replacement (apart), and takes the difference of
+    the two means; the interval is the central `INTERVAL` of those. Deterministic for one `rng_seed`."""
+    runs = [_successes(episodes, split, config, mark, tasks) for config in (a, b)]
+    if not all(runs):
+        return None
+    shared = set.intersection(*(set(hits) for run in runs for hits in run.values()))
+    keys = sorted(key for key in shared if key[0] in tasks)
+    if not keys:
+        return None
+    # [seeds, episodes] success matrices of the two runs over the shared episodes
+    a_hits, b_hits = (np.array([[run[seed][key] for key in keys] for seed in sorted(run)], dtype=float) for run in runs)
+    difference = float(a_hits.mean() - b_hits.mean())
+
+    rng = np.random.default_rng(rng_seed)
+    by_task = defaultdict(list)
+    for i, (task, _) in enumerate(keys):
+        by_task[task].append(i)
+    episode_weight = np.zeros((resamples, len(keys)))  # how often each episode is drawn, per resample
+    offsets = np.arange(resamples)[:, None] * len(keys)
+    for indices in by_task.values():
+        drawn = rng.choice(indices, size=(resamples, len(indices))) + offsets
+        episode_weight += np.bincount(drawn.ravel(), minlength=episode_weight.size).reshape(episode_weight.shape)
+    episode_weight /= len(keys)
+
+    def means(hits: np.ndarray) -> np.ndarray:
+        seeds = rng.integers(0, len(hits), size=(resamples, len(hits)))  # [resamples, seeds drawn]
+        per_seed = episode_weight @ hits.T  # [resamples, seeds]: each seed's mean over the drawn episodes
+        return np.take_along_axis(per_seed, seeds, axis=1).mean(axis=1)
+
+    draws = means(a_hits) - means(b_hits)
+    tail = (1 - INTERVAL) / 2
+    low, high = np.quantile(draws, [tail, 1 - tail])
+    return Difference(a, b, mark, len(a_hits), len(b_hits), len(keys), difference, float(low), float(high))
+
+
+def _points(fraction: float) -> str:
+    """A fraction in signed percentage points, one decimal, with no negative zero."""
+    return f"{round(100 * fraction, 1) + 0.0:+.1f}"
+
+
+def differences_markdown(episodes: Sequence[dict], split: str, pairs: Sequence[tuple[str, str]],
+                         marks: Sequence[float], tasks: Sequence[str]) -> str:
+    """A table of `paired_difference` for each (a, b) of `pairs` at each mark where both have a complete
+    seed, in percentage points; "" when there is none."""
+    lines = []
+    for a, b in pairs:
+        for mark in marks:
+            found = paired_difference(episodes, split, a, b, mark, tasks)
+            if found:
+                lines.append(f"| {a} | {b} | {mark:g} | {found.seeds_a} / {found.seeds_b} | {found.episodes} | "
+                             f"{_points(found.difference)} | {_points(found.low)} to {_points(found.high)} |")
+    if not lines:
+        return ""
+    head = ["| run | against | CPU-min | seeds | paired episodes | difference (points) "
+            f"| {100 * INTERVAL:.0f}% bootstrap interval |", "|---|---|---:|---:|---:|---:|---|"]
+    return "\n".join(head + lines) + "\n"

@@ -1,0 +1,71 @@
+"""The paired difference in success between two runs (lerobot_pad.evaluation.paired_difference): the
+episodes are drawn once for both runs, each run's training seeds apart, and a run lacking a task has none."""
+
+from __future__ import annotations
+
+import pytest
+
+from lerobot_pad.evaluation.paired_difference import differences_markdown, paired_difference
+
+TASKS = ("press", "slide")
+
+
+def _rows(config: str, successes: dict[int, dict[str, list[int]]], mark: float = 40.0) -> list[dict]:
+    """Episode rows of `config`: {training seed: {task: success of episodes 0, 1, ...}}."""
+    return [{"split": "few_demo", "config": config, "seed": seed, "mark_minutes": mark, "task": task, "episode": e,
+             "success": hit} for seed, tasks in successes.items() for task, hits in tasks.items()
+            for e, hit in enumerate(hits)]
+
+
+def test_a_run_that_solves_every_episode_leads_one_that_solves_none_by_the_whole_range():
+    rows = _rows("a", {1: {t: [1] * 10 for t in TASKS}}) + _rows("b", {1: {t: [0] * 10 for t in TASKS}})
+    found = paired_difference(rows, "few_demo", "a", "b", 40.0, TASKS)
+    assert (found.difference, found.low, found.high) == (1.0, 1.0, 1.0)
+    assert (found.seeds_a, found.seeds_b, found.episodes) == (1, 1, 20)
+
+
+def test_the_episodes_are_drawn_once_for_both_runs():
+    # the same episodes solved by both: paired, no resample can tell them apart; drawn apart, half the
+    # episodes solved would give an interval some 30 points wide
+    same = {1: {t: [1, 0] * 5 for t in TASKS}}
+    found = paired_difference(_rows("a", same) + _rows("b", same), "few_demo", "a", "b", 40.0, TASKS)
+    assert (found.difference, found.low, found.high) == (0.0, 0.0, 0.0)
+    # one episode of difference in twenty: the interval is of the one discordant episode's weight
+    other = {1: {"press": [1, 0] * 5, "slide": [1, 1] + [1, 0] * 4}}
+    found = paired_difference(_rows("a", other) + _rows("b", same), "few_demo", "a", "b", 40.0, TASKS)
+    assert found.difference == pytest.approx(0.05) and found.low == 0.0 and 0.05 <= found.high <= 0.15 + 1e-9
+
+
+def test_training_seeds_that_disagree_widen_the_interval():
+    half = {t: [1, 0] * 5 for t in TASKS}
+    steady = _rows("a", {1: half, 2: half, 3: half})
+    spread = _rows("a", {1: {t: [1] * 10 for t in TASKS}, 2: half, 3: {t: [0] * 10 for t in TASKS}})
+    b = _rows("b", {1: half, 2: half, 3: half})
+    narrow = paired_difference(steady + b, "few_demo", "a", "b", 40.0, TASKS)
+    wide = paired_difference(spread + b, "few_demo", "a", "b", 40.0, TASKS)
+    assert narrow.difference == wide.difference == 0.0
+    assert (narrow.low, narrow.high) == (0.0, 0.0)
+    assert wide.low <= -0.3 and wide.high >= 0.3  # a seed drawn thrice solves all or none
+
+
+def test_only_seeds_with_every_task_count_and_a_run_without_one_has_no_difference():
+    full = {t: [1] * 10 for t in TASKS}
+    a = _rows("a", {1: full, 2: {"press": [0] * 10}})  # seed 2 lacks a task: left out
+    b = _rows("b", {1: {t: [0] * 10 for t in TASKS}})
+    found = paired_difference(a + b, "few_demo", "a", "b", 40.0, TASKS)
+    assert found.seeds_a == 1 and found.difference == 1.0
+    assert paired_difference(a + b, "few_demo", "a", "b", 20.0, TASKS) is None  # no rows at that mark
+    assert paired_difference(_rows("a", {2: {"press": [0] * 10}}) + b, "few_demo", "a", "b", 40.0, TASKS) is None
+    # only the episodes both faced: b evaluated 5 of a's 10 per task
+    short = _rows("b", {1: {t: [0] * 5 for t in TASKS}})
+    assert paired_difference(a + short, "few_demo", "a", "b", 40.0, TASKS).episodes == 10
+
+
+def test_the_table_gives_each_pair_at_each_mark_in_points_and_is_deterministic():
+    rows = (_rows("a", {1: {t: [1] * 10 for t in TASKS}}) + _rows("b", {1: {t: [1, 0] * 5 for t in TASKS}})
+            + _rows("a", {1: {t: [0] * 10 for t in TASKS}}, mark=10.0))
+    table = differences_markdown(rows, "few_demo", [("a", "b"), ("b", "a")], [10.0, 40.0], TASKS)
+    assert "| a | b | 40 | 1 / 1 | 20 | +50.0 |" in table and "| b | a | 40 | 1 / 1 | 20 | -50.0 |" in table
+    assert "| 10 |" not in table  # b has no rows at 10 minutes
+    assert table == differences_markdown(rows, "few_demo", [("a", "b"), ("b", "a")], [10.0, 40.0], TASKS)
+    assert differences_markdown(rows, "heldout", [("a", "b")], [40.0], TASKS) == ""
