@@ -844,7 +844,12 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
     held_pad = [dict(r, config="pad_actions8") for r in held]
     held_dp = [_episode("heldout", "dp_96", seed, 10.0, task, e, 0) for seed in (1, 2, 3) for task in HELDOUT.tasks
                for e in range(10)]
-    write_results(tmp_path / "diff", rows + held_pad + held_dp, [], budget, TUNING.tasks, HELDOUT.tasks)
+    # a fourth seed evaluated on the env's own frames does not count, and ACT lacks a task: no difference
+    on_env_frames = [dict(_episode("heldout", "dp_96", 4, 10.0, task, e, 1), image_size=None)
+                     for task in HELDOUT.tasks for e in range(10)]
+    act = [_episode("heldout", "act_chunk20", 1, 10.0, task, e, 1) for task in HELDOUT.tasks[:3] for e in range(10)]
+    write_results(tmp_path / "diff", rows + held_pad + held_dp + on_env_frames + act, [], budget, TUNING.tasks,
+                  HELDOUT.tasks)
     text = (tmp_path / "diff" / "results.md").read_text()
     assert "| pad_actions8 | dp_96 | 10 | 3 / 3 | 40 | +40.0 |" in text and "| pad_actions8 | act_chunk20 |" not in text
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from lerobot_pad.evaluation.paired_difference import differences_markdown, paired_difference
+from lerobot_pad.evaluation.paired_difference import differences_markdown, paired_difference, welch_interval
 
 TASKS = ("press", "slide")
 
@@ -25,8 +25,8 @@ def test_a_run_that_solves_every_episode_leads_one_that_solves_none_by_the_whole
 
 
 def test_the_episodes_are_drawn_once_for_both_runs():
-    # the same episodes solved by both: paired, no resample can tell them apart; drawn apart, half the
-    # episodes solved would give an interval some 30 points wide
+    # the same episodes solved by both: paired, no resample can tell them apart; drawn apart, half of 20
+    # episodes solved would give an interval some 60 points wide (+-30)
     same = {1: {t: [1, 0] * 5 for t in TASKS}}
     found = paired_difference(_rows("a", same) + _rows("b", same), "few_demo", "a", "b", 40.0, TASKS)
     assert (found.difference, found.low, found.high) == (0.0, 0.0, 0.0)
@@ -36,6 +36,41 @@ def test_the_episodes_are_drawn_once_for_both_runs():
     assert found.difference == pytest.approx(0.05) and found.low == 0.0 and 0.05 <= found.high <= 0.15 + 1e-9
 
 
+def test_the_episodes_are_drawn_within_each_task():
+    # a solves every press and no slide, b the reverse: each task keeps its share of every resample, so each
+    # run's success is one half in all of them; drawn across tasks, the shares would move
+    a = _rows("a", {1: {"press": [1] * 10, "slide": [0] * 10}})
+    b = _rows("b", {1: {"press": [0] * 10, "slide": [1] * 10}})
+    found = paired_difference(a + b, "few_demo", "a", "b", 40.0, TASKS)
+    assert (found.difference, found.low, found.high) == (0.0, 0.0, 0.0)
+
+
+def test_the_difference_weights_each_task_alike_as_the_success_table_does():
+    # 10 press episodes all solved, 2 slide episodes none: the mean over tasks is one half, not 10/12
+    a = _rows("a", {1: {"press": [1] * 10, "slide": [0] * 2}})
+    b = _rows("b", {1: {"press": [0] * 10, "slide": [0] * 2}})
+    found = paired_difference(a + b, "few_demo", "a", "b", 40.0, TASKS)
+    assert found.difference == 0.5 and found.low == found.high == 0.5
+
+
+def test_each_runs_training_seeds_are_drawn_apart():
+    # two runs with the same three disagreeing seeds: drawn together no resample would tell them apart
+    spread = {1: {t: [1] * 10 for t in TASKS}, 2: {t: [1, 0] * 5 for t in TASKS}, 3: {t: [0] * 10 for t in TASKS}}
+    found = paired_difference(_rows("a", spread) + _rows("b", spread), "few_demo", "a", "b", 40.0, TASKS)
+    assert found.difference == pytest.approx(0.0) and found.low <= -0.3 and found.high >= 0.3
+
+
+def test_welchs_interval_on_the_seeds_matches_scipys():
+    from scipy import stats
+
+    a, b = [0.5, 0.7, 0.95], [0.1, 0.2, 0.3]
+    expected = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.95)
+    assert welch_interval(a, b) == pytest.approx((expected.low, expected.high))
+    assert welch_interval([0.5], b) is None  # one seed: no spread to measure
+    assert welch_interval([0.5, 0.5], [0.2, 0.2]) == pytest.approx((0.3, 0.3))
+    assert welch_interval([1.0, 0.9, 1.0], [0.0, 0.1, 0.0])[1] == 1.0  # kept within the rates' range
+
+
 def test_training_seeds_that_disagree_widen_the_interval():
     half = {t: [1, 0] * 5 for t in TASKS}
     steady = _rows("a", {1: half, 2: half, 3: half})
@@ -43,9 +78,10 @@ def test_training_seeds_that_disagree_widen_the_interval():
     b = _rows("b", {1: half, 2: half, 3: half})
     narrow = paired_difference(steady + b, "few_demo", "a", "b", 40.0, TASKS)
     wide = paired_difference(spread + b, "few_demo", "a", "b", 40.0, TASKS)
-    assert narrow.difference == wide.difference == 0.0
+    assert narrow.difference == 0.0 and wide.difference == pytest.approx(0.0)
     assert (narrow.low, narrow.high) == (0.0, 0.0)
     assert wide.low <= -0.3 and wide.high >= 0.3  # a seed drawn thrice solves all or none
+    assert (narrow.seed_low, narrow.seed_high) == (0.0, 0.0) and wide.seed_low < -0.5 and wide.seed_high > 0.5
 
 
 def test_only_seeds_with_every_task_count_and_a_run_without_one_has_no_difference():

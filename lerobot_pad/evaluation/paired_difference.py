@@ -1,17 +1,18 @@
 """The difference in env success between two runs of the fair comparison, on the episodes both faced, with
-a bootstrap interval that resamples what varies: the episodes (the same initial states for both runs, so
-drawn once for the pair, within each task) and each run's training seeds (independent between the runs,
-so drawn apart)."""
+two intervals: a bootstrap that resamples the episodes (the same initial states for both runs, so drawn
+once for the pair, within each task) and each run's training seeds (drawn apart: the runs share no
+weights), and Welch's interval on the training seeds' success rates alone."""
 
 from __future__ import annotations
 
+import statistics
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-RESAMPLES = 4000
+RESAMPLES = 20_000
 INTERVAL = 0.95
 
 
@@ -21,9 +22,12 @@ class Difference:
 
     seeds_a, seeds_b: the training seeds of each run that were evaluated on every task.
     episodes: the (task, episode) pairs every one of those seeds was evaluated on, each with one initial state.
-    difference: the mean success of `a` over its seeds and those episodes, minus `b`'s.
+    difference: `a`'s success minus `b`'s, each the mean over its seeds of the mean over tasks of the task's
+        success on those episodes (the held-out table's "all").
     low, high: the central `INTERVAL` of the bootstrap's differences. With one seed per run they hold the
-    episodes' variation alone; the training seeds' variation needs more seeds.
+        episodes' variation alone; with few seeds they understate the seeds' (three values resampled).
+    seed_low, seed_high: Welch's `INTERVAL` interval on the seeds' success rates, the episodes held fixed;
+        None with fewer than two seeds in a run.
     """
 
     a: str
@@ -35,6 +39,8 @@ class Difference:
     difference: float
     low: float
     high: float
+    seed_low: float | None = None
+    seed_high: float | None = None
 
 
 def _successes(episodes: Iterable[dict], split: str, config: str, mark: float,
@@ -47,45 +53,69 @@ def _successes(episodes: Iterable[dict], split: str, config: str, mark: float,
     return {seed: hits for seed, hits in found.items() if {task for task, _ in hits} >= set(tasks)}
 
 
+def welch_interval(a: Sequence[float], b: Sequence[float], level: float = INTERVAL) -> tuple[float, float] | None:
+    """Welch's `level` interval on mean(a) - mean(b) for two independent samples; None with fewer than two
+    values in either. Samples without spread give the difference itself at both ends; the ends are kept
+    within [-1, 1], where a difference of success rates lies."""
+    if len(a) < 2 or len(b) < 2:
+        return None
+    from scipy import stats
+
+    difference = statistics.mean(a) - statistics.mean(b)
+    va, vb = statistics.variance(a) / len(a), statistics.variance(b) / len(b)
+    if va + vb == 0:
+        return difference, difference
+    dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
+    half = float(stats.t.ppf(0.5 + level / 2, dof)) * (va + vb) ** 0.5
+    return max(difference - half, -1.0), min(difference + half, 1.0)  # a difference of rates lies in [-1, 1]
+
+
 def paired_difference(episodes: Sequence[dict], split: str, a: str, b: str, mark: float, tasks: Sequence[str],
                       resamples: int = RESAMPLES, rng_seed: int = 0) -> Difference | None:
     """Run `a` (a configuration's name) against run `b` at CPU mark `mark` of `split`, on the episodes of
     `tasks` that all their complete seeds faced; None when either run has no seed evaluated on every task.
 
-    Each resample draws each task's episodes with replacement (once, for both runs: they faced the same
-    initial states), and each run's training seeds with replacement (apart), and takes the difference of
-    the two means; the interval is the central `INTERVAL` of those. Deterministic for one `rng_seed`."""
+    Each bootstrap resample draws each task's episodes with replacement (once, for both runs: they faced
+    the same initial states), and each run's training seeds with replacement (apart), and takes the
+    difference of the two means; the interval is the central `INTERVAL` of those. Deterministic for one
+    `rng_seed`."""
     runs = [_successes(episodes, split, config, mark, tasks) for config in (a, b)]
     if not all(runs):
         return None
     shared = set.intersection(*(set(hits) for run in runs for hits in run.values()))
     keys = sorted(key for key in shared if key[0] in tasks)
-    if not keys:
-        return None
-    # [seeds, episodes] success matrices of the two runs over the shared episodes
-    a_hits, b_hits = (np.array([[run[seed][key] for key in keys] for seed in sorted(run)], dtype=float) for run in runs)
-    difference = float(a_hits.mean() - b_hits.mean())
-
-    rng = np.random.default_rng(rng_seed)
     by_task = defaultdict(list)
     for i, (task, _) in enumerate(keys):
         by_task[task].append(i)
+    if set(by_task) != set(tasks):
+        return None
+    # [seeds, episodes] success matrices of the two runs over the shared episodes
+    a_hits, b_hits = (np.array([[run[seed][key] for key in keys] for seed in sorted(run)], dtype=float) for run in runs)
+    # each episode's weight in a mean over tasks of the task's mean: 1 / (its task's episodes * tasks)
+    weight = np.array([1.0 / (len(by_task[task]) * len(by_task)) for task, _ in keys])
+    per_seed_a, per_seed_b = (np.mean([hits[:, i].mean(axis=1) for i in by_task.values()], axis=0)
+                              for hits in (a_hits, b_hits))  # [seeds]: the mean over tasks of each task's success
+    difference = float(per_seed_a.mean() - per_seed_b.mean())
+
+    rng = np.random.default_rng(rng_seed)
     episode_weight = np.zeros((resamples, len(keys)))  # how often each episode is drawn, per resample
     offsets = np.arange(resamples)[:, None] * len(keys)
     for indices in by_task.values():
         drawn = rng.choice(indices, size=(resamples, len(indices))) + offsets
         episode_weight += np.bincount(drawn.ravel(), minlength=episode_weight.size).reshape(episode_weight.shape)
-    episode_weight /= len(keys)
+    episode_weight *= weight
 
     def means(hits: np.ndarray) -> np.ndarray:
         seeds = rng.integers(0, len(hits), size=(resamples, len(hits)))  # [resamples, seeds drawn]
-        per_seed = episode_weight @ hits.T  # [resamples, seeds]: each seed's mean over the drawn episodes
+        per_seed = episode_weight @ hits.T  # [resamples, seeds]: each seed's success on the drawn episodes
         return np.take_along_axis(per_seed, seeds, axis=1).mean(axis=1)
 
     draws = means(a_hits) - means(b_hits)
     tail = (1 - INTERVAL) / 2
-    low, high = np.quantile(draws, [tail, 1 - tail])
-    return Difference(a, b, mark, len(a_hits), len(b_hits), len(keys), difference, float(low), float(high))
+    low, high = np.quantile(draws, [tail, 1 - tail], method="inverted_cdf")  # values the draws can take
+    seeds_only = welch_interval(per_seed_a.tolist(), per_seed_b.tolist())
+    return Difference(a, b, mark, len(a_hits), len(b_hits), len(keys), difference, float(low), float(high),
+                      *(seeds_only or (None, None)))
 
 
 def _points(fraction: float) -> str:
@@ -102,10 +132,13 @@ def differences_markdown(episodes: Sequence[dict], split: str, pairs: Sequence[t
         for mark in marks:
             found = paired_difference(episodes, split, a, b, mark, tasks)
             if found:
+                welch = ("-" if found.seed_low is None
+                         else f"{_points(found.seed_low)} to {_points(found.seed_high)}")
                 lines.append(f"| {a} | {b} | {mark:g} | {found.seeds_a} / {found.seeds_b} | {found.episodes} | "
-                             f"{_points(found.difference)} | {_points(found.low)} to {_points(found.high)} |")
+                             f"{_points(found.difference)} | {_points(found.low)} to {_points(found.high)} | {welch} |")
     if not lines:
         return ""
-    head = ["| run | against | CPU-min | seeds | paired episodes | difference (points) "
-            f"| {100 * INTERVAL:.0f}% bootstrap interval |", "|---|---|---:|---:|---:|---:|---|"]
+    level = f"{100 * INTERVAL:.0f}%"
+    head = [f"| run | against | CPU-min | seeds | paired episodes | difference (points) | {level} bootstrap, episodes "
+            f"and seeds | {level} Welch, seeds alone |", "|---|---|---:|---:|---:|---:|---|---|"]
     return "\n".join(head + lines) + "\n"
