@@ -450,9 +450,10 @@ def _differences_section(episodes: Sequence[dict], split: str, pairs: Sequence[t
     if not table:
         return []
     return ["Each run's success minus another's on the episodes both faced (the same initial states), in "
-            "percentage points. The interval resamples the episodes within each task, drawn once for both runs, "
-            "and each run's training seeds, drawn apart; with one seed per run it holds the episodes' "
-            "variation alone.", "", table]
+            "percentage points. The bootstrap resamples the episodes within each task, drawn once for both runs, "
+            "and each run's training seeds, drawn apart: with one seed per run it holds the episodes' variation "
+            "alone, and with few seeds it understates the seeds'. Welch's interval is on the training seeds' "
+            "success rates alone (two seeds or more per run).", "", table]
 
 
 def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequence[dict], budget: Budget,
