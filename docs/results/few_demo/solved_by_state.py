@@ -1,0 +1,84 @@
+"""Which held-out episodes each few-demo run solves, beside where each episode starts.
+
+For every held-out task it prints one markdown table: each lerobot-eval episode's initial object and goal
+positions (the coordinates that vary between the task's episodes), its distance to the nearest of the 3
+robot demos and to the nearest of all 20 demos (the other 17 are the co-training's video), and how many
+training seeds of each run solved it at `--mark` CPU-minutes, with the 20-demo held-out PAD run last.
+
+    python docs/results/few_demo/solved_by_state.py --results_dir docs/results/fair \
+        --data_root /work/exp/fair/data --mark 40
+
+The demos are read from the benchmark's data root (`lerobot-pad-benchmark --stages fewdemo` collects them,
+the same demos on every machine); the episodes from the results folder's episodes.csv.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from lerobot_pad.evaluation.fair_results import read_results
+from lerobot_pad.metaworld.tasks import task_instruction
+
+# observation.environment_state is Meta-World's 39-dim observation (this step's 18, the last step's 18, the
+# goal's 3); lerobot-eval logs an episode's initial state as this step's 18 and the goal's 3
+_STATE_OF_OBSERVATION = np.r_[0:18, 36:39]
+_OBJECT_AND_GOAL = np.r_[4:7, 18:21]  # the object's position and the goal's in that initial state
+RUNS = ("pad_robot", "pad_cotrain", "pad_cotrain_independent", "pad_pretrain_adapt", "act_robot", "dp_robot")
+
+
+def demo_starts(root: Path) -> dict[str, np.ndarray]:
+    """{task instruction: (demos, 6) initial object and goal positions} of the dataset at `root`."""
+    frames = pd.read_parquet(next((root / "data").glob("chunk-*/file-*.parquet")),
+                             columns=["observation.environment_state", "frame_index", "task_index"])
+    names = {int(index): text for text, index in pd.read_parquet(root / "meta" / "tasks.parquet")["task_index"].items()}
+    starts: dict[str, list] = defaultdict(list)
+    for _, row in frames[frames.frame_index == 0].iterrows():
+        state = np.asarray(row["observation.environment_state"])[_STATE_OF_OBSERVATION]
+        starts[names[int(row["task_index"])]].append(state[_OBJECT_AND_GOAL])
+    return {text: np.stack(found) for text, found in starts.items()}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results_dir", type=Path, default=Path("docs/results/fair"))
+    parser.add_argument("--data_root", type=Path, required=True, help="the benchmark's <output_dir>/data")
+    parser.add_argument("--mark", type=float, default=40.0, help="the checkpoints' CPU-minutes")
+    args = parser.parse_args()
+    robot, every = demo_starts(args.data_root / "few_demo_robot"), demo_starts(args.data_root / "heldout")
+    solved: dict[tuple[str, int], dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
+    starts: dict[tuple[str, int], np.ndarray] = {}
+    for row in read_results(args.results_dir)[0]:
+        if float(row["mark_minutes"]) != args.mark or not (row["split"] == "few_demo" or
+                                                           (row["split"] == "heldout" and row["method"] == "pad")):
+            continue
+        key = (row["task"], int(row["episode"]))
+        starts[key] = np.asarray(json.loads(row["initial_state"]))[_OBJECT_AND_GOAL]
+        solved[key]["pad_20_demos" if row["split"] == "heldout" else row["config"]].append(int(row["success"]))
+    for task in sorted({task for task, _ in starts}):
+        text = task_instruction(task, "env")  # the collector records the env's description
+        episodes = sorted(e for t, e in starts if t == task)
+        positions = np.stack([starts[task, e] for e in episodes])
+        varying = np.flatnonzero(np.ptp(positions, axis=0) > 1e-3)
+        names = [("object", "goal")[i // 3] + " " + "xyz"[i % 3] for i in varying]
+        print(f"\n{task}: robot demos at " + "; ".join(
+            ", ".join(f"{v:+.3f}" for v in demo[varying]) for demo in robot[text]) + f" ({', '.join(names)})\n")
+        runs = [*RUNS, "pad_20_demos"]
+        print("| episode | " + " | ".join(names) + " | to robot demo | to any demo | " + " | ".join(runs) + " |")
+        print("|---:|" + "---:|" * (len(names) + 2 + len(runs)))
+        for episode in episodes:
+            at = starts[task, episode]
+            near = [np.linalg.norm(demos - at, axis=1).min() for demos in (robot[text], every[text])]
+            cells = [f"{sum(solved[task, episode][r])}/{len(solved[task, episode][r])}" if solved[task, episode][r]
+                     else "-" for r in runs]
+            print(f"| {episode} | " + " | ".join(f"{at[i]:+.3f}" for i in varying)
+                  + f" | {near[0]:.3f} | {near[1]:.3f} | " + " | ".join(cells) + " |")
+
+
+if __name__ == "__main__":
+    main()
