@@ -13,6 +13,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import ast
+import gc
 import json
 import shutil
 import signal
@@ -28,7 +29,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_pad.cli.collect_metaworld import main
-from lerobot_pad.compat import MetaworldEnvConfig
+from lerobot_pad.compat import MetaworldEnv, MetaworldEnvConfig
 from lerobot_pad.datasets.metaworld import (
     DEPTH_FAR,
     DEPTH_NEAR,
@@ -39,10 +40,11 @@ from lerobot_pad.datasets.metaworld import (
     collect,
     depth_frame,
     episode_seed,
+    recording,
     resize_image,
 )
 from lerobot_pad.features import DEPTH
-from lerobot_pad.metaworld.rendering import RenderingUnavailableError, check_rendering
+from lerobot_pad.metaworld.rendering import RenderingUnavailableError, check_rendering, close_rendering_env
 from lerobot_pad.metaworld.tasks import (
     ALL_TASKS,
     PAPER_INSTRUCTIONS,
@@ -285,6 +287,55 @@ def test_a_smaller_collection_with_the_same_seed_holds_the_first_demos_of_a_larg
     for i in range(small.num_frames):
         for key in ("observation.state", "action", "observation.image"):
             np.testing.assert_array_equal(small[i][key], large[i][key])
+
+
+def test_a_closed_envs_leftovers_leave_the_next_envs_frames_alone():
+    """gymnasium frees an offscreen viewer's MuJoCo render context at some later garbage collection. After
+    close_rendering_env, that collection, coming once the next env has rendered, leaves the next env's
+    frames as they were (after a plain close() they are black from then on: every pixel 0)."""
+
+    def rendered(task: str) -> tuple[MetaworldEnv, np.ndarray]:
+        env = MetaworldEnv(task=task, **MetaworldEnvConfig(task=task).gym_kwargs)
+        return env, env.reset(seed=0)[0]["pixels"]
+
+    first, _ = rendered(TASK)
+    close_rendering_env(first)
+    leftover = [first]  # kept alive past the next env's first render, as an object cycle keeps it
+    del first
+    second, before = rendered("push-v3")
+    leftover.clear()
+    gc.collect()
+    after = second.step(np.zeros(4, dtype=np.float32))[0]["pixels"]
+    close_rendering_env(second)
+    assert before.any() and after.any()
+    assert np.abs(after.astype(int) - before.astype(int)).mean() < 5  # the same view, one step later
+
+
+def test_a_black_frame_stops_the_collection_and_keeps_the_complete_episodes(tmp_path, monkeypatch, capsys):
+    """A frame whose every pixel is 0 stops the collector with an error that names the task; the episodes
+    saved before it stay, and nothing of the black one is written."""
+    env_class, record_episode = recording._expert_view_env_class(), recording.ExpertRecorder.record_episode
+    format_raw_obs, episodes = env_class._format_raw_obs, []
+
+    def counted(self, task, seed):
+        episodes.append(seed)
+        return record_episode(self, task, seed)
+
+    def blackened_in_the_second_episode(self, raw_observation):
+        observation = format_raw_obs(self, raw_observation)
+        if len(episodes) == 2:
+            observation["pixels"] = np.zeros_like(observation["pixels"])
+        return observation
+
+    monkeypatch.setattr(recording.ExpertRecorder, "record_episode", counted)
+    monkeypatch.setattr(env_class, "_format_raw_obs", blackened_in_the_second_episode)
+    root = tmp_path / "black"
+    command = f"--tasks {TASK} --episodes_per_task 2 --image_size {IMAGE_SIZE} --max_episode_steps 100"
+    assert main([*command.split(), "--workers", "0", "--no_progress", "--dataset.root", str(root)]) == 2
+    error = capsys.readouterr().err
+    assert f"of a {TASK} episode" in error and "rendered all black" in error
+    saved = LeRobotDataset(TASK, root=root)
+    assert saved.num_episodes == 1 and saved[0]["observation.image"].any()
 
 
 @pytest.mark.parametrize("failing_save", [1, 3])

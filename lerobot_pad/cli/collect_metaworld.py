@@ -125,7 +125,13 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     from lerobot.utils.utils import init_logging  # after parsing: --help answers without LeRobot
 
-    from lerobot_pad.datasets.metaworld import CollectConfig, CollectionError, RecordingSettings, collect
+    from lerobot_pad.datasets.metaworld import (
+        BlackFrameError,
+        CollectConfig,
+        CollectionError,
+        RecordingSettings,
+        collect,
+    )
     from lerobot_pad.metaworld.rendering import RenderingUnavailableError
     from lerobot_pad.metaworld.tasks import UnknownTaskError
 
@@ -154,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         summary = collect(config)
-    except (CollectionError, RenderingUnavailableError, UnknownTaskError) as err:
+    except (BlackFrameError, CollectionError, RenderingUnavailableError, UnknownTaskError) as err:
         print(f"lerobot-pad-collect-metaworld: error: {err}", file=sys.stderr)
         return 2
     print(summary.report())

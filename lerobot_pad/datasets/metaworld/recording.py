@@ -29,6 +29,7 @@ from PIL import Image
 
 from lerobot_pad.compat import MetaworldEnvConfig, metaworld_base_env
 from lerobot_pad.metaworld.constants import DEPTH_FAR, DEPTH_NEAR, ENV_IMAGE_SIZE
+from lerobot_pad.metaworld.rendering import close_rendering_env
 from lerobot_pad.metaworld.scene import apply_scene
 from lerobot_pad.metaworld.tasks import TASK_NAME_TO_ID
 
@@ -51,6 +52,10 @@ def episode_seed(base_seed: int, task: str, slot: int, attempt: int) -> int:
     """
     entropy = [base_seed, TASK_NAME_TO_ID[task], slot, attempt]
     return int(np.random.SeedSequence(entropy).generate_state(1)[0])
+
+
+class BlackFrameError(RuntimeError):
+    """The env rendered a frame whose every pixel is 0: its render context was lost."""
 
 
 @dataclass(frozen=True)
@@ -232,6 +237,13 @@ class ExpertRecorder:
         for _ in range(max_steps):
             raw_observation = env.raw_observation
             action = np.clip(env.expert_policy.get_action(raw_observation), -1.0, 1.0).astype(np.float32)
+            if not observation["pixels"].any():  # no Meta-World view is black: a demo must not be
+                raise BlackFrameError(
+                    f"Frame {len(frames['image'])} of a {task} episode (seed {seed}) rendered all black: MuJoCo's "
+                    "render context was lost, and this episode was not saved. Rerun the same command (it keeps "
+                    "the complete episodes and records the rest); if it happens again, report it with your MUJOCO_GL "
+                    "and mujoco version."
+                )
             frames["image"].append(resize_image(observation["pixels"], size))
             if self.settings.depth:
                 frames["depth"].append(depth_frame(observation["depth"], size))
@@ -265,8 +277,8 @@ class ExpertRecorder:
 
     def close(self) -> None:
         if self._env is not None:
-            self._env.close()
-            self._env = None
+            env, self._env = self._env, None
+            close_rendering_env(env)
 
 
 def _silence_expert_warnings() -> None:
