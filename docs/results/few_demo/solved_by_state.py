@@ -5,11 +5,11 @@ positions (the coordinates that vary between the task's episodes), its distance 
 robot demos and to the nearest of all 20 demos (the other 17 are the co-training's video), and how many
 training seeds of each run solved it at `--mark` CPU-minutes, with the 20-demo held-out PAD run last.
 
-    python docs/results/few_demo/solved_by_state.py --results_dir docs/results/fair \
-        --data_root /work/exp/fair/data --mark 40
+    python docs/results/few_demo/solved_by_state.py --data_root /work/exp/fair/data --mark 40 \
+        [--results_dir docs/results/fair --results_dir docs/results/few_demo_black_demos]
 
 The demos are read from the benchmark's data root (`lerobot-pad-benchmark --stages fewdemo` collects them,
-the same demos on every machine); the episodes from the results folder's episodes.csv.
+the same demos on every machine); the episodes from the episodes.csv of each results folder.
 """
 
 from __future__ import annotations
@@ -46,14 +46,16 @@ def demo_starts(root: Path) -> dict[str, np.ndarray]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--results_dir", type=Path, default=Path("docs/results/fair"))
+    parser.add_argument("--results_dir", type=Path, action="append",
+                        help="a folder of episodes.csv (repeatable; default docs/results/fair)")
     parser.add_argument("--data_root", type=Path, required=True, help="the benchmark's <output_dir>/data")
     parser.add_argument("--mark", type=float, default=40.0, help="the checkpoints' CPU-minutes")
     args = parser.parse_args()
     robot, every = demo_starts(args.data_root / "few_demo_robot"), demo_starts(args.data_root / "heldout")
     solved: dict[tuple[str, int], dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     starts: dict[tuple[str, int], np.ndarray] = {}
-    for row in read_results(args.results_dir)[0]:
+    rows = [row for folder in args.results_dir or [Path("docs/results/fair")] for row in read_results(folder)[0]]
+    for row in rows:
         if float(row["mark_minutes"]) != args.mark or not (row["split"] == "few_demo" or
                                                            (row["split"] == "heldout" and row["method"] == "pad")):
             continue
