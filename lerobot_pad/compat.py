@@ -19,6 +19,8 @@ from typing import Any
 
 from packaging.version import Version
 
+from lerobot_pad.scheduling import scheduling_policy_kept
+
 LEROBOT_VERSION: Version = Version(version("lerobot"))
 """The installed LeRobot's version."""
 
@@ -176,7 +178,9 @@ def resume_dataset(repo_id: str, root: Any, image_writer_threads: int) -> Any:
 
 
 def finish_dataset(dataset: Any) -> None:
-    """Waits for `dataset`'s pending image writes, stops its writer threads and closes its files."""
-    if getattr(dataset, "image_writer", None) is not None:  # 0.4.4; 0.5+ stops them in finalize()
-        dataset.stop_image_writer()
-    dataset.finalize()
+    """Waits for `dataset`'s pending image writes, stops its writer threads and closes its files (and
+    encodes the videos still pending, keeping this thread's scheduling policy: lerobot_pad.scheduling)."""
+    with scheduling_policy_kept():
+        if getattr(dataset, "image_writer", None) is not None:  # 0.4.4; 0.5+ stops them in finalize()
+            dataset.stop_image_writer()
+        dataset.finalize()

@@ -368,8 +368,11 @@ def test_cli_errors_name_the_fix(raw_tree, tmp_path, capsys):
 @pytest.mark.filterwarnings("ignore:The video decoding and encoding capabilities of torchvision")
 def test_encode_videos_writes_av1_that_loads(raw_tree, tmp_path):
     root = tmp_path / "av1"
+    policy = (os.sched_getscheduler(0), os.sched_getparam(0)) if hasattr(os, "sched_getscheduler") else None
     summary = _convert(raw_tree, root, video_only=True, image_size=64, encode_videos=True, max_trajectories=2)
     assert summary.episodes_saved == 2
+    if policy is not None:  # run as root, SVT-AV1 leaves the thread at SCHED_FIFO 99 (lerobot_pad.scheduling)
+        assert (os.sched_getscheduler(0), os.sched_getparam(0)) == policy
     dataset = LeRobotDataset("local/bridge_test", root=root, video_backend="pyav")
     assert dataset.meta.features["observation.image"]["dtype"] == "video"
     assert dataset.num_frames == 5 + 4 and dataset[8]["observation.image"].shape == (3, 64, 64)

@@ -16,6 +16,7 @@ from lerobot.utils.utils import SuppressProgressBars
 from tqdm import tqdm
 
 from lerobot_pad.compat import DEFAULT_FEATURES, load_info
+from lerobot_pad.scheduling import scheduling_policy_kept
 
 
 def feature_signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:
@@ -55,8 +56,9 @@ def existing_info(root: Path, error: type[Exception]) -> dict[str, Any] | None:
 
 
 def save_episode(dataset: LeRobotDataset) -> None:
-    """`dataset.save_episode()` without the per-episode "Map" bars of `datasets`, which garble ours."""
-    with SuppressProgressBars():
+    """`dataset.save_episode()` without the per-episode "Map" bars of `datasets`, which garble ours, and
+    without the real-time scheduling its video encoder can leave behind (lerobot_pad.scheduling)."""
+    with SuppressProgressBars(), scheduling_policy_kept():
         dataset.save_episode()
 
 
