@@ -21,6 +21,24 @@ from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot_pad import PadConfig, PadPolicy  # noqa: E402
 
 STATE_DIM, ACTION_DIM = 4, 3
+
+
+@pytest.fixture(autouse=True)
+def _scheduling_policy_unchanged():
+    """No test may leave the suite's process with another CPU scheduling policy: every later test's
+    subprocesses would inherit it (LeRobot's AV1 encoder, run as root, makes it real-time; see
+    lerobot_pad.scheduling)."""
+    if not hasattr(os, "sched_getscheduler"):
+        yield
+        return
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    yield
+    after = os.sched_getscheduler(0), os.sched_getparam(0)
+    if after != before:
+        os.sched_setscheduler(0, *before)
+        pytest.fail(f"the test left the process at scheduling policy {after[0]}, priority {after[1].sched_priority} "
+                    f"(it had {before[0]}, {before[1].sched_priority}); write datasets through "
+                    "lerobot_pad.datasets.writing.save_episode and lerobot_pad.compat.finish_dataset")
 TASKS = ["reach the red corner", "reach the blue corner"]
 
 

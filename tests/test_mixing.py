@@ -15,7 +15,7 @@ from lerobot.datasets.factory import resolve_delta_timestamps
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from lerobot_pad.cli.mix_datasets import main
-from lerobot_pad.compat import dataset_to_policy_features
+from lerobot_pad.compat import dataset_to_policy_features, finish_dataset
 from lerobot_pad.datasets.mixing import (
     MIX_INFO,
     MixConfig,
@@ -26,6 +26,7 @@ from lerobot_pad.datasets.mixing import (
     mix_datasets,
     plan_mix,
 )
+from lerobot_pad.datasets.writing import save_episode
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
@@ -77,8 +78,8 @@ def make_source(
             if depth:
                 frame[DEPTH] = np.full((size, size, 3), DEPTH_LEVEL + t, np.uint8)
             dataset.add_frame(frame)
-        dataset.save_episode()
-    dataset.finalize()
+        save_episode(dataset)  # ours: LeRobot's video encoder would leave the suite real-time (scheduling.py)
+    finish_dataset(dataset)
     return root
 
 
@@ -431,8 +432,6 @@ def test_pose_is_pad_reaches_the_policy_through_the_preprocessor(mixed):
 
 def test_a_dataset_without_episodes_it_did_not_write_is_kept(sources, tmp_path):
     """A LeRobot dataset at --dataset.root that holds no episodes yet, written by someone else: refused, not deleted."""
-    from lerobot_pad.compat import finish_dataset
-
     robot, video = sources
     foreign = tmp_path / "foreign"
     features = {"observation.state": {"dtype": "float32", "shape": (2,), "names": None}}
