@@ -18,7 +18,8 @@ from contextlib import contextmanager
 @contextmanager
 def scheduling_policy_kept() -> Iterator[None]:
     """Runs the block, then gives the calling thread back the scheduling policy and priority it had before
-    (a no-op where the platform has no `os.sched_getscheduler`)."""
+    (a no-op where the platform has no `os.sched_getscheduler`). Only the calling thread: threads started
+    in the block keep what they were given."""
     if not hasattr(os, "sched_getscheduler"):
         yield
         return
@@ -29,7 +30,7 @@ def scheduling_policy_kept() -> Iterator[None]:
         if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
             try:
                 os.sched_setscheduler(0, policy, param)
-            except OSError as err:  # not expected: going back to a lower priority is always allowed
+            except OSError as err:  # e.g. back up to a real-time priority it had been given (chrt)
                 warnings.warn(f"could not restore this thread's scheduling policy ({err}); it now runs at "
                               f"policy {os.sched_getscheduler(0)}, priority {os.sched_getparam(0).sched_priority}",
                               RuntimeWarning, stacklevel=3)

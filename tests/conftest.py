@@ -39,6 +39,8 @@ def _scheduling_policy_unchanged():
         pytest.fail(f"the test left the process at scheduling policy {after[0]}, priority {after[1].sched_priority} "
                     f"(it had {before[0]}, {before[1].sched_priority}); write datasets through "
                     "lerobot_pad.datasets.writing.save_episode and lerobot_pad.compat.finish_dataset")
+
+
 TASKS = ["reach the red corner", "reach the blue corner"]
 
 

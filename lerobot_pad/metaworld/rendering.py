@@ -44,8 +44,6 @@ def check_rendering() -> None:
         )
 
 
-
-
 def close_rendering_env(env: Any) -> None:
     """Closes the MuJoCo env `env` (gymnasium's `MujocoEnv`, or LeRobot's MetaworldEnv around one) and
     frees its render resources now, each in its own OpenGL context.
