@@ -18,7 +18,7 @@ from pathlib import Path
 
 from lerobot_pad.cli.benchmark import few_demo_data, machine_speed
 from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import Layout, collect_job, eval_jobs, run_jobs, train_job
+from lerobot_pad.evaluation.benchmark import Layout, collect_job, eval_jobs, run_jobs, train_job, with_their_data
 from lerobot_pad.evaluation.protocol import HELDOUT, Budget
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR
 
@@ -43,13 +43,8 @@ def main() -> int:
     runs = [r for r in few_demo.few_demo_runs(winners, budget) if r.seed == args.seed and r.config in names]
     if {r.config for r in runs} != set(names) or any(r.start is not None for r in runs):
         parser.error(f"--runs: choose among the runs trained from scratch, {[c for _, c in few_demo.REPORTED]}")
-    data = [collect_job(layout, HELDOUT), *few_demo_data(layout)]
-    needed = {f"data/{r.dataset_name}" for r in runs}
-    for job in reversed(data):  # and what those datasets are made from (the mixture's sources)
-        needed |= set(job.after) if job.name in needed else set()
-    jobs = [job for job in data if job.name in needed]
-    for run in runs:
-        jobs += [train_job(layout, run), *eval_jobs(layout, run)]
+    jobs = [job for run in runs for job in (train_job(layout, run), *eval_jobs(layout, run))]
+    jobs = with_their_data([collect_job(layout, HELDOUT), *few_demo_data(layout)], jobs)
     codes = run_jobs(jobs, [args.core])
     with args.rows.open("w", newline="") as f:
         writer = csv.DictWriter(f, COLUMNS)
