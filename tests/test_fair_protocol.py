@@ -293,6 +293,22 @@ def test_the_benchmark_measures_the_machine_once_and_passes_its_speed(tmp_path, 
     assert cpu_speed.measure_speed()["cpu_speed"] == 2.0  # twice the reference's time: speed 2
 
 
+def test_the_speed_is_measured_until_two_rounds_agree(monkeypatch, capsys):
+    """A round slowed from end to end by load on the host does not set the speed: rounds go on until two
+    agree, and the best counts; rounds that never agree are reported."""
+    from lerobot_pad.evaluation import cpu_speed
+
+    ref = cpu_speed.REFERENCE_SECONDS
+    rounds = iter([1.65 * ref, 1.02 * ref, 0.98 * ref, 5.0 * ref])
+    monkeypatch.setattr(cpu_speed, "workload_seconds", lambda repeats=5: next(rounds))
+    measured = cpu_speed.measure_speed()
+    assert measured["cpu_speed"] == 0.98 and len(measured["rounds"]) == 3
+    assert capsys.readouterr().err == ""
+    rounds = iter([1.0 * ref, 1.5 * ref, 2.0 * ref, 2.5 * ref])  # load rising throughout: never two alike
+    assert cpu_speed.measure_speed(max_rounds=4)["cpu_speed"] == 1.0
+    assert "no two rounds" in capsys.readouterr().err
+
+
 def test_the_marks_flag_is_checked():
     assert take_marks(["--checkpoint_cpu_minutes=10,20,40", "--policy.type=act"]) == ([10, 20, 40],
                                                                                       ["--policy.type=act"])

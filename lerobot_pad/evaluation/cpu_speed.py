@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import platform
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -58,12 +59,29 @@ def workload_seconds(repeats: int = 5) -> float:
     return min(times)
 
 
-def measure_speed(repeats: int = 5) -> dict:
+def measure_speed(repeats: int = 5, agree: float = 0.1, max_rounds: int = 5) -> dict:
     """{"cpu_speed": this machine's CPU seconds per reference second, "seconds": the workload's, "cpu":
-    the processor's name, "workload_version"}."""
-    seconds = workload_seconds(repeats)
+    the processor's name, "workload_version", "rounds": each round's best seconds}.
+
+    The workload runs in rounds of `repeats` until two rounds' bests agree within `agree` (a fraction), at
+    most `max_rounds`, and the best of all rounds counts. A virtual machine's thread time also runs while
+    its host makes it wait, so a burst of load on the host can make a whole round slow (docs/results.md), and
+    the speed it would give makes every training of the benchmark that much longer. Rounds that never agree
+    are reported (stderr) and their best counts."""
+    rounds = [workload_seconds(repeats)]
+    while len(rounds) < max_rounds and not _agreeing(rounds, agree):
+        rounds.append(workload_seconds(repeats))
+    if not _agreeing(rounds, agree):
+        print(f"cpu_speed: no two rounds of the workload agreed within {agree:.0%} ({rounds}); the machine "
+              "may be loaded: its best counts", file=sys.stderr)
+    seconds = min(rounds)
     return {"cpu_speed": round(seconds / REFERENCE_SECONDS, 3), "seconds": round(seconds, 4), "cpu": cpu_name(),
-            "workload_version": WORKLOAD_VERSION}
+            "workload_version": WORKLOAD_VERSION, "rounds": [round(r, 4) for r in rounds]}
+
+
+def _agreeing(rounds: list[float], agree: float) -> bool:
+    """Whether the last round's best and an earlier one's differ by at most `agree` of the smaller."""
+    return any(abs(rounds[-1] - r) <= agree * min(rounds[-1], r) for r in rounds[:-1])
 
 
 def cpu_name() -> str:
