@@ -34,8 +34,11 @@ RUNS = ("pad_robot", "pad_cotrain", "pad_cotrain_independent", "pad_pretrain_ada
 
 def demo_starts(root: Path) -> dict[str, np.ndarray]:
     """{task instruction: (demos, 6) initial object and goal positions} of the dataset at `root`."""
-    frames = pd.read_parquet(next((root / "data").glob("chunk-*/file-*.parquet")),
-                             columns=["observation.environment_state", "frame_index", "task_index"])
+    files = sorted((root / "data").glob("chunk-*/file-*.parquet"))
+    if not files:
+        raise SystemExit(f"no parquet files under {root / 'data'}: is {root} a LeRobot dataset?")
+    frames = pd.concat([pd.read_parquet(f, columns=["observation.environment_state", "frame_index", "task_index"])
+                        for f in files])
     names = {int(index): text for text, index in pd.read_parquet(root / "meta" / "tasks.parquet")["task_index"].items()}
     starts: dict[str, list] = defaultdict(list)
     for _, row in frames[frames.frame_index == 0].iterrows():
@@ -54,7 +57,8 @@ def main() -> None:
     robot, every = demo_starts(args.data_root / "few_demo_robot"), demo_starts(args.data_root / "heldout")
     solved: dict[tuple[str, int], dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     starts: dict[tuple[str, int], np.ndarray] = {}
-    rows = [row for folder in args.results_dir or [Path("docs/results/fair")] for row in read_results(folder)[0]]
+    found = [row for folder in args.results_dir or [Path("docs/results/fair")] for row in read_results(folder)[0]]
+    rows = list({tuple(sorted(row.items())): row for row in found}.values())  # a row in two folders counts once
     for row in rows:
         if float(row["mark_minutes"]) != args.mark or not (row["split"] == "few_demo" or
                                                            (row["split"] == "heldout" and row["method"] == "pad")):
