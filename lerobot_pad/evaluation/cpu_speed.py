@@ -72,8 +72,8 @@ def measure_speed(repeats: int = 5, agree: float = 0.1, max_rounds: int = 5) -> 
     while len(rounds) < max_rounds and not _agreeing(rounds, agree):
         rounds.append(workload_seconds(repeats))
     if not _agreeing(rounds, agree):
-        print(f"cpu_speed: no two rounds of the workload agreed within {agree:.0%} ({rounds}); the machine "
-              "may be loaded: its best counts", file=sys.stderr)
+        print(f"cpu_speed: no two rounds of the workload agreed within {agree:.0%} "
+              f"({', '.join(f'{r:.3f} s' for r in rounds)}); the machine may be loaded: the best counts", file=sys.stderr)
     seconds = min(rounds)
     return {"cpu_speed": round(seconds / REFERENCE_SECONDS, 3), "seconds": round(seconds, 4), "cpu": cpu_name(),
             "workload_version": WORKLOAD_VERSION, "rounds": [round(r, 4) for r in rounds]}
