@@ -299,7 +299,7 @@ def test_the_speed_is_measured_until_two_rounds_agree(monkeypatch, capsys):
     from lerobot_pad.evaluation import cpu_speed
 
     ref = cpu_speed.REFERENCE_SECONDS
-    rounds = iter([1.65 * ref, 1.02 * ref, 0.98 * ref, 5.0 * ref])
+    rounds = iter([1.65 * ref, 0.98 * ref, 1.02 * ref, 5.0 * ref])
     monkeypatch.setattr(cpu_speed, "workload_seconds", lambda repeats=5: next(rounds))
     measured = cpu_speed.measure_speed()
     assert measured["cpu_speed"] == 0.98 and len(measured["rounds"]) == 3
@@ -307,6 +307,8 @@ def test_the_speed_is_measured_until_two_rounds_agree(monkeypatch, capsys):
     rounds = iter([1.0 * ref, 1.5 * ref, 2.0 * ref, 2.5 * ref])  # load rising throughout: never two alike
     assert cpu_speed.measure_speed(max_rounds=4)["cpu_speed"] == 1.0
     assert "no two rounds" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="max_rounds"):
+        cpu_speed.measure_speed(max_rounds=1)
 
 
 def test_the_marks_flag_is_checked():

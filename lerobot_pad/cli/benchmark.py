@@ -112,7 +112,7 @@ def _machine_file(output_dir: Path) -> tuple[Path, dict]:
 
 def machine_speed(output_dir: Path, given: float | None) -> float:
     """This machine's CPU speed against the reference: `given`, or the one measured before into
-    `output_dir`/machine.json on the same processor, or measured now (10-40 s) and kept there (with the
+    `output_dir`/machine.json on the same processor, or measured now (2-5 rounds of about 7 s) and kept there (with the
     machine's id, `machine_id`, unless the file was another processor's)."""
     from lerobot_pad.atomic import write_text
     from lerobot_pad.evaluation.cpu_speed import WORKLOAD_VERSION, cpu_name, measure_speed

@@ -66,8 +66,11 @@ def measure_speed(repeats: int = 5, agree: float = 0.1, max_rounds: int = 5) -> 
     The workload runs in rounds of `repeats` until two rounds' bests agree within `agree` (a fraction), at
     most `max_rounds`, and the best of all rounds counts. A virtual machine's thread time also runs while
     its host makes it wait, so a burst of load on the host can make a whole round slow (docs/results.md), and
-    the speed it would give makes every training of the benchmark that much longer. Rounds that never agree
-    are reported (stderr) and their best counts."""
+    the speed it would give makes every training of the benchmark that much longer. Load that lasts through
+    two rounds (about 7 s each) still passes. Rounds that never agree are reported (stderr) and their best
+    counts."""
+    if max_rounds < 2:
+        raise ValueError(f"max_rounds must be at least 2 (two rounds to agree), got {max_rounds}")
     rounds = [workload_seconds(repeats)]
     while len(rounds) < max_rounds and not _agreeing(rounds, agree):
         rounds.append(workload_seconds(repeats))

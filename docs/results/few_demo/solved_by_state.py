@@ -9,7 +9,8 @@ training seeds of each run solved it at `--mark` CPU-minutes, with the 20-demo h
         [--results_dir docs/results/fair --results_dir docs/results/few_demo_black_demos]
 
 The demos are read from the benchmark's data root (`lerobot-pad-benchmark --stages fewdemo` collects them,
-the same demos on every machine); the episodes from the episodes.csv of each results folder.
+the same demos on every machine); the episodes from the episodes.csv of each results folder, pooled (the
+withdrawn seeds of docs/results/few_demo_black_demos count beside the seeds of docs/results/fair).
 """
 
 from __future__ import annotations
@@ -58,7 +59,8 @@ def main() -> None:
     solved: dict[tuple[str, int], dict[str, list[int]]] = defaultdict(lambda: defaultdict(list))
     starts: dict[tuple[str, int], np.ndarray] = {}
     found = [row for folder in args.results_dir or [Path("docs/results/fair")] for row in read_results(folder)[0]]
-    rows = list({tuple(sorted(row.items())): row for row in found}.values())  # a row in two folders counts once
+    identity = ("split", "method", "config", "seed", "mark_minutes", "step", "task", "episode")  # step: which training
+    rows = list({tuple(row.get(k) for k in identity): row for row in found}.values())  # an episode in two folders counts once
     for row in rows:
         if float(row["mark_minutes"]) != args.mark or not (row["split"] == "few_demo" or
                                                            (row["split"] == "heldout" and row["method"] == "pad")):
