@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The resolution pilot (docs/results.md, "A pilot after the experiment: do sharper frames let the actions use
-# them?"): PAD on the few-demo robot demos, seed 3, 40 CPU-minutes, at 64 px (patch 8) and 96 px (patch 12),
+# them?"): PAD on the few-demo robot demos, seed 3, 40 CPU-minutes, at 64 px and 48 px (the config's patch 4),
 # one core each, then the offline figures (--modes) of every checkpoint on the few-demo test demos.
 # Needs the benchmark's few-demo data in $FAIR (default /work/exp/fair) and its machine's CPU speed.
 set -euo pipefail
@@ -26,6 +26,6 @@ offline() {  # name core
     done
 }
 mkdir -p "$OUT"
-(train px64 0 64 8 && offline px64 0) &
-(train px96 1 96 12 && offline px96 1) &
+(train px64 0 64 4 && offline px64 0) &
+(train px48 1 48 4 && offline px48 1) &
 wait
