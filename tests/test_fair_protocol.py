@@ -945,6 +945,35 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     assert len(read_results(tmp_path / "results")[0]) == len(episodes)  # the committed rows survived the rewrite
 
 
+def test_the_seeds_flag_runs_only_the_training_seeds_it_names(tmp_path, monkeypatch):
+    """--seeds keeps the held-out and few-demo stages to the named training seeds (so a session can run one
+    seed and end), and names the problem when a seed is not one of the protocol's."""
+    from lerobot_pad.cli import benchmark as cli
+
+    started: list[str] = []
+    monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
+    args = ["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
+            str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1.0",
+            "--winners", "pad=pad,diffusion=dp_64,act=act_chunk20_novae"]
+
+    def seeds_started() -> dict[str, set[str]]:
+        found: dict[str, set[str]] = {}
+        for name in started:
+            kind, split, *rest = name.split("/")
+            if kind in ("train", "eval"):
+                found.setdefault(split, set()).update(part for part in rest if part.startswith("seed"))
+        return found
+
+    assert cli.main(args + ["--seeds", "2"]) == 0
+    assert seeds_started() == {"heldout": {"seed2"}, "few_demo": {"seed2"}}
+    started.clear()
+    assert cli.main(args) == 0
+    assert seeds_started() == {"heldout": {"seed1", "seed2", "seed3"}, "few_demo": {"seed1", "seed2", "seed3"}}
+    for bad in ("4", "two", ","):
+        with pytest.raises(SystemExit):
+            cli.main(args + ["--seeds", bad])
+
+
 def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
     """A held-out seed whose methods ran on two machines is trained again on one: its runs complete on
     another machine are redone beside the runs still to do, and the tables leave such a seed out."""

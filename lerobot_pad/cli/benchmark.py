@@ -15,6 +15,7 @@
     lerobot-pad-benchmark                         # all stages: many CPU hours (docs/results.md)
     lerobot-pad-benchmark --stages tune,table     # the sweep only
     lerobot-pad-benchmark --stages table          # tables from what has finished so far
+    lerobot-pad-benchmark --stages fewdemo,table --seeds 3   # one training seed: it ends after that seed
 
 Jobs run seed by seed (a seed's trainings first, then its evaluations), one per core, pinned to it
 (OMP_NUM_THREADS=1), so each run's CPU seconds are its own. Training CPU seconds are counted in the
@@ -77,6 +78,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--winners", default=None, metavar="METHOD=CONFIG,...",
                    help="held-out configurations instead of the tuning sweep's winners (then say so when "
                    "you report them)")
+    p.add_argument("--seeds", default=None, metavar="SEED,...",
+                   help=f"the training seeds of the heldout and fewdemo stages to run, among "
+                   f"{','.join(map(str, HELDOUT.train_seeds))} (default: all); the tables keep every seed's rows")
     p.add_argument("--cores", default=None,
                    help="comma-separated CPU cores, one job on each (default: every core this process may use)")
     p.add_argument("--cpu_speed", type=float, default=None,
@@ -87,6 +91,20 @@ def _parser() -> argparse.ArgumentParser:
                    help="where lerobot-pad-train, lerobot-pad-eval, lerobot-pad-collect-metaworld, "
                    "lerobot-pad-mix-datasets and lerobot-pad-evaluate-dataset are")
     return p
+
+
+def parse_seeds(text: str | None) -> set[int] | None:
+    """The training seeds `--seeds` names (None: every seed of the held-out split)."""
+    if text is None:
+        return None
+    try:
+        seeds = {int(s) for s in text.split(",") if s.strip()}
+    except ValueError:
+        raise ValueError(f"--seeds takes comma-separated integers, e.g. --seeds 1,3; got {text!r}") from None
+    if not seeds or (unknown := seeds - set(HELDOUT.train_seeds)):
+        raise ValueError(f"--seeds: {sorted(unknown) if seeds else 'none'} not among the training seeds "
+                         f"{','.join(map(str, HELDOUT.train_seeds))}, e.g. --seeds 3")
+    return seeds
 
 
 def parse_winners(text: str | None, budget: Budget) -> dict[str, str] | None:
@@ -171,8 +189,14 @@ def main(argv: list[str] | None = None) -> int:
     budget = Budget()
     try:
         forced = parse_winners(args.winners, budget)
+        seeds = parse_seeds(args.seeds)
     except ValueError as err:
         parser.error(str(err))
+
+    def selected(runs: list) -> list:
+        """The runs of the seeds `--seeds` names."""
+        return runs if seeds is None else [run for run in runs if run.seed in seeds]
+
     cores = [int(c) for c in args.cores.split(",")] if args.cores else sorted(os.sched_getaffinity(0))
     trains = bool({"tune", "heldout", "fewdemo"} & set(stages))
     speed = machine_speed(args.output_dir, args.cpu_speed) if trains else 1.0
@@ -239,13 +263,12 @@ def main(argv: list[str] | None = None) -> int:
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
-            compared = (heldout_runs(winning) if "heldout" in stages else []) + (
-                few_demo.few_demo_runs(winning, budget) if "fewdemo" in stages else [])
+            heldout, fewdemo = selected(heldout_runs(winning)), selected(few_demo.few_demo_runs(winning, budget))
+            compared = (heldout if "heldout" in stages else []) + (fewdemo if "fewdemo" in stages else [])
             redone |= redone_on_this_machine(layout, compared, committed, speed, machine)
-            jobs = jobs_of(heldout_runs(winning)) if "heldout" in stages else []
+            jobs = jobs_of(heldout) if "heldout" in stages else []
             if "fewdemo" in stages:
-                jobs += with_their_data(few_demo_data(layout),
-                                        jobs_of(few_demo.few_demo_runs(winning, budget), few_demo.TEST))
+                jobs += with_their_data(few_demo_data(layout), jobs_of(fewdemo, few_demo.TEST))
             jobs = with_their_data([collect_job(layout, HELDOUT)], jobs)  # the demos both stages train on
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
