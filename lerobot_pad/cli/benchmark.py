@@ -101,9 +101,11 @@ def parse_seeds(text: str | None) -> set[int] | None:
         seeds = {int(s) for s in text.split(",") if s.strip()}
     except ValueError:
         raise ValueError(f"--seeds takes comma-separated integers, e.g. --seeds 1,3; got {text!r}") from None
-    if not seeds or (unknown := seeds - set(HELDOUT.train_seeds)):
-        raise ValueError(f"--seeds: {sorted(unknown) if seeds else 'none'} not among the training seeds "
-                         f"{','.join(map(str, HELDOUT.train_seeds))}, e.g. --seeds 3")
+    known = ",".join(map(str, HELDOUT.train_seeds))
+    if not seeds:
+        raise ValueError(f"--seeds names no seed; name some of the training seeds {known}, e.g. --seeds 3")
+    if unknown := seeds - set(HELDOUT.train_seeds):
+        raise ValueError(f"--seeds: {sorted(unknown)} not among the training seeds {known}, e.g. --seeds 3")
     return seeds
 
 
