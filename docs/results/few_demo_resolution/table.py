@@ -23,34 +23,36 @@ def ratios(values) -> str:
     return " / ".join(f"{v:.2f}" for v in values)
 
 
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split("/")]
+def row(label: str, mark: float, step: int, figures: dict) -> str:
+    """One checkpoint's line from its offline figures (the keys of lerobot-pad-evaluate-dataset --json)."""
+    first, inverse = figures["action_first_ratio"], figures["inverse_dynamics_action_first_ratio"]
+    return (f"| {label} | {mark:g} | {step} | {first:.3f} | {inverse:.3f} | {first - inverse:+.3f} "
+            f"| {figures['action_chunk_ratio']:.3f} | {ratios(figures['image_ratio'])} "
+            f"| {ratios(figures['forward_dynamics_image_ratio'])} |")
 
 
 def reference_rows() -> list[str]:
+    """The experiment's 32 px run, from the rows offline.csv keeps (ratios k=1..K joined by "/")."""
     rows = []
     with FAIR_OFFLINE.open(newline="") as f:
         for r in csv.DictReader(f):
             if (r["split"], r["config"], r["seed"]) == ("few_demo", "pad_robot", "3"):
-                first, inverse = float(r["action_first_ratio"]), float(r["inverse_dynamics_action_first_ratio"])
-                rows.append(f"| 32 px (the experiment's) | {float(r['mark_minutes']):g} | {r['step']} | {first:.3f} "
-                            f"| {inverse:.3f} | {first - inverse:+.3f} | {float(r['action_chunk_ratio']):.3f} "
-                            f"| {ratios(_floats(r['image_ratio']))} | {ratios(_floats(r['forward_dynamics_image_ratio']))} |")
+                figures = {k: [float(v) for v in r[k].split("/")] if "image" in k else float(r[k])
+                           for k in ("action_first_ratio", "inverse_dynamics_action_first_ratio",
+                                     "action_chunk_ratio", "image_ratio", "forward_dynamics_image_ratio")}
+                rows.append(row("32 px (the experiment's)", float(r["mark_minutes"]), int(r["step"]), figures))
     return rows
 
 
 def run_rows(folder: Path) -> list[str]:
+    """The pilot's runs, from each checkpoint's offline JSON."""
     rows = []
     for run in sorted(p for p in folder.iterdir() if (p / "cpu_time.json").exists()):
         for mark in json.loads((run / "cpu_time.json").read_text())["checkpoints"]:
             path = run / f"offline_{mark['step']:09d}.json"
-            if not path.exists():
-                continue
-            d = json.loads(path.read_text())
-            first, inverse = d["action_first_ratio"], d["inverse_dynamics_action_first_ratio"]
-            rows.append(f"| {run.name.removeprefix('px')} px | {mark['mark_minutes']:g} | {mark['step']} | {first:.3f} "
-                        f"| {inverse:.3f} | {first - inverse:+.3f} | {d['action_chunk_ratio']:.3f} "
-                        f"| {ratios(d['image_ratio'])} | {ratios(d['forward_dynamics_image_ratio'])} |")
+            if path.exists():
+                rows.append(row(f"{run.name.removeprefix('px')} px", mark["mark_minutes"], mark["step"],
+                                json.loads(path.read_text())))
     return rows
 
 
