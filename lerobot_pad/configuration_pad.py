@@ -85,7 +85,9 @@ class PadConfig(PreTrainedConfig):
             (0, the paper: none).
         position_layout: The image tokens' sin-cos table: "dit" (DiT's and the authors') or "rows_first"
             (lerobot-pad 0.1 checkpoints, set when one loads).
-        n_future_frames: k, the number of future frames (and poses) predicted jointly.
+        n_future_frames: k, the number of future frames (and poses) predicted jointly; 0 predicts none (PAD
+            without its image half: the DiT denoises the actions alone, from the current frame; it then
+            needs `action_horizon`).
         frame_interval: Dataset frames between two predicted frames (the paper: 4).
         frame_interval_s: The same in seconds, counted in frames at `fps` (None: `frame_interval` counts).
         action_horizon_s: `action_horizon` in seconds, counted in steps at `fps`.
@@ -307,9 +309,14 @@ class PadConfig(PreTrainedConfig):
             raise ValueError(f"random_shift must be >= 0 latent pixels (e.g. 2; 0 turns it off), got {self.random_shift}.")
         if self.snr_gamma is not None and self.snr_gamma <= 0:
             raise ValueError(f"snr_gamma must be > 0 (e.g. 5) or None, got {self.snr_gamma}.")
-        for name in ("n_future_frames", "frame_interval", "n_action_steps", "num_inference_steps", "plan_samples"):
+        for name in ("frame_interval", "n_action_steps", "num_inference_steps", "plan_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}.")
+        if self.n_future_frames < 0:
+            raise ValueError(f"n_future_frames must be >= 0 (0: no image prediction), got {self.n_future_frames}.")
+        if self.n_future_frames == 0 and self.pose_target != "action":
+            raise ValueError("n_future_frames=0 predicts no future frame, so there is no future state to predict "
+                             "either: use --policy.pose_target=action, or n_future_frames >= 1.")
         if not self.seconds_pending:
             self._check_horizon()
         if self.executor == "pose_controller" and self.pose_target != "state":
@@ -375,6 +382,8 @@ class PadConfig(PreTrainedConfig):
 
     def _check_horizon(self) -> None:
         self.action_horizon = self.action_horizon or self.n_future_frames * self.frame_interval
+        if not self.action_horizon:
+            raise ValueError("n_future_frames=0 sets no action chunk: give its length, e.g. --policy.action_horizon=12.")
         if self.pose_target == "action" and self.n_action_steps > self.action_horizon:
             if not self.horizons_in_seconds:
                 raise ValueError(

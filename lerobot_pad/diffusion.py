@@ -192,7 +192,9 @@ class PadDiffusion(nn.Module):
             noisy = torch.where(_per_sample(levels.pure_noise[n], v), noise[n], noisy)
             x[n] = _modality(n, noisy, current, present)
         out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
-        has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) for n in clean}
+        # a modality with nothing to predict (no future frame: PAD without its image half) has no loss
+        has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) * (clean[n][0].numel() > 0)
+                    for n in clean}
         image_mask = image_loss_mask(self.spec, present.get(CAMERAS), out[IMAGE])  # (B, 1, 1, N*h) or None
         if image_mask is not None:  # a sample whose predicted cameras are all missing has no image loss
             has_loss[IMAGE] = has_loss[IMAGE] * (image_mask.flatten(1).sum(1) > 0)
@@ -255,7 +257,8 @@ class PadDiffusion(nn.Module):
         denoiser = self.model if model is None else model
         b, device, dtype = text.shape[0], text.device, text.dtype
         x = {n: torch.randn(b, *shape, device=device, dtype=dtype) for n, shape in shapes.items()}
-        denoised = [n for n in x if n not in given and n not in held]
+        # an empty modality (no future frame) is only conditioning: nothing of it is denoised
+        denoised = [n for n in x if n not in given and n not in held and x[n].numel() > 0]
         for name in denoised:
             self.samplers[name].set_timesteps(num_inference_steps, device=device)
         # Levels that stay put through the loop: held modalities at the last one, given ones (independent) at 0.
@@ -299,6 +302,8 @@ def _mse(prediction: Tensor, target: Tensor, mask: Tensor | None = None) -> Tens
     """Per-sample mean squared error: (B, ...) -> (B,); over the elements where `mask` (broadcastable to
     the prediction) is 1 when given."""
     error = (prediction.float() - target.float()).pow(2)
+    if error[0].numel() == 0:  # nothing to predict: no error
+        return error.new_zeros(error.shape[0])
     if mask is None:
         return error.flatten(1).mean(1)
     mask = mask.float().expand_as(error)

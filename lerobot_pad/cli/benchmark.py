@@ -61,7 +61,17 @@ from lerobot_pad.evaluation.fair_results import (
     write_results,
 )
 from lerobot_pad.evaluation.processes import sigterm_as_interrupt
-from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, heldout_runs, sweeps, tuning_runs
+from lerobot_pad.evaluation.protocol import (
+    FRAME_SIDES,
+    HELDOUT,
+    METHODS,
+    TUNING,
+    Budget,
+    Split,
+    heldout_runs,
+    sweeps,
+    tuning_runs,
+)
 from lerobot_pad.evaluation.recipe import CONFIGS_DIR
 
 STAGES = ("collect", "tune", "heldout", "fewdemo", "table")
@@ -73,7 +83,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--stages", default=",".join(STAGES), help=f"comma-separated, among {','.join(STAGES)}")
     p.add_argument("--output_dir", type=Path, default=Path("outputs/fair"),
                    help="demos, training runs, evaluations and logs")
-    p.add_argument("--results_dir", type=Path, default=Path("docs/results/fair"),
+    p.add_argument("--results_dir", type=Path, default=Path("docs/results/comparison"),
                    help="the raw rows, tables and curve (small: meant to be committed)")
     p.add_argument("--winners", default=None, metavar="METHOD=CONFIG,...",
                    help="held-out configurations instead of the tuning sweep's winners (then say so when "
@@ -195,6 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
 
+    def demos(split: Split) -> list[Job]:
+        """The split's demos at every side a configuration reads (with_their_data keeps those a run needs)."""
+        return [collect_job(layout, split, side=side) for side in FRAME_SIDES]
+
     def selected(runs: list) -> list:
         """The runs of the seeds `--seeds` names."""
         return runs if seeds is None else [run for run in runs if run.seed in seeds]
@@ -215,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     def results(winning: dict[str, str] | None) -> None:
         runs = tuning_runs(budget)
         if winning:
-            runs += heldout_runs(winning) + few_demo.few_demo_runs(winning, budget)
+            runs += heldout_runs(winning, budget) + few_demo.few_demo_runs(winning, budget)
         episodes, training = gather(layout, runs, committed, redone, machine)
         offline = gather_offline(layout, runs, committed, redone)
         for path in write_results(args.results_dir, episodes, training, budget, TUNING.tasks, HELDOUT.tasks,
@@ -256,22 +270,22 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if "collect" in stages:
-            codes = run_jobs([collect_job(layout, TUNING), collect_job(layout, HELDOUT)], cores)
+            codes = run_jobs([*demos(TUNING), *demos(HELDOUT)], cores)
             failed += [n for n, c in codes.items() if c]
         if "tune" in stages:
-            jobs = with_their_data([collect_job(layout, TUNING)], jobs_of(tuning_runs(budget)))
+            jobs = with_their_data(demos(TUNING), jobs_of(tuning_runs(budget)))
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(chosen()))
             failed += [n for n, c in codes.items() if c]
             results(chosen())
         if {"heldout", "fewdemo"} & set(stages):  # one list: a core the held-out runs leave free takes a few-demo job
             winning = needed_winners()
-            heldout, fewdemo = selected(heldout_runs(winning)), selected(few_demo.few_demo_runs(winning, budget))
+            heldout, fewdemo = selected(heldout_runs(winning, budget)), selected(few_demo.few_demo_runs(winning, budget))
             compared = (heldout if "heldout" in stages else []) + (fewdemo if "fewdemo" in stages else [])
             redone |= redone_on_this_machine(layout, compared, committed, speed, machine)
             jobs = jobs_of(heldout) if "heldout" in stages else []
             if "fewdemo" in stages:
                 jobs += with_their_data(few_demo_data(layout), jobs_of(fewdemo, few_demo.TEST))
-            jobs = with_their_data([collect_job(layout, HELDOUT)], jobs)  # the demos both stages train on
+            jobs = with_their_data(demos(HELDOUT), jobs)  # the demos both stages train on
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(winning))
             failed += [n for n, c in codes.items() if c]
         if {"table", "heldout", "fewdemo"} & set(stages):

@@ -29,8 +29,10 @@ from lerobot_pad.evaluation.protocol import (
     Split,
     TrainingRun,
     dataset_repo_id,
+    latent_cache_dir,
     run_eval_marks,
     run_marks,
+    split_folder,
     train_flags,
 )
 from lerobot_pad.metaworld.scene import recorded_scene
@@ -104,16 +106,17 @@ class Layout:
 
 
 def collect_job(layout: Layout, split: Split, folder: str | None = None, episodes_per_task: int | None = None,
-                seed: int | None = None, scene: str | None = None) -> Job:
-    """Expert demos of the split's tasks in the split's scene: the budget's number per task with the split's
-    demo seed, or `episodes_per_task` with `seed` (in `scene`) into the data root's `folder` (default: the
-    split's name)."""
-    folder, scene = folder or split.name, scene or split.scene
+                seed: int | None = None, scene: str | None = None, side: int | None = None) -> Job:
+    """Expert demos of the split's tasks in the split's scene, stored at `side` pixels (default: the
+    budget's): the budget's number per task with the split's demo seed, or `episodes_per_task` with `seed`
+    (in `scene`) into the data root's `folder` (default: the split's folder of that side)."""
+    side = side or layout.budget.image_size
+    folder, scene = folder or split_folder(split, side, layout.budget), scene or split.scene
     per_task = layout.budget.demos_per_task if episodes_per_task is None else episodes_per_task
     root = layout.data_root / folder
     cmd = [layout.script("lerobot-pad-collect-metaworld"), "--tasks", ",".join(split.tasks), "--episodes_per_task",
            str(per_task), "--dataset.root", str(root), "--dataset.repo_id", dataset_repo_id(folder),
-           "--image_size", str(layout.budget.image_size), "--seed", str(split.demo_seed if seed is None else seed),
+           "--image_size", str(side), "--seed", str(split.demo_seed if seed is None else seed),
            "--workers", "0", "--no_progress"]
     cmd += ["--scene", scene] if scene != "default" else []
 
@@ -205,7 +208,7 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
         and the checkpoint it starts from."""
         checkpoint, minutes = start_point(layout, run)
         return train_flags(run, layout.budget, layout.data_root, layout.configs_dir, out, layout.cpu_speed,
-                           episodes=chosen_episodes(layout.data_root / run.dataset_name, run),
+                           episodes=chosen_episodes(layout.data_root / run.dataset_name_for(layout.budget), run),
                            start_checkpoint=checkpoint, start_minutes=minutes)
 
     def done() -> bool:
@@ -226,9 +229,10 @@ def train_job(layout: Layout, run: TrainingRun) -> Job:
             job.cmd = [fresh[0], f"--config_path={config}", "--resume=true", *cadence]
         else:
             shutil.rmtree(out, ignore_errors=True)
+            shutil.rmtree(latent_cache_dir(out), ignore_errors=True)  # a fresh run builds its own latents
             job.cmd = fresh
 
-    after = [f"data/{run.dataset_name}"]  # the job that collects or mixes its dataset
+    after = [f"data/{run.dataset_name_for(layout.budget)}"]  # the job that collects or mixes its dataset
     after += [f"train/{run.start.name}"] if run.start is not None else []
     placeholder = [layout.script("lerobot-pad-train"), "<set when it starts>"] if run.start or run.video_only \
         else [layout.script("lerobot-pad-train"), *flags()]
@@ -317,7 +321,7 @@ def eval_jobs(layout: Layout, run: TrainingRun) -> list[Job]:
     after the episodes it finished."""
     jobs = []
     n = layout.episodes(run.split)
-    size = layout.budget.image_size
+    size = run.frames(layout.budget)
     scene = [f"--scene={run.split.scene}"] if run.split.scene != "default" else []
     for mark in sorted(layout.eval_marks(run), reverse=True):
         for task in run.split.tasks:

@@ -2,10 +2,10 @@
 comparable across machines.
 
 A CPU-second of one machine is not a CPU-second of another (the fair comparison's runs span several
-machines, one per session). `measure_speed()` times a fixed single-thread training workload, a small
-convolutional net and a transformer block, forward, backward and AdamW (what the compared policies
-spend their steps on), and returns this machine's CPU seconds per reference CPU second: 2.0 on a
-machine that takes twice the reference's time. `lerobot-pad-train --cpu_speed` then counts CPU time in
+machines, one per session). `measure_speed()` times a fixed single-thread training workload (`_workload`)
+and returns this machine's CPU seconds per reference CPU second: 2.0 on a
+machine that takes twice the reference's time. No method owns the unit: the workload is built from all
+three compared methods' training steps. `lerobot-pad-train --cpu_speed` then counts CPU time in
 reference seconds, so a 20-minute mark buys the same compute on every machine (to the extent that the
 policies' steps slow down alike, which `docs/results.md` measures).
 """
@@ -18,25 +18,39 @@ import sys
 import time
 from pathlib import Path
 
-# Best thread CPU seconds of `_workload` on the reference machine (the one the fair sweep restarted on,
-# 2026-12-18, an AMD EPYC, while its two cores trained); `WORKLOAD_VERSION` changes with the workload.
-REFERENCE_SECONDS = 1.31
-WORKLOAD_VERSION = 1
+# Best thread CPU seconds of `_workload` on the reference machine; `WORKLOAD_VERSION` changes with the
+# workload. Version 2 (2026-12-25): the reference is the machine that started the sweep under review
+# (docs/results.md, "The comparison under review"), its best of 3 beside a pip install on the other core.
+REFERENCE_SECONDS = 1.96
+WORKLOAD_VERSION = 2
 
 
-def _workload(steps: int = 6) -> None:
+def _workload(steps: int = 2) -> None:
+    """Training steps shaped like each compared method's, one third of the work each: ResNet18 on 48 px
+    crops with a 1-D convolutional U-Net stage (LeRobot's diffusion policy), ResNet18 on 32 px frames with
+    an encoder-decoder transformer of width 256 (ACT), and DiT blocks of width 192 on 65 tokens (PAD's
+    compact preset); forward, backward and AdamW, batch 32."""
     import torch
     from torch import nn
+    from torchvision.models import resnet18
 
     torch.manual_seed(0)
-    conv = nn.Sequential(nn.Conv2d(3, 32, 3, padding=1), nn.GroupNorm(8, 32), nn.ReLU(),
-                         nn.Conv2d(32, 64, 3, stride=2, padding=1), nn.ReLU(), nn.Conv2d(64, 64, 3, padding=1))
-    block = nn.TransformerEncoderLayer(192, 6, 768, batch_first=True, dropout=0.0)
-    optimizer = torch.optim.AdamW([*conv.parameters(), *block.parameters()], lr=1e-4)
-    images, tokens = torch.randn(16, 3, 64, 64), torch.randn(32, 65, 192)
+    dp_backbone, act_backbone = resnet18(num_classes=64), resnet18(num_classes=256)
+    unet = nn.Sequential(nn.Conv1d(4 + 64, 128, 5, padding=2), nn.GroupNorm(8, 128), nn.Mish(),
+                         nn.Conv1d(128, 256, 5, padding=2), nn.GroupNorm(8, 256), nn.Mish(), nn.Conv1d(256, 4, 1))
+    act = nn.Transformer(256, 8, num_encoder_layers=4, num_decoder_layers=1, dim_feedforward=1024, dropout=0.0,
+                         batch_first=True)
+    dit = nn.Sequential(*(nn.TransformerEncoderLayer(192, 6, 768, batch_first=True, dropout=0.0) for _ in range(4)))
+    modules = (dp_backbone, act_backbone, unet, act, dit)
+    optimizer = torch.optim.AdamW([p for m in modules for p in m.parameters()], lr=1e-4)
+    dp_images, act_images = torch.randn(32, 3, 42, 42), torch.randn(32, 3, 32, 32)
+    actions, queries, tokens = torch.randn(32, 4, 16), torch.randn(32, 20, 256), torch.randn(32, 65, 192)
     for _ in range(steps):
-        loss = conv(images).square().mean() + block(tokens).square().mean()
-        loss.backward()
+        features = dp_backbone(dp_images)[:, :, None].expand(-1, -1, 16)
+        dp_loss = unet(torch.cat([actions, features], dim=1)).square().mean()
+        memory = act_backbone(act_images)[:, None]
+        act_loss = act(torch.cat([memory, tokens[:, :1, :1].expand(-1, 1, 256)], dim=1), queries).square().mean()
+        (dp_loss + act_loss + dit(tokens).square().mean()).backward()
         optimizer.step()
         optimizer.zero_grad(set_to_none=True)
 

@@ -19,7 +19,7 @@ from lerobot_pad.evaluation.benchmark import of_checkpoint
 from lerobot_pad.evaluation.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad.evaluation.paired_difference import differences_markdown
-from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, sweeps
+from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
@@ -61,7 +61,7 @@ def is_complete(layout: Any, run: TrainingRun, episodes: Iterable[dict], trainin
         return False
     ended = defaultdict(set)
     for r in episodes:
-        if _run_of(r) == key and run.split.on_its_frames(r, layout.budget.image_size):
+        if _run_of(r) == key and run.split.on_its_frames(r, run.frames(layout.budget)):
             ended[float(r["mark_minutes"]), r["task"]].add(int(r["episode"]))
     return all(len(ended[m, t]) >= layout.episodes(run.split) for m in layout.eval_marks(run) for t in run.split.tasks)
 
@@ -182,7 +182,7 @@ def gather(layout: Any, runs: Iterable[TrainingRun], committed: Sequence[Sequenc
                 if not (log.parent / "eval_info.json").exists() or not log.exists() or not of_checkpoint(log.parent, row):
                     continue  # running, cut off, or of a checkpoint the run no longer has
                 for ep in read_episodes(log):
-                    if not ep["ended"] or not run.split.on_its_frames(ep, layout.budget.image_size):
+                    if not ep["ended"] or not run.split.on_its_frames(ep, run.frames(layout.budget)):
                         continue  # cut off, or on other frames than the demos' (size, scene): being redone
                     episodes.append({**key, "mark_minutes": row.mark_minutes, "step": row.step, "cpu_s": row.cpu_s,
                                      "cpu_speed": row.cpu_speed,
@@ -277,17 +277,19 @@ def overall_by_seed(per_task: dict[str, dict[int, float]]) -> dict[int, float]:
 
 
 def winners(episodes: Sequence[dict], budget: Budget, tasks: Sequence[str]) -> dict[str, dict[str, Any]]:
-    """Each method's tuning configuration with the highest mean success over the tuning tasks at the
-    sweep's evaluated CPU mark (ties: the first in the sweep's order). A method whose configurations are
-    not all evaluated on every tuning task has no winner yet."""
+    """Each method's tuning configuration with the highest mean success over the tuning tasks and the
+    tuning seeds at the sweep's evaluated CPU mark (ties: the first in the sweep's order, the method's usual
+    setting first). A method whose configurations are not all evaluated on every tuning task with every
+    tuning seed has no winner yet."""
     table, mark = success_by_seed(episodes), budget.tuning_eval_minutes
     out = {}
     for method, configs in sweeps(budget).items():
         scores = {}
         for config in configs:
             per_task = table.get(("tuning", config, mark), {})
-            if set(per_task) == set(tasks):
-                scores[config] = statistics.mean(overall_by_seed(per_task).values())
+            seeds = overall_by_seed(per_task) if set(per_task) == set(tasks) else {}
+            if set(seeds) >= set(TUNING.train_seeds):
+                scores[config] = statistics.mean(seeds[s] for s in TUNING.train_seeds)
         if len(scores) == len(configs):
             best = max(configs, key=lambda c: (scores[c], -list(configs).index(c)))
             out[method] = {"config": best, "cpu_minutes": mark, "success": scores}
@@ -483,7 +485,7 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
         return int(row["seed"]) not in across.get(row["split"], {})
 
     compared = [r for r in episodes if one_machine(r)
-                and _SPLITS[r["split"]].on_its_frames(r, budget.image_size)]  # the split's frames only
+                and _SPLITS[r["split"]].on_its_frames(r, frame_side(r["config"], budget))]  # the run's frames only
     left_out = "; ".join(f"{split} seed {seed} (machines by CPU speed and id: "
                          + ", ".join(f"{speed:g}" + (f" #{name}" if name else "") for speed, name in machines) + ")"
                          for split, seeds in across.items() for seed, machines in seeds.items())

@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lerobot_pad.evaluation.protocol import HELDOUT, Budget, Split, TrainingRun, dataset_repo_id, sweeps
+from lerobot_pad.evaluation.protocol import HELDOUT, Budget, Split, TrainingRun, configuration_flags, dataset_repo_id
 
 FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds,
                  scene=HELDOUT.scene)
@@ -60,8 +60,7 @@ DIFFERENCES = (("pad_cotrain", "pad_robot"), ("pad_cotrain_independent", "pad_ro
 def few_demo_runs(winners: dict[str, str], budget: Budget) -> list[TrainingRun]:
     """The experiment's runs for the sweep's `winners` ({method: configuration}), seed-major (every run of
     the first seed first), each pretraining before the run that adapts it."""
-    table = sweeps(budget)
-    pad, dp, act = (table[m][winners[m]] for m in ("pad", "diffusion", "act"))
+    pad, dp, act = (configuration_flags(m, winners[m], budget) for m in ("pad", "diffusion", "act"))
     robot = {"dataset": ROBOT, "marks": MARKS, "eval_marks": ENV_EVAL_MARKS, "offline": True}
     runs = []
     for seed in FEW_DEMO.train_seeds:

@@ -1,7 +1,10 @@
 """The difference in env success between two runs of the fair comparison, on the episodes both faced, with
 two intervals: a bootstrap that resamples the episodes (the same initial states for both runs, so drawn
 once for the pair, within each task) and each run's training seeds (drawn apart: the runs share no
-weights), and Welch's interval on the training seeds' success rates alone."""
+weights), and Welch's interval on the training seeds' success rates alone; and two two-sided p-values: the
+exact permutation test on the training seeds' success rates (every way of splitting the seeds of both runs
+into two groups of their sizes), and the bootstrap's (twice the share of its draws on the far side of
+zero)."""
 
 from __future__ import annotations
 
@@ -28,6 +31,10 @@ class Difference:
         episodes' variation alone; with few seeds they understate the seeds' (three values resampled).
     seed_low, seed_high: Welch's `INTERVAL` interval on the seeds' success rates, the episodes held fixed;
         None with fewer than two seeds in a run.
+    p_permutation: the exact seed-level permutation test's two-sided p-value (`permutation_p`); its
+        smallest possible value is 2 / C(n_a + n_b, n_a): 0.1 with three seeds per run, 0.0079 with five.
+    p_bootstrap: twice the share of the bootstrap's differences at or beyond zero on the side opposite to
+        `difference` (at most 1).
     """
 
     a: str
@@ -41,6 +48,8 @@ class Difference:
     high: float
     seed_low: float | None = None
     seed_high: float | None = None
+    p_permutation: float = 1.0
+    p_bootstrap: float = 1.0
 
 
 def _successes(episodes: Iterable[dict], split: str, config: str, mark: float,
@@ -68,6 +77,25 @@ def welch_interval(a: Sequence[float], b: Sequence[float], level: float = INTERV
     dof = (va + vb) ** 2 / (va**2 / (len(a) - 1) + vb**2 / (len(b) - 1))
     half = float(stats.t.ppf(0.5 + level / 2, dof)) * (va + vb) ** 0.5
     return max(difference - half, -1.0), min(difference + half, 1.0)  # a difference of rates lies in [-1, 1]
+
+
+def permutation_p(a: Sequence[float], b: Sequence[float]) -> float:
+    """The exact two-sided permutation test of mean(a) - mean(b): the share of the C(len(a) + len(b),
+    len(a)) ways of splitting the pooled values into groups of those sizes whose difference of means is at
+    least as far from zero as the observed one (the observed split included, so never 0)."""
+    from itertools import combinations
+
+    pooled, n = [*a, *b], len(a)
+    if not a or not b:
+        raise ValueError(f"a permutation test needs values in both groups, got {len(a)} and {len(b)}")
+    total = sum(pooled)
+    observed = abs(statistics.mean(a) - statistics.mean(b))
+    splits = extreme = 0
+    for chosen in combinations(range(len(pooled)), n):
+        in_a = sum(pooled[i] for i in chosen)
+        splits += 1
+        extreme += abs(in_a / n - (total - in_a) / len(b)) >= observed - 1e-12
+    return extreme / splits
 
 
 def paired_difference(episodes: Sequence[dict], split: str, a: str, b: str, mark: float, tasks: Sequence[str],
@@ -114,8 +142,10 @@ def paired_difference(episodes: Sequence[dict], split: str, a: str, b: str, mark
     tail = (1 - INTERVAL) / 2
     low, high = np.quantile(draws, [tail, 1 - tail], method="inverted_cdf")  # values the draws can take
     seeds_only = welch_interval(per_seed_a.tolist(), per_seed_b.tolist())
+    opposite = np.mean(draws <= 0) if difference > 0 else np.mean(draws >= 0) if difference < 0 else 0.5
     return Difference(a, b, mark, len(a_hits), len(b_hits), len(keys), difference, float(low), float(high),
-                      *(seeds_only or (None, None)))
+                      *(seeds_only or (None, None)), p_permutation=permutation_p(per_seed_a.tolist(), per_seed_b.tolist()),
+                      p_bootstrap=float(min(1.0, 2 * opposite)))
 
 
 def _points(fraction: float) -> str:
@@ -135,10 +165,12 @@ def differences_markdown(episodes: Sequence[dict], split: str, pairs: Sequence[t
                 welch = ("-" if found.seed_low is None
                          else f"{_points(found.seed_low)} to {_points(found.seed_high)}")
                 lines.append(f"| {a} | {b} | {mark:g} | {found.seeds_a} / {found.seeds_b} | {found.episodes} | "
-                             f"{_points(found.difference)} | {_points(found.low)} to {_points(found.high)} | {welch} |")
+                             f"{_points(found.difference)} | {_points(found.low)} to {_points(found.high)} | {welch} | "
+                             f"{found.p_permutation:.3f} | {found.p_bootstrap:.3f} |")
     if not lines:
         return ""
     level = f"{100 * INTERVAL:.0f}%"
     head = [f"| run | against | CPU-min | seeds | paired episodes | difference (points) | {level} bootstrap, episodes "
-            f"and seeds | {level} Welch, seeds alone |", "|---|---|---:|---:|---:|---:|---|---|"]
+            f"and seeds | {level} Welch, seeds alone | p, seed permutation | p, bootstrap |",
+            "|---|---|---:|---:|---:|---:|---|---|---:|---:|"]
     return "\n".join(head + lines) + "\n"

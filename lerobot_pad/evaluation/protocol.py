@@ -18,7 +18,9 @@ from pathlib import Path
 
 from lerobot_pad.evaluation.cpu_time import BEFORE_FLAG, MARKS_FLAG, RESUME_FLAG, SPEED_FLAG
 
+CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"  # the packaged configs
 METHODS = ("pad", "diffusion", "act")
+POSE_ONLY = "pad_pose_only"  # the held-out runs' ablation: PAD's winner without its image half (`pose_only`)
 
 
 @dataclass(frozen=True)
@@ -42,21 +44,25 @@ class Split:
         return row.get("image_size") == image_size and (row.get("scene") or "default") == self.scene
 
 
-# The tasks PAD's CPU config was tuned on, with the lerobot-eval seed and training seed of those rounds.
+# The tasks PAD's CPU config was tuned on. Since the review of 2026-12-25 (docs/results.md, "The comparison
+# under review") the sweep renders the fast scene, as the held-out split does, so that winners are chosen on
+# the frames they are reported on, and every configuration trains with two seeds.
 TUNING = Split("tuning", ("button-press-topdown-v3", "drawer-close-v3", "door-close-v3"), eval_seed=1000,
-               train_seeds=(1000,))
+               train_seeds=(1000, 1001), scene="fast")
 # Easy MT50 tasks no round of tuning trained or evaluated on; rendered in the fast scene (docs/results.md:
 # a held-out seed's evaluations cost a few CPU-hours in the env's own, more than a session gives).
 HELDOUT = Split("heldout", ("button-press-v3", "handle-press-v3", "plate-slide-v3", "window-open-v3"),
-                eval_seed=500_000, train_seeds=(1, 2, 3), scene="fast")
+                eval_seed=500_000, train_seeds=(1, 2, 3, 4, 5), scene="fast")
 SPLITS = {s.name: s for s in (TUNING, HELDOUT)}
 
 
 @dataclass(frozen=True)
 class Budget:
-    """What every method gets, the same for all."""
+    """What every method gets, the same for all. The side of the camera frames is each configuration's own
+    (`frame_side`): the demos it trains on are stored at that side, and lerobot-eval resizes the env's
+    camera to it."""
 
-    image_size: int = 96  # stored camera side: the frames every method reads (each resizes as it is built)
+    image_size: int = 96  # the frames of a configuration whose name gives no side (the 2026-12-22 protocol's)
     demos_per_task: int = 20
     batch_size: int = 32
     num_workers: int = 1
@@ -64,16 +70,25 @@ class Budget:
     tuning_cpu_minutes: tuple[float, ...] = (10.0, 20.0)  # sweep runs' checkpoints
     tuning_eval_minutes: float = 20.0  # the sweep's checkpoint that is evaluated and chooses the winner
     eval_episodes: int = 10  # per task and checkpoint, held-out
-    tuning_eval_episodes: int = 5  # per task, sweep
+    tuning_eval_episodes: int = 10  # per task, sweep
     resume_cpu_minutes: float = 5.0  # a checkpoint to resume from after a cut, between marks (not counted)
 
 
 # The flags every run gets from the budget and the split, and those the protocol sets for some runs (which
-# episodes, the minutes of a pretraining); a configuration setting any of them is refused.
+# episodes, the minutes of a pretraining, PAD's own latent cache); a configuration setting any of them is
+# refused.
 SHARED_FLAGS = (MARKS_FLAG, SPEED_FLAG, RESUME_FLAG, "--dataset.repo_id", "--dataset.root", "--batch_size",
                 "--num_workers", "--seed", "--steps", "--output_dir", "--save_freq", "--dataset.use_imagenet_stats",
-                "--policy.device", "--policy.push_to_hub")
+                "--policy.device", "--policy.push_to_hub", "--policy.latent_cache")
 RUN_FLAGS = ("--dataset.episodes", BEFORE_FLAG)
+FRAME_SIDES = (32, 48, 64, 96)  # the sides a configuration's name may end with
+
+
+def frame_side(config: str, budget: Budget) -> int:
+    """The side of the camera frames configuration `config` reads: the number its name ends with
+    (`dp_48`: demos stored at 48x48, the env's camera resized to 48x48), else the budget's."""
+    tail = config.rsplit("_", 1)[-1]
+    return int(tail) if tail.isdigit() and int(tail) in FRAME_SIDES else budget.image_size
 
 
 def _camera_and_state(image_size: int) -> str:
@@ -83,42 +98,89 @@ def _camera_and_state(image_size: int) -> str:
                        "observation.state": {"type": "STATE", "shape": [4]}})
 
 
+def _dp(side: int, *extra: str) -> tuple[str, ...]:
+    """LeRobot's diffusion policy reading `side`-pixel frames (a random crop of 7/8 of them), ResNet18 from
+    scratch with group norm, DDIM in 10 steps, a 25-step warm-up (at most 5% of its steps at the first
+    mark at any side swept: 207-1448 steps at 10 CPU-minutes in the pilots)."""
+    crop = side * 7 // 8
+    return ("--policy.type=diffusion", f"--policy.input_features={_camera_and_state(side)}",
+            "--policy.vision_backbone=resnet18", "--policy.pretrained_backbone_weights=null",
+            "--policy.use_group_norm=true", "--policy.down_dims=[64,128,256]", "--policy.n_obs_steps=2",
+            "--policy.horizon=16", "--policy.n_action_steps=8", "--policy.noise_scheduler_type=DDIM",
+            "--policy.num_inference_steps=10", "--policy.scheduler_warmup_steps=25", "--policy.optimizer_lr=1e-4",
+            f"--policy.resize_shape=[{side},{side}]", f"--policy.crop_shape=[{crop},{crop}]", *extra)
+
+
+def _act(side: int, *extra: str) -> tuple[str, ...]:
+    """LeRobot's ACT on `side`-pixel demos (it does not resize), ResNet18 from scratch (LeRobot keeps its
+    FrozenBatchNorm2d, with no flag to change it), width 256 and feed-forward 1024 (at LeRobot's default
+    512/3200 a step took 6-9 CPU-seconds at 96 px), chunk 20 without the VAE (the 2026-12-22 sweep's
+    winner), lr 1e-4 and backbone lr 1e-4."""
+    return ("--policy.type=act", f"--policy.input_features={_camera_and_state(side)}",
+            "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256", "--policy.dim_feedforward=1024",
+            "--policy.optimizer_lr_backbone=1e-4", "--policy.optimizer_lr=1e-4", "--policy.chunk_size=20",
+            "--policy.n_action_steps=20", "--policy.use_vae=false", *extra)
+
+
 def sweeps(budget: Budget) -> dict[str, dict[str, tuple[str, ...]]]:
-    """{method: {configuration: lerobot-train flags}}: three configurations per method, the first each
-    method's usual CPU setting; the others change what matters most for it."""
-    inputs = f"--policy.input_features={_camera_and_state(budget.image_size)}"
-    dp = ("--policy.type=diffusion", inputs, "--policy.vision_backbone=resnet18",
-          "--policy.pretrained_backbone_weights=null", "--policy.use_group_norm=true",  # offline, any LeRobot
-          "--policy.down_dims=[64,128,256]", "--policy.n_obs_steps=2", "--policy.horizon=16",
-          "--policy.n_action_steps=8", "--policy.num_inference_steps=20", "--policy.scheduler_warmup_steps=100")
-    # ACT at its default width (512, feed-forward 3200) takes 6-9 CPU-s a step here: about 150 steps in
-    # 20 CPU-minutes. Its CPU size: width 256, feed-forward 1024.
-    act = ("--policy.type=act", inputs, "--policy.pretrained_backbone_weights=null", "--policy.dim_model=256",
-           "--policy.dim_feedforward=1024", "--policy.optimizer_lr_backbone=1e-4")
-    pad = ("--config_path=pad_metaworld_cpu.json",)  # the CPU config (package data), PAD's usual setting
+    """{method: {configuration: lerobot-train flags}}: six configurations per method, the first each
+    method's usual CPU setting; the others its pixels (32 and 48 px for every method, the side each name
+    ends with) and what matters most for it. Every configuration's demos are stored at its side."""
+    pad = ("--config_path=pad_metaworld_cpu.json",)  # the CPU config (package data): 32 px
     return {
         "pad": {
-            "pad": pad,
-            "pad_lr3e-4": (*pad, "--policy.optimizer_lr=3e-4"),
-            "pad_actions8": (*pad, "--policy.n_action_steps=8"),
+            "pad_32": pad,
+            "pad_lr3e-4_32": (*pad, "--policy.optimizer_lr=3e-4"),
+            "pad_actions8_32": (*pad, "--policy.n_action_steps=8"),
+            "pad_small_32": (*pad, "--policy.model_size=small"),
+            "pad_frames2_32": (*pad, "--policy.n_future_frames=2", "--policy.frame_interval=6"),
+            "pad_48": (*pad, "--policy.image_size=48"),
         },
         "diffusion": {
-            "dp_64": (*dp, "--policy.resize_shape=[64,64]", "--policy.crop_shape=[56,56]",
-                      "--policy.optimizer_lr=1e-4"),
-            "dp_64_lr1e-3": (*dp, "--policy.resize_shape=[64,64]", "--policy.crop_shape=[56,56]",
-                             "--policy.optimizer_lr=1e-3"),
-            "dp_96": (*dp, "--policy.resize_shape=[96,96]", "--policy.crop_shape=[84,84]",
-                      "--policy.optimizer_lr=1e-4"),
+            "dp_64": _dp(64),  # the 2026-12-22 sweep's winner, now with DDIM
+            "dp_32": _dp(32),
+            "dp_48": _dp(48),
+            "dp_obs1_48": _dp(48, "--policy.n_obs_steps=1"),
+            "dp_obs1_64": _dp(64, "--policy.n_obs_steps=1"),
+            "dp_wide_64": _dp(64, "--policy.down_dims=[128,256,512]"),
         },
         "act": {
-            "act_chunk20": (*act, "--policy.chunk_size=20", "--policy.n_action_steps=20",
-                            "--policy.optimizer_lr=1e-4"),
-            "act_chunk20_novae": (*act, "--policy.chunk_size=20", "--policy.n_action_steps=20",
-                                  "--policy.use_vae=false", "--policy.optimizer_lr=1e-4"),
-            "act_chunk50": (*act, "--policy.chunk_size=50", "--policy.n_action_steps=50",
-                            "--policy.optimizer_lr=1e-4"),
+            "act_96": _act(96),  # the 2026-12-22 sweep's winner
+            "act_32": _act(32),
+            "act_48": _act(48),
+            "act_lr3e-4_32": _act(32, "--policy.optimizer_lr=3e-4"),
+            "act_wide_32": _act(32, "--policy.dim_model=512", "--policy.dim_feedforward=2048"),
+            "act_ensemble_32": _act(32, "--policy.n_action_steps=1", "--policy.temporal_ensemble_coeff=0.01"),
         },
     }
+
+
+def configuration_flags(method: str, config: str, budget: Budget) -> tuple[str, ...]:
+    """The flags of `method`'s configuration `config` in the sweep.
+
+    Raises:
+        KeyError: no such configuration (the message lists the sweep's).
+    """
+    if config in (table := sweeps(budget)).get(method, {}):
+        return table[method][config]
+    raise KeyError(f"{method} has no configuration {config!r}; the sweep's: {', '.join(sweeps(budget)[method])}")
+
+
+def pose_only(config: str, budget: Budget) -> tuple[str, tuple[str, ...]]:
+    """(name, flags) of PAD's configuration `config` without its image half: the same DiT predicting no
+    future frame (it denoises the poses from the current frame, the state and the instruction), with the
+    action horizon it had and at its frames' side (`pad_pose_only_32` for the 32 px `pad_32`)."""
+    flags = configuration_flags("pad", config, budget)
+    settings = {}
+    for flag in flags:  # the packaged config's frames and spacing, then the configuration's own
+        name, _, value = flag.partition("=")
+        if name == "--config_path":
+            settings |= json.loads((CONFIGS_DIR / value).read_text())["policy"]
+        elif name.startswith("--policy."):
+            settings[name.removeprefix("--policy.")] = value
+    horizon = settings.get("action_horizon") or int(settings["n_future_frames"]) * int(settings["frame_interval"])
+    return (f"{POSE_ONLY}_{frame_side(config, budget)}",
+            (*flags, "--policy.n_future_frames=0", f"--policy.action_horizon={horizon}"))
 
 
 @dataclass(frozen=True)
@@ -142,9 +204,19 @@ class TrainingRun:
     def name(self) -> str:
         return f"{self.split.name}/{self.config}/seed{self.seed}"
 
-    @property
-    def dataset_name(self) -> str:
-        return self.dataset or self.split.name
+    def frames(self, budget: Budget) -> int:
+        """The side of the camera frames this run trains and is evaluated on."""
+        return frame_side(self.config, budget)
+
+    def dataset_name_for(self, budget: Budget) -> str:
+        """Its dataset's folder: `dataset`, else the split's demos stored at its side (the budget's side:
+        the split's name alone)."""
+        return self.dataset or split_folder(self.split, self.frames(budget), budget)
+
+
+def split_folder(split: Split, side: int, budget: Budget) -> str:
+    """The data root's folder of the split's demos stored at `side` pixels."""
+    return split.name if side == budget.image_size else f"{split.name}_{side}"
 
 
 def dataset_repo_id(name: str) -> str:
@@ -173,7 +245,7 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
     `start_checkpoint` to fine-tune, reached after `start_minutes`), then the shared ones from the budget,
     `episodes` of the dataset when given; the last two are the CPU marks and this machine's speed
     (lerobot_pad.evaluation.cpu_speed)."""
-    flags = list(run.flags if run.flags is not None else sweeps(budget)[run.method][run.config])
+    flags = list(run.flags if run.flags is not None else configuration_flags(run.method, run.config, budget))
     for name in (flag.split("=", 1)[0] for flag in flags):
         if name in SHARED_FLAGS:
             raise ValueError(f"{run.config}: {name} is the budget's, the same for every method")
@@ -190,8 +262,11 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
     if episodes is not None:
         flags.append(f"--dataset.episodes=[{','.join(str(e) for e in episodes)}]")
     before = [f"{BEFORE_FLAG}={start_minutes:g}"] if run.start is not None else []
-    return [*flags, f"--dataset.repo_id={dataset_repo_id(run.dataset_name)}",
-            f"--dataset.root={data_root / run.dataset_name}",
+    # PAD's latents of the frames, built by the run itself inside its budget (never another run's)
+    cache = [f"--policy.latent_cache={latent_cache_dir(output_dir)}"] if run.method == "pad" else []
+    folder = run.dataset_name_for(budget)
+    return [*flags, *cache, f"--dataset.repo_id={dataset_repo_id(folder)}",
+            f"--dataset.root={data_root / folder}",
             f"--batch_size={budget.batch_size}", f"--num_workers={budget.num_workers}", f"--seed={run.seed}",
             "--steps=100000000", "--dataset.use_imagenet_stats=false", "--policy.device=cpu",
             "--policy.push_to_hub=false", "--log_freq=100", f"--output_dir={output_dir}",
@@ -200,15 +275,37 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
             f"{SPEED_FLAG}={cpu_speed:g}"]
 
 
+def latent_cache_dir(output_dir: Path) -> Path:
+    """The latent cache of the PAD run training into `output_dir`: beside it, its own (a fresh start
+    empties it), so that no run reads latents another run paid for."""
+    return output_dir.with_name(f"{output_dir.name}.latents")
+
+
+def rotated(items: Sequence, by: int) -> list:
+    """`items` starting at its `by`-th (modulo its length): the order of the methods for the `by`-th seed."""
+    return [items[(i + by) % len(items)] for i in range(len(items))]
+
+
 def tuning_runs(budget: Budget) -> list[TrainingRun]:
-    """Every configuration of every method, on the tuning split, interleaved by method."""
+    """Every configuration of every method on the tuning split, seed-major; within a seed the methods
+    interleave, in an order that rotates from seed to seed."""
     table = sweeps(budget)
-    configs = [[(m, c) for c in table[m]] for m in METHODS]
-    return [TrainingRun(TUNING, m, c, seed) for row in zip(*configs, strict=True) for m, c in row
-            for seed in TUNING.train_seeds]
+    runs = []
+    for i, seed in enumerate(TUNING.train_seeds):
+        configs = [[(m, c) for c in table[m]] for m in rotated(METHODS, i)]
+        runs += [TrainingRun(TUNING, m, c, seed) for row in zip(*configs, strict=True) for m, c in row]
+    return runs
 
 
-def heldout_runs(winners: dict[str, str]) -> list[TrainingRun]:
-    """Each method's winning configuration on the held-out split, every training seed, seed-major (the
-    first seed of every method finishes first)."""
-    return [TrainingRun(HELDOUT, m, winners[m], seed) for seed in HELDOUT.train_seeds for m in METHODS]
+def heldout_runs(winners: dict[str, str], budget: Budget | None = None) -> list[TrainingRun]:
+    """Each method's winning configuration on the held-out split, and PAD's without its image half
+    (`pose_only`, as configuration `pad_pose_only`), every training seed, seed-major (every run of the first
+    seed first); the methods' order rotates from seed to seed, so that none always trains beside the others'
+    evaluations."""
+    name, flags = pose_only(winners["pad"], budget or Budget())
+    runs = []
+    for i, seed in enumerate(HELDOUT.train_seeds):
+        for entry in rotated([*METHODS, POSE_ONLY], i):
+            runs.append(TrainingRun(HELDOUT, "pad", name, seed, flags=flags) if entry == POSE_ONLY
+                        else TrainingRun(HELDOUT, entry, winners[entry], seed))
+    return runs
