@@ -21,6 +21,7 @@ from lerobot_pad.datasets.bridge import (
     SKIPPED_FILE,
     SOURCES_FILE,
     BridgeError,
+    BridgeOutput,
     ConvertConfig,
     DatasetMismatchError,
     TrajectorySkipped,
@@ -144,8 +145,8 @@ def raw_tree(tmp_path_factory) -> dict:
 
 
 def _convert(raw_tree: dict, root: Path, **overrides) -> object:
-    kwargs = {"raw_dir": raw_tree["raw"], "root": root, "repo_id": "local/bridge_test", "workers": 0}
-    kwargs.update(progress=False, **overrides)
+    kwargs = {"raw_dir": raw_tree["raw"], "dataset": BridgeOutput("local/bridge_test", root), "workers": 0}
+    kwargs.update(no_progress=True, **overrides)
     return convert(ConvertConfig(**kwargs))
 
 

@@ -101,16 +101,37 @@ def test_an_old_flag_name_is_refused_with_the_new_one(module, argv, new, capsys)
     assert f"is now {new} " in error, error
 
 
-def test_a_switch_is_written_either_way(capsys):
+def test_a_switch_is_written_either_way():
     """`--depth` or `--depth=true` / `--depth=false`, as LeRobot's draccus flags take a bool."""
-    from lerobot_pad.cli.collect_metaworld import _parser
+    import draccus
 
-    parse = _parser().parse_args
+    from lerobot_pad.datasets.metaworld import CollectConfig
+
+    def parse(args: list[str]) -> CollectConfig:
+        return draccus.parse(CollectConfig, args=args)
+
     assert parse(["--tasks", "easy"]).depth is False
     assert parse(["--tasks", "easy", "--depth"]).depth is True
     assert parse(["--tasks", "easy", "--depth=true", "--no_progress=false"]).depth is True
     assert parse(["--tasks", "easy", "--depth=False"]).depth is False
-    assert parse(["--tasks", "easy", "--depth", "--dataset.root", "x"]).root == "x"
-    with pytest.raises(SystemExit) as end:
+    assert parse(["--tasks", "easy", "--depth", "--dataset.root", "x"]).dataset.root == Path("x")
+    with pytest.raises(draccus.utils.DecodingError, match="Couldn't parse 'maybe' into a bool"):
         parse(["--tasks", "easy", "--depth=maybe"])
-    assert end.value.code == 2 and "takes true or false" in capsys.readouterr().err
+
+
+def test_the_dataset_tools_take_their_documented_flags():
+    """The dataclass is the command line: `--flag value` and `--flag=value`, LeRobot's --dataset.* names, the
+    output dataset's default repo id kept when only its folder is given."""
+    import draccus
+
+    from lerobot_pad.datasets.bridge import ConvertConfig
+    from lerobot_pad.datasets.metaworld import CollectConfig
+    from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
+
+    cfg = draccus.parse(CollectConfig, args=["--tasks", "easy", "--episodes_per_task", "50", "--dataset.root=data/mw",
+                                             "--image_size", "64", "--scene=fast", "--no_progress"])
+    assert (cfg.tasks, cfg.episodes_per_task, cfg.dataset.root, cfg.dataset.repo_id) == (
+        "easy", 50, Path("data/mw"), DEFAULT_REPO_ID)
+    assert cfg.recording.image_size == 64 and cfg.recording.scene == "fast" and cfg.no_progress
+    cfg = draccus.parse(ConvertConfig, args=["--raw_dir", "raw", "--dataset.repo_id", "me/b", "--video_only"])
+    assert (cfg.raw_dir, cfg.dataset.repo_id, cfg.dataset.root, cfg.video_only) == (Path("raw"), "me/b", None, True)

@@ -35,8 +35,8 @@ from lerobot_pad.datasets.metaworld import (
     DEPTH_NEAR,
     ENV_IMAGE_SIZE,
     CollectConfig,
+    CollectOutput,
     DatasetMismatchError,
-    RecordingSettings,
     collect,
     depth_frame,
     episode_seed,
@@ -62,14 +62,14 @@ SCRIPT = Path(sys.executable).parent / "lerobot-pad-collect-metaworld"
 
 def small_run(root: Path, **overrides) -> CollectConfig:
     """Two successful reach-v3 episodes at 64 px, recorded in this process."""
-    recording = RecordingSettings(image_size=IMAGE_SIZE, max_episode_steps=100)
-    settings = {"tasks": TASK, "episodes_per_task": 2, "root": root, "workers": 0, "progress": False}
-    return CollectConfig(**{**settings, "recording": recording, **overrides})
+    settings = {"tasks": TASK, "episodes_per_task": 2, "dataset": CollectOutput(root=root), "workers": 0,
+                "no_progress": True, "image_size": IMAGE_SIZE, "max_episode_steps": 100}
+    return CollectConfig(**{**settings, **overrides})
 
 
-def short_failures(**overrides) -> RecordingSettings:
+def short_failures(**overrides) -> dict:
     """Episodes of 5 steps, kept although the expert has not succeeded yet."""
-    return RecordingSettings(image_size=IMAGE_SIZE, max_episode_steps=5, keep_failures=True, **overrides)
+    return {"image_size": IMAGE_SIZE, "max_episode_steps": 5, "keep_failures": True, **overrides}
 
 
 @pytest.fixture(scope="module")
@@ -190,7 +190,7 @@ def test_first_frame_is_what_lerobot_eval_shows(collected):
 
 def test_video_frames_decode_with_pyav(tmp_path):
     root = tmp_path / "video"
-    collect(small_run(root, episodes_per_task=1, video=True, recording=short_failures()))
+    collect(small_run(root, episodes_per_task=1, video=True, **short_failures()))
     dataset = LeRobotDataset(TASK, root=root, video_backend="pyav")
     assert dataset.features["observation.image"]["dtype"] == "video"
     assert dataset.num_frames == 5
@@ -353,7 +353,7 @@ def test_error_while_writing_leaves_only_complete_episodes(tmp_path, monkeypatch
     monkeypatch.setattr(LeRobotDataset, "save_episode", save_or_fail)
     root = tmp_path / "crashed"
     with pytest.raises(OSError, match="disk full"):
-        collect(small_run(root, episodes_per_task=4, recording=short_failures()))
+        collect(small_run(root, episodes_per_task=4, **short_failures()))
     if failing_save == 1:
         assert not root.exists()  # nothing was saved: nothing is left
         return
@@ -429,7 +429,7 @@ def test_refuses_a_dataset_with_other_features(collected, tmp_path):
     shutil.copytree(collected, root)
     info = (root / "meta" / "info.json").read_text()
     with pytest.raises(DatasetMismatchError, match="other features.*observation.image: found") as err:
-        collect(small_run(root, episodes_per_task=3, recording=RecordingSettings(image_size=32)))
+        collect(small_run(root, episodes_per_task=3, image_size=32))
     assert "--image_size" in str(err.value)
     with pytest.raises(DatasetMismatchError, match="labelled"):
         collect(small_run(root, episodes_per_task=3, instruction="paper"))
@@ -442,11 +442,11 @@ def test_resumes_a_depth_dataset_only_with_depth(collected_depth, collected, tmp
     info = (root / "meta" / "info.json").read_text()
     match = r"other features.*observation.images.depth: found \('image'"
     with pytest.raises(DatasetMismatchError, match=match) as err:
-        collect(small_run(root, episodes_per_task=2, recording=short_failures()))
+        collect(small_run(root, episodes_per_task=2, **short_failures()))
     assert "--depth" in str(err.value)
     assert (root / "meta" / "info.json").read_text() == info
 
-    summary = collect(small_run(root, episodes_per_task=2, recording=short_failures(depth=True)))
+    summary = collect(small_run(root, episodes_per_task=2, **short_failures(depth=True)))
     assert (summary.existing_episodes, summary.episodes_saved) == (1, 1)
     dataset = LeRobotDataset(TASK, root=root)
     assert dataset.num_episodes == 2 and dataset[9][DEPTH].shape == (3, IMAGE_SIZE, IMAGE_SIZE)
@@ -454,7 +454,7 @@ def test_resumes_a_depth_dataset_only_with_depth(collected_depth, collected, tmp
     without_depth = tmp_path / "rgb"
     shutil.copytree(collected, without_depth)
     with pytest.raises(DatasetMismatchError, match="observation.images.depth: found nothing"):
-        collect(small_run(without_depth, recording=RecordingSettings(IMAGE_SIZE, depth=True)))
+        collect(small_run(without_depth, depth=True))
 
 
 def test_refuses_a_folder_that_is_not_a_dataset(tmp_path):

@@ -543,3 +543,38 @@ def test_sources_of_two_scenes_are_refused_and_the_mixture_records_theirs(source
     record_scene(video, "default")
     with pytest.raises(MixingError, match="rendered in different scenes"):
         MixJob(config(robot, [video], tmp_path / "other"))
+
+
+def _parsed(argv: list[str]):
+    """The `MixDatasetsConfig` lerobot-pad-mix-datasets parses from `argv` (LeRobot's parser), not run."""
+    from lerobot_pad.cli.flags import run
+    from lerobot_pad.cli.mix_datasets import LISTS, RENAMED, MixDatasetsConfig
+
+    def capture(cfg):
+        return cfg
+
+    capture.__annotations__["cfg"] = MixDatasetsConfig  # a class, not this module's postponed string
+    return run(capture, MixDatasetsConfig, argv, prog="mix", renamed=RENAMED, lists=LISTS)
+
+
+def test_cli_takes_several_videos_as_one_list_and_per_video_values(capsys):
+    """LeRobot's list form, `--video='[a,b]'` with a value or a list per video; the argparse tool's repeated
+    `--video a --video b` is read as that list, with a note showing the list form."""
+    out = ["--dataset.root=o", "--dataset.repo_id=me/o"]
+    listed = _parsed(["--robot", "r=me/r", "--video=[a=me/a, b]", "--video_skip_episodes_per_task", "[3,0]",
+                      "--video_stride=2", *out]).mix_config()
+    assert [(v.root, v.repo_id, v.skip_per_task, v.stride) for v in listed.videos] == [
+        (Path("a"), "me/a", 3, 2), (Path("b"), "local/b", 0, 2)]
+    assert (listed.robot.repo_id, listed.root, listed.repo_id) == ("me/r", Path("o"), "me/o")
+    assert capsys.readouterr().err == ""
+    repeated = _parsed(["--robot", "r=me/r", "--video", "a=me/a", "--video_skip_episodes_per_task", "3", "--video",
+                        "b", "--video_skip_episodes_per_task=0", "--video_stride=2", *out]).mix_config()
+    assert repeated == listed
+    err = capsys.readouterr().err
+    assert "--video given 2 times, read as the list --video=[\"a=me/a\",\"b\"]" in err and "--video='[" in err
+    single = _parsed(["--robot", "r", "--video", "data/bridge=local/bridge", *out]).mix_config()
+    assert [(v.root, v.repo_id) for v in single.videos] == [(Path("data/bridge"), "local/bridge")]
+    with pytest.raises(MixingError, match="--video_stride one value .* or a list of one per --video \\(2\\), not 3"):
+        _parsed(["--robot", "r", "--video=[a,b]", "--video_stride=[1,2,3]", *out]).mix_config()
+    with pytest.raises(MixingError, match="--dataset.root=<dir>"):
+        _parsed(["--robot", "r", "--video", "v", "--dataset.repo_id=me/o"]).mix_config()

@@ -59,7 +59,7 @@ def test_the_scene_is_set_before_the_first_render_and_checked():
     assert MetaworldEnv.reset is reset  # restored
 
 
-def test_the_flags_are_checked():
+def test_the_flags_are_checked(capsys):
     from lerobot_pad.cli.collect_metaworld import main as collect_main
     from lerobot_pad.cli.eval import main as eval_main
 
@@ -67,19 +67,19 @@ def test_the_flags_are_checked():
         eval_main(["--scene=dark", "--env.type=metaworld"])
     with pytest.raises(SystemExit, match="async envs"):  # they would render the env's own scene
         eval_main(["--scene=fast", "--eval.use_async_envs=true", "--env.type=metaworld"])
-    with pytest.raises(SystemExit):  # argparse's choices
-        collect_main(["--tasks", TASK, "--scene", "dark"])
+    assert collect_main(["--tasks", TASK, "--scene", "dark"]) == 2
+    assert "--scene must be one of ('default', 'fast'), got 'dark'" in capsys.readouterr().err
 
 
 def test_a_dataset_records_its_scene_and_is_not_appended_to_in_another(tmp_path):
-    from lerobot_pad.datasets.metaworld.collect import CollectConfig, collect
+    from lerobot_pad.datasets.metaworld import CollectConfig, CollectOutput, collect
     from lerobot_pad.datasets.metaworld.writer import CollectionError
     from lerobot_pad.metaworld.scene import recorded_scene
 
     def run(scene: str, episodes: int) -> CollectConfig:
-        recording = RecordingSettings(image_size=SIZE, max_episode_steps=3, keep_failures=True, scene=scene)
-        return CollectConfig(tasks=TASK, episodes_per_task=episodes, root=tmp_path / "demos", workers=0,
-                             progress=False, recording=recording)
+        return CollectConfig(tasks=TASK, episodes_per_task=episodes, dataset=CollectOutput(root=tmp_path / "demos"),
+                             workers=0, no_progress=True, image_size=SIZE, max_episode_steps=3, keep_failures=True,
+                             scene=scene)
 
     assert collect(run("fast", 1)).episodes_saved == 1
     assert recorded_scene(tmp_path / "demos") == "fast"

@@ -1,13 +1,90 @@
-"""Flag helpers of the console scripts: the flags this project's wrappers of LeRobot's CLIs (lerobot-pad-eval,
-lerobot-pad-train) take out of the argument list before LeRobot's draccus parser, which refuses flags it does
-not know, reads the rest; and, for the argparse-based scripts, LeRobot's value formats and the refusal of
-renamed flags (every command spells a concept as LeRobot does: --dataset.root, --eval.n_episodes, ...)."""
+"""Flag helpers of the console scripts.
+
+`run`: a tool whose settings are a dataclass parses it with LeRobot's parser (`lerobot.configs.parser.wrap`,
+draccus underneath, as lerobot-record does): each field is a flag (`--tasks easy` or `--tasks=easy`, nested
+ones dotted: `--dataset.root=...`), the comment above it the flag's help. `run` answers --help from the dataclass
+alone (draccus without LeRobot: well under a second) and refuses renamed flags with their new spelling
+(every command spells a concept as LeRobot does: --dataset.root, --eval.n_episodes, ...).
+
+The rest: the flags this project's wrappers of LeRobot's CLIs (lerobot-pad-eval, lerobot-pad-train) take out
+of the argument list before LeRobot's draccus parser, which refuses flags it does not know, reads the rest;
+and, for the argparse-based scripts, LeRobot's value formats and the same refusal of renamed flags."""
 
 from __future__ import annotations
 
 import argparse
 import json
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any, TypeVar
+
+R = TypeVar("R")
+
+NEW_NAME = "(the name every lerobot-pad command and LeRobot use)"
+
+
+def fail(prog: str, message: str) -> None:
+    """Exits with status 2 and `message`, as argparse reports a bad command line."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def given(argv: Sequence[str], flag: str) -> int:
+    """How many times `flag` is in `argv` (as `--flag`, `--flag value` or `--flag=value`)."""
+    return sum(arg == flag or arg.startswith(flag + "=") for arg in argv)
+
+
+def fold_repeated(argv: Sequence[str], flag: str) -> tuple[list[str], list[str]]:
+    """(`argv` with the occurrences of `flag` replaced by one `--flag=[...]`, their values in order). Values
+    are written as JSON strings, which draccus (YAML) reads back unchanged, whatever their characters."""
+    values, rest, i = [], [], 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg == flag or arg.startswith(flag + "="):
+            value, i = (arg.split("=", 1)[1], i + 1) if "=" in arg else (argv[i + 1] if i + 1 < len(argv) else "",
+                                                                        i + 2)
+            values.append(value)
+            continue
+        rest.append(arg)
+        i += 1
+    return [*rest, f"{flag}=[{','.join(json.dumps(v) for v in values)}]"], values
+
+
+def run(command: Callable[[Any], R], config_class: type, argv: Sequence[str] | None = None, *, prog: str,
+        doc: str = "", renamed: Mapping[str, str] | None = None, lists: Mapping[str, str] | None = None) -> R:
+    """Runs `command` on the `config_class` instance LeRobot's `parser.wrap()` parses from `argv` (default:
+    the command line); `command`'s first parameter is annotated `config_class`, as `parser.wrap` requires.
+
+    Before LeRobot is imported: -h/--help prints `doc` (the tool's examples) and draccus's help of
+    `config_class`, then exits; a flag of `renamed` ({old: new}) exits with status 2 naming the new one. A
+    flag of `lists` ({flag: example of its list form}) is a list field: draccus takes a list once,
+    `--video='[a,b]'`, and would silently keep only the last of a repeated flag, so a repeated one (the
+    form the argparse tools took) is read as that list, with a note on stderr showing the list form.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    for old, new in (renamed or {}).items():
+        if given(args, old):
+            fail(prog, f"{old} is now {new} {NEW_NAME}")
+    for flag, example in (lists or {}).items():
+        if given(args, flag) > 1:
+            args, values = fold_repeated(args, flag)
+            print(f"{prog}: {flag} given {len(values)} times, read as the list {args[-1]}: give a list once, as "
+                  f"LeRobot's flags take lists, e.g. {example}", file=sys.stderr)
+    import draccus
+
+    if "-h" in args or "--help" in args:
+        if doc:
+            print(doc.strip() + "\n")
+        draccus.parse(config_class, args=["--help"], prog=prog)  # exits
+    from lerobot.configs import parser  # seconds: after --help
+
+    saved, sys.argv = sys.argv, [prog, *args]  # parser.wrap reads the command line from sys.argv
+    try:
+        return parser.wrap()(command)()
+    except draccus.utils.DecodingError as err:  # LeRobot 0.4 lets it through; 0.7 prints it and exits 1
+        fail(prog, str(err))
+    finally:
+        sys.argv = saved
 
 
 def take_flag(argv: Sequence[str], flag: str) -> tuple[str | None, list[str]]:
@@ -58,8 +135,7 @@ def refuse_renamed(parser: argparse.ArgumentParser, renamed: dict[str, str]) -> 
 
     class Renamed(argparse.Action):
         def __call__(self, parser, namespace, values, option_string=None):
-            parser.error(f"{option_string} is now {renamed[option_string]} (the name every lerobot-pad command "
-                         "and LeRobot use)")
+            parser.error(f"{option_string} is now {renamed[option_string]} {NEW_NAME}")
 
     for old in renamed:
         parser.add_argument(old, action=Renamed, nargs="?", help=argparse.SUPPRESS)

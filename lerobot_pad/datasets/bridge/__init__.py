@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import importlib
 
+from lerobot_pad.datasets.bridge.config import BridgeOutput, ConvertConfig  # noqa: F401 (the package's names)
 from lerobot_pad.datasets.bridge.raw import (  # noqa: F401 (the package's names)
     DATE_FORMAT,
     DEFAULT_CAMERA,
@@ -53,7 +54,7 @@ from lerobot_pad.datasets.bridge.raw import (  # noqa: F401 (the package's names
 )
 
 _CONVERT = ("SETTINGS_FILE", "SOURCES_FILE", "SKIPPED_FILE", "IMAGE_WRITER_THREADS", "DatasetMismatchError",
-            "bridge_features", "ConvertConfig", "ConversionSummary", "convert")
+            "bridge_features", "ConversionSummary", "convert")
 
 
 def __getattr__(name: str):

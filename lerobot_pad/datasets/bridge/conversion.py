@@ -30,7 +30,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import re
 import shutil
 import time
 from collections import Counter
@@ -41,14 +40,13 @@ from typing import Any
 
 import numpy as np
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.utils.constants import ACTION, HF_LEROBOT_HOME, OBS_IMAGE, OBS_STATE
+from lerobot.utils.constants import ACTION, OBS_IMAGE, OBS_STATE
 from tqdm import tqdm
 
 from lerobot_pad.atomic import write_text
 from lerobot_pad.compat import finish_dataset, resume_dataset
+from lerobot_pad.datasets.bridge.config import ConvertConfig
 from lerobot_pad.datasets.bridge.raw import (
-    DEFAULT_CAMERA,
-    DEFAULT_REPO_ID,
     FPS,
     POSE_DIM,
     POSE_NAMES,
@@ -89,49 +87,6 @@ def bridge_features(image_shape: tuple[int, int, int], encode_videos: bool = Fal
         ACTION: {"dtype": "float32", "shape": (POSE_DIM,), "names": POSE_NAMES},
         POSE_IS_PAD: {"dtype": "bool", "shape": (1,), "names": None},
     }
-
-
-@dataclass
-class ConvertConfig:
-    """A conversion run; see `lerobot_pad.cli.convert_bridge` for what each field means."""
-
-    raw_dir: str | Path
-    root: str | Path | None = None
-    repo_id: str = DEFAULT_REPO_ID
-    camera: str = DEFAULT_CAMERA
-    image_size: int | None = None
-    video_only: bool = False
-    encode_videos: bool = False
-    workers: int = 2
-    max_trajectories: int | None = None
-    progress: bool = True
-
-    @property
-    def dataset_root(self) -> Path:
-        return Path(self.root) if self.root is not None else HF_LEROBOT_HOME / self.repo_id
-
-    @property
-    def settings(self) -> dict[str, Any]:
-        """What bridge_conversion.json records, and a rerun must repeat."""
-        return {
-            "camera": self.camera,
-            "image_size": self.image_size,
-            "video_only": self.video_only,
-            "encode_videos": self.encode_videos,
-        }
-
-    def validate(self) -> None:
-        """Raises BridgeError naming the bad value."""
-        if not re.fullmatch(r"images\d+", self.camera):
-            raise BridgeError(
-                f"--camera must name an RGB camera folder (images0, images1, ...), got {self.camera!r}."
-            )
-        if self.image_size is not None and not 8 <= self.image_size <= 4096:
-            raise BridgeError(f"--image_size must be between 8 and 4096, got {self.image_size}.")
-        if self.workers < 0:
-            raise BridgeError(f"--workers must be 0 (read in this process) or more, got {self.workers}.")
-        if self.max_trajectories is not None and self.max_trajectories < 1:
-            raise BridgeError(f"--max_trajectories must be at least 1, got {self.max_trajectories}.")
 
 
 @dataclass
@@ -235,7 +190,7 @@ class _BridgeWriter:
                 "written. Pick another --dataset.root."
             )
         dataset = open_local(
-            self.config.repo_id, root, DatasetMismatchError,
+            self.config.dataset.repo_id, root, DatasetMismatchError,
             "probably left by a run killed with SIGKILL or out of disk; nothing was written. Move it away or "
             "pick another --dataset.root.",
         )
@@ -262,7 +217,7 @@ class _BridgeWriter:
             if self.root.exists():  # empty
                 shutil.rmtree(self.root)
             self.dataset = LeRobotDataset.create(
-                self.config.repo_id,
+                self.config.dataset.repo_id,
                 fps=FPS,
                 features=bridge_features(image_shape, self.config.encode_videos),
                 root=self.root,
@@ -274,7 +229,7 @@ class _BridgeWriter:
             self.image_shape = image_shape
             self.created = True
         elif not self.created and not self.appending:  # opened to read what it holds: reopen to append
-            self.dataset = resume_dataset(self.config.repo_id, self.root, IMAGE_WRITER_THREADS)
+            self.dataset = resume_dataset(self.config.dataset.repo_id, self.root, IMAGE_WRITER_THREADS)
             self.appending = True
         return self.dataset
 
@@ -378,7 +333,7 @@ def convert(config: ConvertConfig) -> ConversionSummary:
         f"Converting {len(todo)} trajectories into {writer.root} with {workers or 'no'} worker processes."
     )
     start = time.perf_counter()
-    bar = tqdm(total=len(todo), desc="trajectories", unit="traj", disable=not config.progress)
+    bar = tqdm(total=len(todo), desc="trajectories", unit="traj", disable=config.no_progress)
     with InterruptGuard() as guard:
         try:
             with closing(read_trajectories(todo, settings, workers)) as results:

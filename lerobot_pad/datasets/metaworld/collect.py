@@ -12,20 +12,13 @@ import logging
 import shutil
 import time
 from contextlib import closing
-from dataclasses import dataclass, field
-from pathlib import Path
 
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
-from lerobot.utils.constants import HF_LEROBOT_HOME
 
 from lerobot_pad.compat import resume_dataset
 from lerobot_pad.datasets.interrupts import InterruptGuard
-from lerobot_pad.datasets.metaworld.recording import (
-    ENV_IMAGE_SIZE,
-    EpisodeRequest,
-    RecordingSettings,
-    record_slots,
-)
+from lerobot_pad.datasets.metaworld.config import CollectConfig
+from lerobot_pad.datasets.metaworld.recording import EpisodeRequest, record_slots
 from lerobot_pad.datasets.metaworld.summary import CollectionSummary, ProgressBars, TaskTally
 from lerobot_pad.datasets.metaworld.writer import (
     CollectionError,
@@ -36,64 +29,11 @@ from lerobot_pad.datasets.metaworld.writer import (
     saved_episodes_per_task,
     write_episode,
 )
-from lerobot_pad.metaworld.constants import DEFAULT_REPO_ID
 from lerobot_pad.metaworld.rendering import check_rendering
-from lerobot_pad.metaworld.scene import SCENES, record_scene, recorded_scene
-from lerobot_pad.metaworld.tasks import (
-    ALL_TASKS,
-    INSTRUCTION_SOURCES,
-    InstructionSource,
-    resolve_tasks,
-    task_instruction,
-)
+from lerobot_pad.metaworld.scene import record_scene, recorded_scene
+from lerobot_pad.metaworld.tasks import ALL_TASKS, resolve_tasks, task_instruction
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass
-class CollectConfig:
-    """A collection run; see `lerobot_pad.cli.collect_metaworld` for what each field means."""
-
-    tasks: str
-    episodes_per_task: int = 50
-    root: str | Path | None = None
-    repo_id: str = DEFAULT_REPO_ID
-    instruction: InstructionSource = "env"
-    workers: int = 2
-    video: bool = False
-    image_writer_threads: int = 4
-    progress: bool = True
-    recording: RecordingSettings = field(default_factory=RecordingSettings)
-
-    @property
-    def dataset_root(self) -> Path:
-        return Path(self.root) if self.root is not None else HF_LEROBOT_HOME / self.repo_id
-
-    def validate(self) -> None:
-        """Raises CollectionError naming the bad value."""
-        if self.episodes_per_task < 1:
-            raise CollectionError(f"--episodes_per_task must be at least 1, got {self.episodes_per_task}.")
-        if self.workers < 0:
-            raise CollectionError(
-                f"--workers must be 0 (record in this process) or more, got {self.workers}."
-            )
-        if not 8 <= self.recording.image_size <= ENV_IMAGE_SIZE:
-            raise CollectionError(
-                f"--image_size must be between 8 and {ENV_IMAGE_SIZE} (LeRobot's env renders "
-                f"{ENV_IMAGE_SIZE}x{ENV_IMAGE_SIZE}), got {self.recording.image_size}."
-            )
-        if self.recording.max_episode_steps is not None and self.recording.max_episode_steps < 1:
-            raise CollectionError(
-                f"--max_episode_steps must be at least 1, got {self.recording.max_episode_steps}."
-            )
-        if self.recording.max_attempts < 1:
-            raise CollectionError(f"--max_attempts must be at least 1, got {self.recording.max_attempts}.")
-        if self.recording.scene not in SCENES:
-            raise CollectionError(f"--scene must be one of {SCENES}, got {self.recording.scene!r}.")
-        if self.instruction not in INSTRUCTION_SOURCES:
-            raise CollectionError(
-                f"--instruction must be one of {INSTRUCTION_SOURCES}, got {self.instruction!r}."
-            )
 
 
 def collect(config: CollectConfig) -> CollectionSummary:
@@ -115,13 +55,13 @@ def collect(config: CollectConfig) -> CollectionSummary:
     config.validate()
     check_rendering()
     root = config.dataset_root
-    features = metaworld_features(config.recording.image_size, config.video, config.recording.depth)
+    features = metaworld_features(config.image_size, config.video, config.depth)
     instructions = {task: task_instruction(task, config.instruction) for task in tasks}
 
-    existing = open_existing_dataset(config.repo_id, root, features)
-    if existing is not None and (found := recorded_scene(root)) != config.recording.scene:
+    existing = open_existing_dataset(config.dataset.repo_id, root, features)
+    if existing is not None and (found := recorded_scene(root)) != config.scene:
         raise CollectionError(
-            f"{root} holds demos rendered in the {found} scene; --scene {config.recording.scene} would mix two "
+            f"{root} holds demos rendered in the {found} scene; --scene {config.scene} would mix two "
             f"pictures in one dataset. Pass --scene {found}, or collect into another --dataset.root."
         )
     saved_before = (
@@ -139,12 +79,12 @@ def collect(config: CollectConfig) -> CollectionSummary:
 
     root_existed = root.exists()
     if existing is not None:
-        dataset = resume_dataset(config.repo_id, root, config.image_writer_threads)
+        dataset = resume_dataset(config.dataset.repo_id, root, config.image_writer_threads)
     else:
         if root_existed:  # empty, or a dataset without episodes (left by a killed run)
             shutil.rmtree(root)
-        dataset = create_dataset(config.repo_id, root, features, config.image_writer_threads)
-        record_scene(root, config.recording.scene)
+        dataset = create_dataset(config.dataset.repo_id, root, features, config.image_writer_threads)
+        record_scene(root, config.scene)
     try:
         _record_into(dataset, requests, instructions, config, summary)
     finally:
@@ -169,7 +109,7 @@ def _record_into(
         f"tasks into {dataset.root} with {workers or 'no'} worker processes."
     )
     start = time.perf_counter()
-    with InterruptGuard() as guard, ProgressBars(summary, enabled=config.progress) as progress:
+    with InterruptGuard() as guard, ProgressBars(summary, enabled=not config.no_progress) as progress:
         try:
             with closing(record_slots(requests, config.recording, workers)) as results:
                 for result in results:

@@ -24,6 +24,7 @@ from lerobot_pad.datasets.mixing.plan import (  # noqa: F401 (the package's name
     MixConfig,
     MixingError,
     MixPlan,
+    MixSettings,
     PlanMismatchError,
     PlannedEpisode,
     SourceSpec,

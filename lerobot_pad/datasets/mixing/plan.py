@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lerobot_pad.datasets.settings import switch
+
 FRACTION_TOLERANCE = 0.01  # repeat counts this close to the best fraction compete on the video they use
 ROBOT = 0  # source index of the robot dataset in a plan; video sources are 1, 2, ...
 
@@ -57,22 +59,39 @@ class SourceSpec:
         return cls(Path(root), repo_id.strip() or f"local/{Path(root).name}", camera, stride, per_task, skip_per_task)
 
 
-@dataclass(frozen=True)
-class MixConfig:
-    """A mixing run; see the CLI (`lerobot_pad.cli.mix_datasets`) for what each field means."""
+@dataclass(frozen=True, kw_only=True)
+class MixSettings:
+    """How a mixture is made, whatever its sources: the fields `MixConfig` and the CLI's settings
+    (`lerobot_pad.cli.mix_datasets.MixDatasetsConfig`, parsed by draccus: each field is a flag, the comment
+    above it the flag's help) share."""
+
+    # Share of robot frames (= robot sampling ratio); the paper: 0.7.
+    robot_fraction: float = 0.7
+    # Side of the square output images (default: the robot camera's).
+    image_size: int | None = None
+    # Resample every video to the robot's fps (frames repeated or skipped), so that horizons in seconds
+    # (--policy.frame_interval_s) are the same future in every source.
+    match_fps: bool = switch()
+    # Most times a robot episode is written.
+    max_robot_repeats: int = 10
+    # Seed of the video episodes' order.
+    seed: int = 0
+    # Decoder of video-stored sources (pyav or torchcodec; torchcodec, LeRobot's default, cannot load FFmpeg on some
+    # machines).
+    video_backend: str = "pyav"
+    # Threads writing PNG frames.
+    image_writer_threads: int = 4
+
+
+@dataclass(frozen=True, kw_only=True)
+class MixConfig(MixSettings):
+    """A mixing run: the sources as `SourceSpec`s, the output and the shared settings."""
 
     robot: SourceSpec
     videos: tuple[SourceSpec, ...]
     root: Path
     repo_id: str
-    robot_fraction: float = 0.7
-    image_size: int | None = None  # None: the robot camera's size
-    max_robot_repeats: int = 10
-    seed: int = 0
-    video_backend: str = "pyav"  # torchcodec, LeRobot's default, cannot load FFmpeg on some machines
-    image_writer_threads: int = 4
     progress: bool = True
-    match_fps: bool = False  # resample the video sources to the robot's fps (frames repeated or skipped)
 
     def validate(self) -> None:
         """Raises MixingError naming the bad value."""
