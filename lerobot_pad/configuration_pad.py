@@ -333,6 +333,8 @@ class PadConfig(PreTrainedConfig):
             raise ValueError(
                 f"extra_size ({self.extra_size}) must be a multiple of extra_patch_size ({self.extra_patch_size})."
             )
+        if self.input_features:  # a checkpoint's config.json: older ones declare every dataset feature
+            self.keep_read_features()
 
     # --- Horizons in seconds --------------------------------------------------------------------------
     @property
@@ -527,6 +529,29 @@ class PadConfig(PreTrainedConfig):
             raise ValueError(
                 f"extra_feature {self.extra_feature!r} is not an input feature: {self._feature_names()}."
             )
+        self.keep_read_features()
+
+    @property
+    def read_feature_keys(self) -> list[str]:
+        """The input features PAD reads: its cameras, observation.state and the extra modality, if any."""
+        keys = [*self.camera_keys, OBS_STATE]
+        return keys + [self.extra_feature] if self.extra_feature is not None else keys
+
+    def keep_read_features(self) -> list[str]:
+        """Drops from `input_features` what PAD never reads (e.g. Meta-World's 39-d
+        observation.environment_state, a depth image that is no extra modality) and returns the dropped keys.
+
+        A checkpoint declares only the features it needs, so that LeRobot's deployment (lerobot-rollout's and
+        lerobot-eval's `validate_checkpoint`, the remote server's feature contract) asks a robot for nothing
+        more. Called when the policy is built on a dataset and when an (older) config.json is read."""
+        read = set(self.read_feature_keys)
+        if not read <= set(self.input_features):  # a camera or the state is missing: validate_features says which
+            return []
+        dropped = [key for key in self.input_features if key not in read]
+        if dropped:
+            logging.info("PAD reads %s; not declared as inputs: %s", sorted(read & set(self.input_features)), dropped)
+            self.input_features = {key: ft for key, ft in self.input_features.items() if key in read}
+        return dropped
 
     def _feature_names(self) -> list[str]:
         return sorted({**(self.input_features or {}), **(self.output_features or {})})
