@@ -35,7 +35,7 @@ from lerobot_pad.checkpoints import (
 )
 from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.control.executors import RobotUnits, make_executor
-from lerobot_pad.diffusion import NoiseSchedule, PadDiffusion, PadPrediction
+from lerobot_pad.diffusion import Inpainting, NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.inputs import FrozenEncoders, PadInputs
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
@@ -127,6 +127,8 @@ class PadPolicy(PreTrainedPolicy):
         self._normalizers: dict[tuple, object] = {}  # LeRobot steps over the kept statistics, built once
         self.executor = make_executor(config, RobotUnits(self.unnormalize_state, self.normalize_action))
         self.last_prediction: PadPrediction | None = None
+        self._rtc_processor = None  # LeRobot's RTC helper, built on the first RTC plan (init_rtc_processor)
+        self._rtc_logged = False
         self._loss_sums: dict[str, float] = {}  # per-modality losses since the last log
         self._loss_count = 0
         self.reset()
@@ -232,7 +234,8 @@ class PadPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict(
-        self, batch: dict[str, Tensor], num_inference_steps: int | None = None, mode: str = "policy"
+        self, batch: dict[str, Tensor], num_inference_steps: int | None = None, mode: str = "policy",
+        inpaint: dict[str, Inpainting] | None = None,
     ) -> PadPrediction:
         """One joint denoising from the current observation: future poses and image latents.
 
@@ -245,6 +248,8 @@ class PadPolicy(PreTrainedPolicy):
         return the given modality as it is.
         Modes other than "policy" are what a model trained with `noise_levels="independent"` learned; a
         shared-noise model runs them by inpainting, less well.
+        inpaint: values held fixed in the denoised modalities (`PadDiffusion.sample`), e.g. the pose targets'
+        committed actions of Real-Time Chunking (`predict_action_chunk`).
         """
         c, s = self.config, self.spec
         if mode == "policy":
@@ -265,7 +270,9 @@ class PadPolicy(PreTrainedPolicy):
             current = {k: v.repeat_interleave(n, 0) for k, v in current.items()}
             present = {k: v.repeat_interleave(n, 0) for k, v in present.items()}
             text = text.repeat_interleave(n, 0)
-        x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given, model=self.acting_model)
+            inpaint = {k: Inpainting(v.value.repeat_interleave(n, 0), v.weight) for k, v in (inpaint or {}).items()}
+        x = self.diffusion.sample(shapes, current, present, text, steps, mode=mode, given=given, model=self.acting_model,
+                                  inpaint=inpaint)
         if n > 1:  # the poses' mean over the n draws; the first draw's frames
             x = {k: v.view(b, n, *v.shape[1:]).mean(1) if k == POSE else v.view(b, n, *v.shape[1:])[:, 0]
                  for k, v in x.items()}
@@ -291,16 +298,97 @@ class PadPolicy(PreTrainedPolicy):
 
     @torch.no_grad()
     def predict_action_chunk(
-        self, batch: dict[str, Tensor], num_inference_steps: int | None = None, **kwargs
+        self,
+        batch: dict[str, Tensor],
+        num_inference_steps: int | None = None,
+        *,
+        inference_delay: int = 0,
+        prev_chunk_left_over: Tensor | None = None,
+        **kwargs,
     ) -> Tensor:
-        """(B, action_horizon, action_dim) normalised actions (pose_target="action")."""
+        """(B, chunk_size, action_dim) normalised actions (pose_target="action"): one plan.
+
+        Real-Time Chunking (LeRobot 0.7's `lerobot-rollout --inference.type=rtc`): `prev_chunk_left_over`
+        ((T, action_dim) or (B, T, action_dim), normalised) are the previous plan's actions not yet executed
+        when this one started, `inference_delay` how many of them the robot executes while it is denoised.
+        They are inpainted into the pose token at every denoising step (`PadDiffusion.sample`'s `inpaint`),
+        weighted by LeRobot's RTC prefix weights (`RTCProcessor.get_prefix_weights` of the rollout's
+        `rtc_config`: 1 for the first `inference_delay` actions, which come back exactly as given, then
+        falling to 0 at `execution_horizon`), so the new plan continues the committed actions; the rest of
+        the chunk and the imagined frames are denoised conditioned on them. docs/own_robot.md, "Deploy",
+        argues this choice against LeRobot's guidance for flow policies.
+        """
         if self.config.pose_target != "action":
             raise NotImplementedError(
                 "With pose_target='state' PAD predicts future poses, not actions: use select_action, whose "
                 "executor turns them into actions, or predict() for the raw poses."
             )
-        self.last_prediction = self.predict(batch, num_inference_steps)
+        inpaint = None
+        if prev_chunk_left_over is not None and prev_chunk_left_over.numel():
+            inpaint = {POSE: self.committed_actions(prev_chunk_left_over, inference_delay, len(batch[OBS_STATE]))}
+        self.last_prediction = self.predict(batch, num_inference_steps, inpaint=inpaint)
         return self.last_prediction.poses
+
+    # --- Real-Time Chunking (LeRobot 0.7's lerobot-rollout --inference.type=rtc) --------------------------
+    def supports_rtc(self) -> bool:
+        """PAD continues the committed actions of the previous plan (`predict_action_chunk`) when it plans
+        actions (pose_target="action")."""
+        return self.config.pose_target == "action"
+
+    def init_rtc_processor(self) -> None:
+        """LeRobot's RTC helper for the rollout's `config.rtc_config` (lerobot-rollout sets it, then calls
+        this); PAD uses its prefix weights."""
+        from lerobot.policies.rtc.configuration_rtc import RTCConfig
+        from lerobot.policies.rtc.modeling_rtc import RTCProcessor
+
+        rtc_config = getattr(self.config, "rtc_config", None) or RTCConfig()
+        if rtc_config.mode != "guided":
+            raise ValueError(
+                f"PAD runs RTC by inpainting at inference time, LeRobot's 'guided' mode; --inference.rtc.mode="
+                f"{rtc_config.mode} needs a checkpoint trained for it: drop the flag (the default is guided)."
+            )
+        self._rtc_processor = RTCProcessor(rtc_config)
+
+    def committed_actions(self, left_over: Tensor, inference_delay: int, batch_size: int) -> Inpainting:
+        """The previous plan's left-over actions as the pose token's inpainting: values (B, horizon *
+        action_dim), the left-over padded with zeros to the chunk, and their RTC prefix weights."""
+        horizon, dim = self.pose_shape
+        left_over = left_over if left_over.ndim == 3 else left_over.unsqueeze(0)
+        if left_over.shape[-1] != dim or left_over.shape[0] not in (1, batch_size):
+            raise ValueError(f"prev_chunk_left_over {tuple(left_over.shape)} must be (T, {dim}) or ({batch_size}, T, "
+                             f"{dim}): the previous plan's actions not yet executed, normalised.")
+        if inference_delay < 0:
+            raise ValueError(f"inference_delay must be >= 0, got {inference_delay}.")
+        if self._rtc_processor is None:
+            self.init_rtc_processor()
+        left_over = left_over[:, :horizon].to(self.optimizer_steps.device, torch.float32)
+        known = left_over.shape[1]
+        rtc = self._rtc_processor.rtc_config
+        weights = self._rtc_processor.get_prefix_weights(inference_delay, min(rtc.execution_horizon, known), horizon)
+        if not self._rtc_logged:
+            logging.info("PAD RTC: a plan of %d actions continues %d left-over ones, %d of them held (inference delay), "
+                         "the rest weighted %s up to execution_horizon %d.", horizon, known, min(inference_delay, known),
+                         rtc.prefix_attention_schedule, rtc.execution_horizon)
+            self._rtc_logged = True
+        value = torch.zeros(batch_size, horizon, dim, device=left_over.device)
+        value[:, :known] = left_over
+        weight = weights.to(left_over.device).view(1, horizon, 1).expand(1, horizon, dim)
+        return Inpainting(value.flatten(1), weight.flatten(1))
+
+    def chunk_inference_spec(self):
+        """What LeRobot 0.7's chunk runners (rtc, remote) may ask of PAD: plans of `chunk_size` actions from
+        the current observation alone (the k+1 frames of `observation_delta_indices` are training's),
+        `n_action_steps` of them executed per plan, plain or with guided RTC."""
+        from lerobot.policies.chunk import ChunkPolicySpec, ExecutionMode
+
+        c = self.config
+        if c.pose_target != "action":
+            raise ValueError(
+                "with pose_target='state' PAD plans future poses that its pose controller follows one env step at "
+                "a time (select_action), so it has no action chunk to run asynchronously."
+            )
+        return ChunkPolicySpec(prediction_steps=c.chunk_size, execution_steps=c.n_action_steps,
+                               modes=(ExecutionMode.CHUNK, ExecutionMode.RTC_GUIDED))
 
     @torch.no_grad()
     def select_action(self, batch: dict[str, Tensor], **kwargs) -> Tensor:
@@ -355,7 +443,7 @@ def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> No
     if image.latent_size % config.patch_size:
         raise ValueError(f"The image latent ({image.latent_size}) is not a multiple of patch_size {config.patch_size}.")
     patch_numbers = (config.n_future_frames + 1) * image.latent_channels * config.patch_size**2
-    if patch_numbers > config.hidden_size:
+    if patch_numbers > config.hidden_size and config.n_future_frames > 0:  # frames to imagine
         logging.warning(
             "PAD: an image token carries %d numbers (k+1=%d latents x %d channels x patch %d^2) but "
             "hidden_size is %d: the denoiser cannot pass the noise through at high noise levels and its "

@@ -78,27 +78,58 @@ def _flag_values(flags: list[str]) -> dict[str, list[str]]:
 @pytest.mark.parametrize("budget", [Budget(), Budget(image_size=64, batch_size=8, num_workers=0)])
 def test_every_method_gets_the_shared_fields_from_the_budget(tmp_path, budget):
     table = protocol.sweeps(budget)
-    assert {len(configs) for configs in table.values()} == {3}  # the same tuning budget for every method
+    assert {len(configs) for configs in table.values()} == {6}  # the same tuning budget for every method
+    for method in METHODS:  # every method is tried at PAD's pixels and at 48
+        assert {protocol.frame_side(c, budget) for c in table[method]} >= {32, 48}, method
     for split in (TUNING, HELDOUT):
         datasets = set()
         for method in METHODS:
             for config in table[method]:
+                side = protocol.frame_side(config, budget)
                 run = TrainingRun(split, method, config, split.train_seeds[0])
                 flags = _flag_values(protocol.train_flags(run, budget, tmp_path / "data", tmp_path / "cfg",
                                                           tmp_path / "out"))
                 for key in SHARED_FLAGS:
-                    if key != "--save_freq":
+                    if key not in ("--save_freq", "--policy.latent_cache"):
                         assert len(flags[key]) == 1, (config, key)
+                # PAD builds its own latent cache, beside its run; the baselines have none
+                assert flags.get("--policy.latent_cache") == ([str(tmp_path / "out.latents")] if method == "pad" else None)
                 assert flags["--batch_size"] == [str(budget.batch_size)]
                 assert flags["--num_workers"] == [str(budget.num_workers)]
                 assert flags["--seed"] == [str(split.train_seeds[0])]
                 marks = budget.cpu_minutes if split is HELDOUT else budget.tuning_cpu_minutes
                 assert flags["--checkpoint_cpu_minutes"] == [",".join(f"{m:g}" for m in marks)]
                 for features in flags.get("--policy.input_features", []):  # the baselines see the stored frames
-                    assert json.loads(features)["observation.image"]["shape"] == [3, budget.image_size,
-                                                                                   budget.image_size]
+                    assert json.loads(features)["observation.image"]["shape"] == [3, side, side]
+                for resize in flags.get("--policy.resize_shape", []):  # DP resizes to its own side: a no-op
+                    assert resize == f"[{side},{side}]"
+                folder = split.name if side == budget.image_size else f"{split.name}_{side}"
+                assert flags["--dataset.root"] == [str(tmp_path / "data" / folder)], config
                 datasets.add((flags["--dataset.root"][0], flags["--dataset.repo_id"][0]))
-        assert datasets == {(str(tmp_path / "data" / split.name), split.repo_id)}
+        assert len(datasets) == len({protocol.frame_side(c, budget) for t in table.values() for c in t})
+
+
+def test_dp_samples_with_ddim_and_pose_only_pad_predicts_no_frame():
+    budget = Budget()
+    for flags in protocol.sweeps(budget)["diffusion"].values():
+        assert "--policy.noise_scheduler_type=DDIM" in flags
+    name, flags = protocol.pose_only("pad_frames2_32", budget)
+    assert name == "pad_pose_only_32" and protocol.frame_side(name, budget) == 32
+    assert flags[-2:] == ("--policy.n_future_frames=0", "--policy.action_horizon=12")  # 2 frames x 6: its chunk
+    assert protocol.pose_only("pad_48", budget)[0] == "pad_pose_only_48"
+
+
+def test_the_methods_order_rotates_across_seeds():
+    runs = protocol.heldout_runs({"pad": "pad_32", "diffusion": "dp_48", "act": "act_32"})
+    orders = [[r.config for r in runs if r.seed == seed] for seed in HELDOUT.train_seeds]
+    assert len(HELDOUT.train_seeds) == 5 and all(len(o) == 4 for o in orders)
+    firsts = [o[0] for o in orders]
+    assert set(firsts) == {"pad_32", "dp_48", "act_32", "pad_pose_only_32"}  # each leads a seed
+    lasts = [o[-1] for o in orders]
+    assert len(set(lasts)) == 4  # and none is always last (beside the others' evaluations)
+    tuning = protocol.tuning_runs(Budget())
+    assert [r.method for r in tuning if r.seed == 1000][:3] != [r.method for r in tuning if r.seed == 1001][:3]
+    assert len(tuning) == 6 * 3 * len(TUNING.train_seeds)
 
 
 @pytest.mark.parametrize("flag", ["--batch_size=256", "--checkpoint_cpu_minutes=5,80", "--cpu_speed=2"])
@@ -285,7 +316,7 @@ def test_the_benchmark_measures_the_machine_once_and_passes_its_speed(tmp_path, 
     assert len(calls) == 1  # kept in machine.json for the same processor
     assert cli.machine_speed(tmp_path, 0.9) == 0.9
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget(), cpu_speed=1.7)
-    job = train_job(layout, TrainingRun(TUNING, "pad", "pad", 1000))
+    job = train_job(layout, TrainingRun(TUNING, "pad", "pad_32", 1000))
     job.prepare(job)
     assert job.cmd[-2:] == ["--checkpoint_cpu_minutes=10,20", "--cpu_speed=1.7"]
     monkeypatch.undo()
@@ -572,16 +603,16 @@ def test_jobs_run_one_per_pinned_core_in_order_after_what_they_need(tmp_path, ca
 
 def test_a_seeds_trainings_come_before_its_evaluations_and_seeds_stay_in_order(tmp_path):
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
-    runs = protocol.heldout_runs({"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"})
+    runs = protocol.heldout_runs({"pad": "pad_32", "diffusion": "dp_64", "act": "act_96"})
     seeded = [(run.seed, job) for run in runs for job in (train_job(layout, run), *eval_jobs(layout, run))]
     names = [job.name for job in trainings_first(seeded)]
     assert sorted(names) == sorted(job.name for _, job in seeded)  # every job once
     seed_of = {job.name: seed for seed, job in seeded}
     assert [seed_of[n] for n in names] == sorted(seed_of[n] for n in names)  # seed by seed
     first_seed = [n for n in names if seed_of[n] == 1]
-    assert first_seed[:3] == [f"train/{run.name}" for run in runs[:3]]  # all three trainings, in order
-    assert all(n.startswith("eval/") for n in first_seed[3:])
-    assert first_seed[3:] == [job.name for seed, job in seeded if seed == 1 and job.name.startswith("eval/")]
+    assert first_seed[:4] == [f"train/{run.name}" for run in runs[:4]]  # all four trainings, in order
+    assert all(n.startswith("eval/") for n in first_seed[4:])
+    assert first_seed[4:] == [job.name for seed, job in seeded if seed == 1 and job.name.startswith("eval/")]
 
     finished: set[str] = set()  # two cores: the third training takes the first free core
     started: list[str] = []
@@ -594,12 +625,12 @@ def test_a_seeds_trainings_come_before_its_evaluations_and_seeds_stay_in_order(t
     after = {job.name: job.after for _, job in seeded}
     jobs = [Job(n, [n], tmp_path / "log", lambda n=n: n in finished, after=after[n]) for n in first_seed]
     run_jobs(jobs, cores=[0, 1], launch=launch, sleep=lambda s: None)
-    assert started[:3] == first_seed[:3]
+    assert started[:4] == first_seed[:4]
 
 
 def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks_checkpoint(tmp_path):
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
-    run = TrainingRun(TUNING, "act", "act_chunk20", 1000)
+    run = TrainingRun(TUNING, "act", "act_96", 1000)
     job = train_job(layout, run)
     job.prepare(job)
     assert "--resume=true" not in job.cmd and "--policy.type=act" in job.cmd
@@ -640,7 +671,8 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
     log = Path(next(a.split("=", 1)[1] for a in first.cmd if a.startswith("--episode_log=")))
     log.parent.mkdir(parents=True, exist_ok=True)
     (log.parent / "eval_info.json").write_text("{}")
-    rows = [{"task": TUNING.tasks[0], "episode": e, "ended": True, "image_size": None} for e in range(5)]
+    rows = [{"task": TUNING.tasks[0], "episode": e, "ended": True, "image_size": None, "scene": TUNING.scene}
+            for e in range(Budget().tuning_eval_episodes)]
     log.write_text("".join(json.dumps(r) + "\n" for r in rows))
     assert not first.done()  # an evaluation on the env's own frames is redone
     log.write_text("".join(json.dumps({**r, "image_size": Budget().image_size}) + "\n" for r in rows))
@@ -649,14 +681,14 @@ def test_a_cut_training_resumes_from_its_last_checkpoint_and_evals_use_the_marks
 
 def test_a_cut_evaluation_goes_on_after_the_episodes_it_finished(tmp_path):
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
-    run = TrainingRun(HELDOUT, "pad", "pad", 1)
+    run = TrainingRun(HELDOUT, "pad", "pad_32", 1)
     out = layout.train_dir(run)
     row = CpuCheckpoint(10.0, 40, 601.0, 700.0, 0.01, 0.5, str(out / "checkpoints" / "000040"), cpu_speed=1.0)
     write_ledger(out, [10, 20, 40], [row])
     jobs = eval_jobs(layout, run)
     assert [j.name.split("/")[-2] for j in jobs[::len(HELDOUT.tasks)]] == ["cpu40min", "cpu20min", "cpu10min"]
     job = jobs[-len(HELDOUT.tasks)]  # the 10-minute mark, the first task
-    seed, n, size, task = HELDOUT.eval_seed, Budget().eval_episodes, Budget().image_size, HELDOUT.tasks[0]
+    seed, n, size, task = HELDOUT.eval_seed, Budget().eval_episodes, protocol.frame_side(run.config, Budget()), HELDOUT.tasks[0]
     job.prepare(job)
     assert f"--seed={seed}" in job.cmd and f"--eval.n_episodes={n}" in job.cmd
 
@@ -830,52 +862,66 @@ def _episode(split, config, seed, mark, task, episode, success):
     return {"split": split, "method": next(m for m, c in protocol.sweeps(Budget()).items() if config in c),
             "config": config, "seed": seed, "mark_minutes": mark, "step": 100, "cpu_s": 60.0 * mark, "task": task,
             "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]",
-            "image_size": Budget().image_size, "scene": protocol.SPLITS[split].scene}
+            "image_size": protocol.frame_side(config, Budget()), "scene": protocol.SPLITS[split].scene}
 
 
 def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_mean_and_range(tmp_path):
     budget = Budget()
     rows = []
-    rates = {"pad": 0.2, "pad_lr3e-4": 0.4, "pad_actions8": 0.6, "dp_96": 0.6}
+    rates = {"pad_32": 0.2, "pad_lr3e-4_32": 0.4, "pad_actions8_32": 0.6, "dp_48": 0.6}
     for configs in protocol.sweeps(budget).values():
         for config in configs:
             for mark in budget.tuning_cpu_minutes:  # only the evaluated mark counts
                 for task in TUNING.tasks:
                     rate = rates.get(config, 0.4) if mark == budget.tuning_eval_minutes else 1.0 - rates.get(config, 0.4)
-                    rows += [_episode("tuning", config, 1000, mark, task, e, int(e < 5 * rate)) for e in range(5)]
+                    n = budget.tuning_eval_episodes
+                    rows += [_episode("tuning", config, seed, mark, task, e, int(e < n * rate))
+                             for seed in TUNING.train_seeds for e in range(n)]
     chosen = winners(rows, budget, TUNING.tasks)
-    assert chosen["pad"]["config"] == "pad_actions8" and chosen["diffusion"]["config"] == "dp_96"
-    assert chosen["act"]["config"] == "act_chunk20"  # a tie: the first in the sweep's order
+    assert chosen["pad"]["config"] == "pad_actions8_32" and chosen["diffusion"]["config"] == "dp_48"
+    assert chosen["act"]["config"] == "act_96"  # a tie: the first in the sweep's order
     assert winners(rows[:-1][:10], budget, TUNING.tasks) == {}  # incomplete: no winner
+    # a configuration evaluated with one tuning seed only does not choose: its method has no winner yet
+    one_seed = [r for r in rows if not (r["config"] == "pad_small_32" and r["seed"] == TUNING.train_seeds[1])]
+    assert "pad" not in winners(one_seed, budget, TUNING.tasks) and "act" in winners(one_seed, budget, TUNING.tasks)
+    # the mean over both seeds decides: pad_small_32 best with one seed, beaten over the two
+    boosted = [dict(r, success=1) if r["config"] == "pad_small_32" and r["seed"] == TUNING.train_seeds[0] else
+               dict(r, success=0) if r["config"] == "pad_small_32" else r for r in rows]
+    assert winners(boosted, budget, TUNING.tasks)["pad"]["config"] == "pad_actions8_32"  # 0.5 against 0.6
 
-    held = [_episode("heldout", "pad", seed, 10.0, task, e, int(e < seed * 2)) for seed in (1, 2, 3)
+    held = [_episode("heldout", "pad_32", seed, 10.0, task, e, int(e < seed * 2)) for seed in (1, 2, 3)
             for task in HELDOUT.tasks for e in range(10)]
-    table = heldout_markdown(held, {"pad": "pad"}, [10.0], HELDOUT.tasks)
-    assert "| pad | pad | 10 | 3 | 40% (20-60) |" in table
-    partial = held + [_episode("heldout", "pad", 4, 10.0, HELDOUT.tasks[0], e, 1) for e in range(10)]
-    assert heldout_markdown(partial, {"pad": "pad"}, [10.0], HELDOUT.tasks) == table  # seed 4 lacks 3 tasks
-    assert "| pad |" not in heldout_markdown(held[:10], {"pad": "pad"}, [10.0], HELDOUT.tasks)  # no seed complete
+    table = heldout_markdown(held, {"pad": "pad_32"}, [10.0], HELDOUT.tasks)
+    assert "| pad | pad_32 | 10 | 3 | 40% (20-60) |" in table
+    partial = held + [_episode("heldout", "pad_32", 4, 10.0, HELDOUT.tasks[0], e, 1) for e in range(10)]
+    assert heldout_markdown(partial, {"pad": "pad_32"}, [10.0], HELDOUT.tasks) == table  # seed 4 lacks 3 tasks
+    assert "| pad |" not in heldout_markdown(held[:10], {"pad": "pad_32"}, [10.0], HELDOUT.tasks)  # no seed complete
     written = write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     assert {p.name for p in written} >= {"episodes.csv", "training.csv", "winners.json", "results.md"}
-    assert "Paired" in (tmp_path / "results.md").read_text()
+    assert "Paired: every evaluated episode" in (tmp_path / "results.md").read_text()
+    # one run facing another initial state on an episode the others faced: the table says so
+    moved = [dict(r, initial_state="[99]") if r["seed"] == 3 and r["episode"] == 0 else r for r in held]
+    write_results(tmp_path, rows + moved, [], budget, TUNING.tasks, HELDOUT.tasks)
+    assert "NOT paired" in (tmp_path / "results.md").read_text()
+    write_results(tmp_path, rows + held, [], budget, TUNING.tasks, HELDOUT.tasks)
     # the winners' paired difference on the held-out episodes: PAD's winner at 40% against a DP that solves none
-    held_pad = [dict(r, config="pad_actions8") for r in held]
-    held_dp = [_episode("heldout", "dp_96", seed, 10.0, task, e, 0) for seed in (1, 2, 3) for task in HELDOUT.tasks
+    held_pad = [dict(r, config="pad_actions8_32") for r in held]
+    held_dp = [_episode("heldout", "dp_48", seed, 10.0, task, e, 0) for seed in (1, 2, 3) for task in HELDOUT.tasks
                for e in range(10)]
     # a fourth seed evaluated on the env's own frames does not count, and ACT lacks a task: no difference
-    on_env_frames = [dict(_episode("heldout", "dp_96", 4, 10.0, task, e, 1), image_size=None)
+    on_env_frames = [dict(_episode("heldout", "dp_48", 4, 10.0, task, e, 1), image_size=None)
                      for task in HELDOUT.tasks for e in range(10)]
-    act = [_episode("heldout", "act_chunk20", 1, 10.0, task, e, 1) for task in HELDOUT.tasks[:3] for e in range(10)]
+    act = [_episode("heldout", "act_96", 1, 10.0, task, e, 1) for task in HELDOUT.tasks[:3] for e in range(10)]
     write_results(tmp_path / "diff", rows + held_pad + held_dp + on_env_frames + act, [], budget, TUNING.tasks,
                   HELDOUT.tasks)
     text = (tmp_path / "diff" / "results.md").read_text()
-    assert "| pad_actions8 | dp_96 | 10 | 3 / 3 | 40 | +40.0 |" in text and "| pad_actions8 | act_chunk20 |" not in text
+    assert "| pad_actions8_32 | dp_48 | 10 | 3 / 3 | 40 | +40.0 |" in text and "| pad_actions8_32 | act_96 |" not in text
 
 
 def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_path):
     from lerobot_pad.evaluation.fair_results import read_csv
 
-    row = {"split": "tuning", "method": "pad", "config": "pad", "seed": 1000, "mark_minutes": 10.0, "step": 10,
+    row = {"split": "tuning", "method": "pad", "config": "pad_32", "seed": 1000, "mark_minutes": 10.0, "step": 10,
            "cpu_s": 600.0, "cpu_speed": 1.0, "wall_s": 700.0, "data_s": 0.1, "update_s": 1.0}
     unmeasured = dict(row, other_cores=None, stolen_cores=None)  # as gather gives a ledger without them
     write_results(tmp_path / "old", [], [unmeasured], Budget(), TUNING.tasks, HELDOUT.tasks)
@@ -900,17 +946,17 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
 
     budget = Budget()
     layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
-    done, cut = TrainingRun(TUNING, "pad", "pad", 1000), TrainingRun(TUNING, "act", "act_chunk20", 1000)
+    done, cut = TrainingRun(TUNING, "pad", "pad_32", 1000), TrainingRun(TUNING, "act", "act_96", 1000)
 
     def checkpoint_rows(config, marks):
-        method = "pad" if config == "pad" else "act"
+        method = "pad" if config == "pad_32" else "act"
         return [{"split": "tuning", "method": method, "config": config, "seed": 1000, "mark_minutes": m, "step": 10,
                  "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
                 for m in marks]
 
-    episodes = [_episode("tuning", "pad", 1000, budget.tuning_eval_minutes, t, e, 1) for t in TUNING.tasks
+    episodes = [_episode("tuning", "pad_32", 1000, budget.tuning_eval_minutes, t, e, 1) for t in TUNING.tasks
                 for e in range(budget.tuning_eval_episodes)]
-    training = checkpoint_rows("pad", budget.tuning_cpu_minutes) + checkpoint_rows("act_chunk20", [10.0])
+    training = checkpoint_rows("pad_32", budget.tuning_cpu_minutes) + checkpoint_rows("act_96", [10.0])
     write_results(tmp_path / "results", episodes, training, budget, TUNING.tasks, HELDOUT.tasks)
     committed = read_results(tmp_path / "results")
     assert is_complete(layout, done, *committed)
@@ -922,14 +968,14 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     assert not is_complete(layout, done, committed[0], unmeasured)  # a machine whose speed is unknown
 
     rows, ledger = gather(layout, [done, cut], committed)
-    assert len(rows) == len(episodes) and {r["config"] for r in ledger} == {"pad"}  # act is being redone
+    assert len(rows) == len(episodes) and {r["config"] for r in ledger} == {"pad_32"}  # act is being redone
     out = layout.train_dir(cut)  # ... and its new run's checkpoint takes the place of the committed one
     write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"),
                                                cpu_speed=1.0)])
     _, ledger = gather(layout, [done, cut], committed)
-    assert [r["step"] for r in ledger if r["config"] == "act_chunk20"] == [44]
+    assert [r["step"] for r in ledger if r["config"] == "act_96"] == [44]
     write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"))])
-    assert not [r for r in gather(layout, [done, cut], committed)[1] if r["config"] == "act_chunk20"]  # unmeasured
+    assert not [r for r in gather(layout, [done, cut], committed)[1] if r["config"] == "act_96"]  # unmeasured
 
     from lerobot_pad.cli import benchmark as cli
 
@@ -954,7 +1000,7 @@ def test_the_seeds_flag_runs_only_the_training_seeds_it_names(tmp_path, monkeypa
     monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
     args = ["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
             str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1.0",
-            "--winners", "pad=pad,diffusion=dp_64,act=act_chunk20_novae"]
+            "--winners", "pad=pad_32,diffusion=dp_64,act=act_96"]
 
     def seeds_started() -> dict[str, set[str]]:
         found: dict[str, set[str]] = {}
@@ -968,8 +1014,8 @@ def test_the_seeds_flag_runs_only_the_training_seeds_it_names(tmp_path, monkeypa
     assert seeds_started() == {"heldout": {"seed2"}, "few_demo": {"seed2"}}
     started.clear()
     assert cli.main(args) == 0
-    assert seeds_started() == {"heldout": {"seed1", "seed2", "seed3"}, "few_demo": {"seed1", "seed2", "seed3"}}
-    for bad in ("4", "two", ","):
+    assert seeds_started() == {"heldout": {f"seed{s}" for s in range(1, 6)}, "few_demo": {"seed1", "seed2", "seed3"}}
+    for bad in ("6", "two", ","):
         with pytest.raises(SystemExit):
             cli.main(args + ["--seeds", bad])
 
@@ -981,8 +1027,8 @@ def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
 
     budget = Budget()
     layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
-    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
-    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning)}
+    winning = {"pad": "pad_32", "diffusion": "dp_64", "act": "act_96"}
+    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning) if r.config in winning.values()}
 
     def complete(method, seed, speed):
         config = winning[method]
@@ -1022,7 +1068,7 @@ def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
             "speed and id: 0.891, 1.058)") in text
     assert "| pad |" not in heldout_table()  # seed 2 was the only seed: no comparison row
     committed = committed_of(*((m, 1, 0.891) for m in METHODS), ("pad", 2, 1.058), ("diffusion", 2, 0.891))
-    assert "| pad | pad | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
+    assert "| pad | pad_32 | 40 | 1 | 100% | 100% | 100% | 100% | 100% |" in heldout_table()  # seed 1 alone
     assert "| diffusion | dp_64 | 40 | 1 | 0% |" in heldout_table()
 
 
@@ -1051,8 +1097,8 @@ def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, mon
 
     budget = Budget()
     layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
-    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
-    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning)}
+    winning = {"pad": "pad_32", "diffusion": "dp_64", "act": "act_96"}
+    runs = {(r.method, r.seed): r for r in protocol.heldout_runs(winning) if r.config in winning.values()}
 
     def rows_of(method, machine):
         config = winning[method]
@@ -1139,23 +1185,26 @@ def test_the_benchmark_names_the_rows_it_gathers_by_this_machines_id(tmp_path):
 
 
 def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path):
-    """The held-out demos and evaluations render the fast scene, the tuning split's the env's own; an episode
-    evaluated in another scene than its split's does not count."""
+    """The held-out and the tuning demos and evaluations render the fast scene (the winners are chosen on the
+    frames they are reported on); the env's own scene is asked for by no flag; an episode evaluated in
+    another scene than its split's does not count."""
     from lerobot_pad.evaluation import few_demo
     from lerobot_pad.evaluation.benchmark import collect_job
     from lerobot_pad.evaluation.fair_results import is_complete
 
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
     held, tuning = collect_job(layout, HELDOUT).cmd, collect_job(layout, TUNING).cmd
-    assert held[held.index("--scene") + 1] == HELDOUT.scene == "fast" and "--scene" not in tuning
+    assert held[held.index("--scene") + 1] == HELDOUT.scene == "fast" == tuning[tuning.index("--scene") + 1]
+    default = collect_job(layout, TUNING, "env_scene", scene="default").cmd
+    assert "--scene" not in default
     video = collect_job(layout, TUNING, few_demo.TUNING_VIDEO, scene=few_demo.FEW_DEMO.scene).cmd
     assert video[video.index("--scene") + 1] == "fast" and few_demo.FEW_DEMO.scene == "fast"
-    run = TrainingRun(HELDOUT, "pad", "pad", 1)
+    run = TrainingRun(HELDOUT, "pad", "pad_32", 1)
     # runs of the fast scene have folders of their own, so a default-scene checkpoint is never taken for one
     assert layout.train_dir(run) == tmp_path / "train" / "fast_scene" / run.name
     assert layout.eval_dir(run, 10.0, "x").is_relative_to(tmp_path / "eval" / "fast_scene")
-    tuning_run = TrainingRun(TUNING, "pad", "pad", 1000)
-    assert layout.train_dir(tuning_run) == tmp_path / "train" / tuning_run.name  # as before
+    tuning_run = TrainingRun(TUNING, "pad", "pad_32", 1000)
+    assert layout.train_dir(tuning_run) == tmp_path / "train" / "fast_scene" / tuning_run.name  # the same rule
     info = tmp_path / "data" / "heldout" / "meta" / "info.json"  # the default scene's demos: not done
     info.parent.mkdir(parents=True)
     info.write_text(json.dumps({"total_episodes": 80}))
@@ -1171,17 +1220,17 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
     assert collect_job(layout, HELDOUT).done()
     job.prepare(job)  # this scene's demos stay where they are
     assert info.exists()
-    training = [{"split": "heldout", "method": "pad", "config": "pad", "seed": 1, "mark_minutes": m, "step": 10,
+    training = [{"split": "heldout", "method": "pad", "config": "pad_32", "seed": 1, "mark_minutes": m, "step": 10,
                  "cpu_s": 60.0 * m, "cpu_speed": 1.0, "wall_s": 70.0 * m, "data_s": 0.1, "update_s": 1.0}
                 for m in Budget().cpu_minutes]
-    episodes = [_episode("heldout", "pad", 1, m, t, e, 1) for m in Budget().cpu_minutes for t in HELDOUT.tasks
+    episodes = [_episode("heldout", "pad_32", 1, m, t, e, 1) for m in Budget().cpu_minutes for t in HELDOUT.tasks
                 for e in range(Budget().eval_episodes)]
     assert is_complete(layout, run, episodes, training)
     assert not is_complete(layout, run, [dict(r, scene="default") for r in episodes], training)
     assert not is_complete(layout, run, [{k: v for k, v in r.items() if k != "scene"} for r in episodes], training)
-    winning = {"pad": "pad", "diffusion": "dp_64", "act": "act_chunk20_novae"}
+    winning = {"pad": "pad_32", "diffusion": "dp_64", "act": "act_96"}
     for rows, shown in ((episodes, True), ([dict(r, scene="default") for r in episodes], False)):
         write_results(tmp_path / "results", rows, training, Budget(), TUNING.tasks, HELDOUT.tasks, winning)
         text = (tmp_path / "results" / "results.md").read_text()
-        assert ("| pad | pad | 40 | 1 | 100% |" in text[text.index("## Held-out"):]) == shown  # its scene only
+        assert ("| pad | pad_32 | 40 | 1 | 100% |" in text[text.index("## Held-out"):]) == shown  # its scene only
         assert (tmp_path / "results" / "curve.png").exists() == shown

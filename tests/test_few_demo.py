@@ -24,7 +24,7 @@ from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, sweeps
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
 
 BIN = Path(sys.executable).parent
-WINNERS = {"pad": "pad_lr3e-4", "diffusion": "dp_96", "act": "act_chunk50"}
+WINNERS = {"pad": "pad_lr3e-4_32", "diffusion": "dp_48", "act": "act_48"}
 TASKS = ["press the button", "open the drawer", "close the door"]
 
 
@@ -34,11 +34,17 @@ def _runs() -> dict[tuple[str, int], object]:
 
 def test_the_runs_are_the_sweep_winners_on_the_held_out_split_with_three_demos_per_task():
     table, runs = sweeps(Budget()), _runs()
-    assert {seed for _, seed in runs} == set(HELDOUT.train_seeds)
+    assert {seed for _, seed in runs} == set(few_demo.FEW_DEMO.train_seeds) == {1, 2, 3}
+    # each run carries its method's winner's own settings, written out here rather than read from the sweep
+    # (WINNERS: PAD at lr 3e-4, DP and ACT at 48 px), and nothing tuned on these tasks
+    distinctive = {"pad": "--policy.optimizer_lr=3e-4", "diffusion": "--policy.resize_shape=[48,48]",
+                   "act": '"shape": [3, 48, 48]'}
     for run in runs.values():
         assert run.split.tasks == HELDOUT.tasks and run.split.eval_seed == HELDOUT.eval_seed
+        assert any(distinctive[run.method] in flag for flag in run.flags), (run.config, run.flags)
+        assert not any("optimizer_lr=3e-4" in flag for flag in run.flags) or run.method == "pad"
         method_flags = table[run.method][WINNERS[run.method]]
-        assert run.flags[:len(method_flags)] == method_flags  # the winner's flags, nothing tuned here
+        assert run.flags[:len(method_flags)] == method_flags  # the winner's flags come first
     for config, method in (("pad_robot", "pad"), ("dp_robot", "diffusion"), ("act_robot", "act")):
         run = runs[config, 1]
         assert (run.method, run.dataset) == (method, few_demo.ROBOT)
@@ -99,7 +105,7 @@ def test_the_pretraining_trains_on_the_mixtures_video_episodes_and_the_others_on
     assert video and set(video) == {e for e, pads in flags.items() if pads == {True}}  # action-free, all of them
     assert all(flags[e] == {False} for e in set(flags) - set(video))
     for config in ("pad_robot", "dp_robot", "pad_cotrain", "pad_pretrain_adapt"):
-        assert chosen_episodes(data_root / runs[config, 1].dataset_name, runs[config, 1]) is None
+        assert chosen_episodes(data_root / runs[config, 1].dataset_name_for(Budget()), runs[config, 1]) is None
 
 
 def test_a_mixture_is_done_only_if_made_from_the_same_sources_and_settings(data_root, tmp_path):
@@ -203,7 +209,7 @@ def test_a_sweep_with_one_methods_winner_keeps_running_and_the_later_stages_wait
 
     results = tmp_path / "results"
     results.mkdir()
-    (results / "winners.json").write_text(json.dumps({"pad": {"config": "pad", "cpu_minutes": 20, "success": {}}}))
+    (results / "winners.json").write_text(json.dumps({"pad": {"config": "pad_32", "cpu_minutes": 20, "success": {}}}))
     monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, finished=None, **kw: finished and finished("x", True) or {})
     common = ["--output_dir", str(tmp_path / "out"), "--results_dir", str(results), "--bin_dir", str(BIN),
               "--cpu_speed", "1"]
@@ -220,8 +226,11 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     winners = ",".join(f"{m}={c}" for m, c in WINNERS.items())
     assert cli.main(["--stages", "fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[:5] == ["data/heldout", f"data/{few_demo.TUNING_VIDEO}", f"data/{few_demo.ROBOT}", f"data/{few_demo.TEST}",
-                           f"data/{few_demo.MIXTURE}"]
+    data = [n for n in started if n.startswith("data/")]
+    assert started[:len(data)] == data  # every dataset before the first training
+    # the held-out demos the mixture takes its video from (stored at the budget's side), then the experiment's
+    assert data[-5:] == ["data/heldout", f"data/{few_demo.TUNING_VIDEO}", f"data/{few_demo.ROBOT}",
+                         f"data/{few_demo.TEST}", f"data/{few_demo.MIXTURE}"]
     trains = [n for n in started if n.startswith("train/")]
     assert len(trains) == len(set(trains)) == 7 * 3
     assert trains.index("train/few_demo/pad_video/seed1") < trains.index("train/few_demo/pad_pretrain_adapt/seed1")
@@ -232,15 +241,18 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
     started.clear()  # both stages: one list, the held-out runs first
     assert cli.main(["--stages", "heldout,fewdemo", "--output_dir", str(tmp_path / "out"), "--results_dir",
                      str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-    assert started[:2] == ["data/heldout", f"train/heldout/{WINNERS['pad']}/seed1"]
+    assert started[:4] == ["data/heldout_32", "data/heldout_48", "data/heldout", f"train/heldout/{WINNERS['pad']}/seed1"]
     assert started.index(f"data/{few_demo.TUNING_VIDEO}") > started.index(f"eval/heldout/{WINNERS['act']}/seed3/cpu40min/window-open-v3")
     assert "train/few_demo/pad_robot/seed3" in started
 
-    for stage, data in (("heldout", "data/heldout"), ("tune", "data/tuning")):  # alone: its demos still come first
+    # alone: its demos still come first, at the sides its runs read and no other
+    for stage, data in (("heldout", ["data/heldout_32", "data/heldout_48"]),
+                        ("tune", ["data/tuning_32", "data/tuning_48", "data/tuning_64", "data/tuning"])):
         started.clear()
         assert cli.main(["--stages", stage, "--output_dir", str(tmp_path / "out"), "--results_dir",
                          str(tmp_path / "results"), "--bin_dir", str(BIN), "--cpu_speed", "1", "--winners", winners]) == 0
-        assert started[0] == data and started.count(data) == 1 and started[1].startswith("train/")
+        assert started[:len(data)] == data and started[len(data)].startswith("train/")
+        assert len([n for n in started if n.startswith("data/")]) == len(data)
 
 
 def test_every_job_a_stage_lists_comes_after_jobs_of_the_same_list(tmp_path, monkeypatch):

@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import pytest
 
-from lerobot_pad.evaluation.paired_difference import differences_markdown, paired_difference, welch_interval
+from lerobot_pad.evaluation.paired_difference import (
+    differences_markdown,
+    paired_difference,
+    permutation_p,
+    welch_interval,
+)
 
 TASKS = ("press", "slide")
 
@@ -105,3 +110,30 @@ def test_the_table_gives_each_pair_at_each_mark_in_points_and_is_deterministic()
     assert "| 10 |" not in table  # b has no rows at 10 minutes
     assert table == differences_markdown(rows, "few_demo", [("a", "b"), ("b", "a")], [10.0, 40.0], TASKS)
     assert differences_markdown(rows, "heldout", [("a", "b")], [40.0], TASKS) == ""
+
+
+def test_the_seed_permutation_test_counts_every_split_of_the_pooled_seeds():
+    # 3 against 3 seeds, fully separated: 2 of the C(6, 3) = 20 splits are as extreme (one-sided 0.05 cannot be
+    # reached, the review's point); 5 against 5: 2 of 252
+    assert permutation_p([1.0, 0.9, 0.8], [0.1, 0.2, 0.3]) == pytest.approx(2 / 20)
+    assert permutation_p([0.9] * 5, [0.1] * 5) == pytest.approx(2 / 252)
+    assert permutation_p([0.5, 0.6], [0.6, 0.5]) == 1.0  # no difference: every split is as extreme
+    # brute force by hand for an unequal pair: a=[0.9, 0.5], b=[0.4]: splits {0.9,0.5}|{0.4} (diff 0.3),
+    # {0.9,0.4}|{0.5} (0.15), {0.5,0.4}|{0.9} (-0.45): 2 of 3 at |diff| >= 0.3
+    assert permutation_p([0.9, 0.5], [0.4]) == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match="both groups"):
+        permutation_p([], [0.1])
+
+
+def test_a_difference_carries_the_permutation_and_bootstrap_p_values():
+    def seeds(hit: dict[int, int]) -> dict[int, dict[str, list[int]]]:
+        return {seed: {t: [h] * 10 for t in TASKS} for seed, h in hit.items()}
+
+    rows = [*_rows("a", seeds({s: 1 for s in range(1, 6)})), *_rows("b", seeds({s: 0 for s in range(1, 6)}))]
+    found = paired_difference(rows, "few_demo", "a", "b", 40.0, TASKS)
+    assert found.p_permutation == pytest.approx(2 / 252) and found.p_bootstrap == 0.0
+    same = paired_difference([*_rows("a", seeds({1: 1, 2: 0})), *_rows("b", seeds({1: 0, 2: 1}))], "few_demo", "a",
+                             "b", 40.0, TASKS)
+    assert same.difference == 0 and same.p_permutation == 1.0 and same.p_bootstrap == 1.0
+    table = differences_markdown(rows, "few_demo", [("a", "b")], [40.0], TASKS)
+    assert "| p, seed permutation | p, bootstrap |" in table and "| 0.008 | 0.000 |" in table

@@ -32,7 +32,7 @@ from pathlib import Path
 
 from lerobot_pad.evaluation.protocol import HELDOUT, Budget, Split, TrainingRun, configuration_flags, dataset_repo_id
 
-FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=HELDOUT.train_seeds,
+FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=(1, 2, 3),
                  scene=HELDOUT.scene)
 ROBOT_DEMOS_PER_TASK = 3
 ROBOT_FRACTION = 0.7
