@@ -129,7 +129,7 @@ def test_a_difference_carries_the_permutation_and_bootstrap_p_values():
     def seeds(hit: dict[int, int]) -> dict[int, dict[str, list[int]]]:
         return {seed: {t: [h] * 10 for t in TASKS} for seed, h in hit.items()}
 
-    rows = [*_rows("a", seeds({s: 1 for s in range(1, 6)})), *_rows("b", seeds({s: 0 for s in range(1, 6)}))]
+    rows = [*_rows("a", seeds(dict.fromkeys(range(1, 6), 1))), *_rows("b", seeds(dict.fromkeys(range(1, 6), 0)))]
     found = paired_difference(rows, "few_demo", "a", "b", 40.0, TASKS)
     assert found.p_permutation == pytest.approx(2 / 252) and found.p_bootstrap == 0.0
     same = paired_difference([*_rows("a", seeds({1: 1, 2: 0})), *_rows("b", seeds({1: 0, 2: 1}))], "few_demo", "a",
