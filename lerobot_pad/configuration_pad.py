@@ -451,6 +451,13 @@ class PadConfig(PreTrainedConfig):
     def reward_delta_indices(self) -> None:
         return None
 
+    @property
+    def chunk_size(self) -> int | None:
+        """Actions one plan predicts (`action_horizon`; pose_target="state": None, no action chunk), the
+        name LeRobot 0.7's chunk runners (lerobot-rollout --inference.type=rtc|remote) read; they execute
+        `n_action_steps` of them per plan, or the whole chunk with RTC."""
+        return self.action_horizon if self.pose_target == "action" else None
+
     # --- Features ------------------------------------------------------------------------------------
     @property
     def camera_keys(self) -> list[str]:

@@ -55,6 +55,18 @@ class PadPrediction:
 
 
 @dataclass(frozen=True)
+class Inpainting:
+    """Part of a modality held fixed while the rest is denoised (`PadDiffusion.sample`'s `inpaint`)."""
+
+    value: Tensor  # (B, *shape): the values held, as the modality's sample
+    weight: Tensor  # broadcastable to value, in [0, 1]: 1 held exactly, 0 free, between: pulled towards value
+
+    def blend(self, held: Tensor, sample: Tensor) -> Tensor:
+        """`weight * held + (1 - weight) * sample`."""
+        return torch.lerp(sample, held, self.weight.to(sample.dtype))
+
+
+@dataclass(frozen=True)
 class NoiseSchedule:
     """The forward process, what the denoiser predicts and how noise levels are drawn (see PadConfig)."""
 
@@ -235,6 +247,7 @@ class PadDiffusion(nn.Module):
         mode: str = "policy",
         given: dict[str, Tensor] | None = None,
         model: JointDiT | None = None,
+        inpaint: dict[str, Inpainting] | None = None,
     ) -> dict[str, Tensor]:
         """Denoises from Gaussian noise what `mode` asks (see `PREDICT_MODES`); shapes: per modality, the
         shape of one sample's noisy input; given: the clean values of the modalities the mode conditions on
@@ -244,6 +257,12 @@ class PadDiffusion(nn.Module):
         never saw clean inputs beside noisy ones, so it gets the given value noised to the current level
         at every step (the replacement method of inpainting). model: the denoiser to sample with, if not
         `self.model` (e.g. the average of its weights).
+
+        inpaint: per denoised modality, part of its value held fixed (`Inpainting`: the value and a weight
+        per element in [0, 1]) by the same replacement method: before every denoiser call the sample is
+        `w * value noised to the step's level + (1 - w) * sample`, and the returned sample is
+        `w * value + (1 - w) * sample`, so elements of weight 1 come back exactly as given and the rest is
+        denoised conditioned on them (Real-Time Chunking's committed actions, `PadPolicy.predict_action_chunk`).
         """
         if mode not in PREDICT_MODES:
             raise ValueError(f"Unknown prediction mode {mode!r}: choose one of {list(PREDICT_MODES)}.")
@@ -265,8 +284,13 @@ class PadDiffusion(nn.Module):
         fixed = {n: torch.full((b,), self.schedule.num_train_timesteps - 1, device=device, dtype=torch.long) for n in held}
         if independent:
             fixed |= {n: torch.zeros(b, device=device, dtype=torch.long) for n in given}
+        inpaint = inpaint or {}
+        if unknown := sorted(set(inpaint) - set(denoised)):
+            raise ValueError(f"Only denoised modalities can be inpainted; {unknown} are not denoised in mode {mode!r}.")
         for t in self.samplers[denoised[0]].timesteps:
             t_b = t.expand(b)
+            for n, part in inpaint.items():
+                x[n] = part.blend(self.noise_scheduler.add_noise(part.value, torch.randn_like(part.value), t_b), x[n])
             inputs = dict(x)
             for n, value in given.items():
                 inputs[n] = value if independent else self.noise_scheduler.add_noise(value, torch.randn_like(value), t_b)
@@ -275,6 +299,8 @@ class PadDiffusion(nn.Module):
             for n in denoised:
                 x0 = self._clean_estimate(n, out[n], x[n], t)
                 x[n] = self.samplers[n].step(x0, t, x[n]).prev_sample
+        for n, part in inpaint.items():
+            x[n] = part.blend(part.value, x[n])
         return x | given
 
     def _clean_estimate(self, name: str, output: Tensor, x_t: Tensor, t: Tensor) -> Tensor:

@@ -342,7 +342,7 @@ class PadPolicy(PreTrainedPolicy):
         from lerobot.policies.rtc.modeling_rtc import RTCProcessor
 
         rtc_config = getattr(self.config, "rtc_config", None) or RTCConfig()
-        if rtc_config.mode != "guided":
+        if getattr(rtc_config, "mode", "guided") != "guided":  # LeRobot 0.4.4 has the guided mode only
             raise ValueError(
                 f"PAD runs RTC by inpainting at inference time, LeRobot's 'guided' mode; --inference.rtc.mode="
                 f"{rtc_config.mode} needs a checkpoint trained for it: drop the flag (the default is guided)."
@@ -353,10 +353,11 @@ class PadPolicy(PreTrainedPolicy):
         """The previous plan's left-over actions as the pose token's inpainting: values (B, horizon *
         action_dim), the left-over padded with zeros to the chunk, and their RTC prefix weights."""
         horizon, dim = self.pose_shape
+        given = tuple(left_over.shape)
         left_over = left_over if left_over.ndim == 3 else left_over.unsqueeze(0)
-        if left_over.shape[-1] != dim or left_over.shape[0] not in (1, batch_size):
-            raise ValueError(f"prev_chunk_left_over {tuple(left_over.shape)} must be (T, {dim}) or ({batch_size}, T, "
-                             f"{dim}): the previous plan's actions not yet executed, normalised.")
+        if left_over.ndim != 3 or left_over.shape[-1] != dim or left_over.shape[0] not in (1, batch_size):
+            raise ValueError(f"prev_chunk_left_over {given} must be (T, {dim}) or ({batch_size}, T, {dim}): the "
+                             "previous plan's actions not yet executed, normalised.")
         if inference_delay < 0:
             raise ValueError(f"inference_delay must be >= 0, got {inference_delay}.")
         if self._rtc_processor is None:

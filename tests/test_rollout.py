@@ -193,3 +193,15 @@ def test_lerobot_rollout_sync_drives_the_sim_robot(checkpoint, tmp_path):
     summary = cadence(log)
     assert summary["ticks"] >= 2 and summary["hz"] > 0  # the loop ticked: PAD planned and the sim stepped
     assert "infer" in log[log.rindex("Cadence summary"):]
+
+
+# --- 3. lerobot-rollout, RTC --------------------------------------------------------------------------
+@needs_rollout
+def test_lerobot_rollout_rtc_continues_the_committed_actions(checkpoint, tmp_path):
+    result = _run(rollout_command(checkpoint, ["--inference.type=rtc", "--inference.rtc.execution_horizon=8"]),
+                  cwd=tmp_path)
+    log = result.stdout + result.stderr
+    assert "Rollout finished" in log and "Fatal error in RTC thread" not in log and "Traceback" not in log
+    # PAD's plans after the first continued the previous plan's left-over actions (predict_action_chunk's RTC)
+    assert "PAD RTC: a plan of 12 actions continues" in log
+    assert cadence(log)["ticks"] >= 2
