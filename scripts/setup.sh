@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Sets up a fresh machine: a virtual environment with lerobot_policy_pad (editable) and everything it needs
+# Sets up a fresh machine: a virtual environment with lerobot_policy_pad and the lab beside it (both editable)
+# and everything they need
 # (LeRobot with Meta-World and the pinned mujoco, the offline text encoder, pictures, pytest and ruff).
 #
 # LeRobot line: LEROBOT_PAD_LEROBOT=0.4 (LeRobot 0.4.4, Python 3.10-3.11) or 0.7 (the newest 0.7.x,
@@ -106,8 +107,9 @@ fi
 
 [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
 echo "$LINE" > "$VENV/lerobot-pad-line"
-# One resolution for LeRobot and this package, so pip picks versions both accept.
-"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$LEROBOT" -e ".[metaworld,text,viz,test]"
+# One resolution for LeRobot, the plugin and the lab beside it (lab/: the comparison, the recipe, CPU
+# accounting; its tests run with the plugin's), so pip picks versions all accept.
+"$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$LEROBOT" -e ".[metaworld,text,viz,test]" -e ./lab
 "$VENV/bin/python" -m pip check --disable-pip-version-check >/dev/null || {
     echo "pip check reports broken requirements:" >&2
     "$VENV/bin/python" -m pip check >&2

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import pytest
 
-SCRIPTS = {e.name: e.value for e in distribution("lerobot_policy_pad").entry_points if e.group == "console_scripts"}
+# the plugin's console scripts and the lab's beside it (lab/: lerobot-pad-train, -benchmark, -recipe)
+SCRIPTS = {e.name: e.value for dist in ("lerobot_policy_pad", "lerobot_pad_lab")
+           for e in distribution(dist).entry_points if e.group == "console_scripts"}
 
 PROBE = """
 import sys
@@ -85,8 +87,6 @@ def test_episodes_are_given_as_lerobot_takes_them(capsys):
     ("eval_suite", ["run", "--policy.path=ckpt", "--tasks=easy", "--n_episodes", "3"], "--eval.n_episodes"),
     ("eval_suite", ["run", "--policy.path=ckpt", "--tasks=easy", "--batch_size=2"], "--eval.batch_size"),
     ("controller_oracle", ["--episodes", "3"], "--eval.n_episodes"),
-    ("recipe", ["--eval_episodes", "10"], "--eval.n_episodes"),
-    ("recipe", ["--dataset_root", "data"], "--dataset.root"),
     ("import_checkpoint", ["--format", "dit", "--checkpoint", "c.pt", "--output", "out"], "--output_dir"),
 ])
 def test_an_old_flag_name_is_refused_with_the_new_one(module, argv, new, capsys):

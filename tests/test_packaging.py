@@ -23,12 +23,17 @@ def wheel(tmp_path_factory) -> zipfile.ZipFile:
     return zipfile.ZipFile(built)
 
 
-def test_the_wheel_ships_the_configs_the_recipe_reads(wheel):
-    from lerobot_pad.evaluation.recipe import CONFIGS_DIR
+def test_the_wheel_ships_the_configs_and_no_lab(wheel):
+    import lerobot_pad
 
+    CONFIGS_DIR = Path(lerobot_pad.__file__).resolve().parent / "configs"  # noqa: N806
     shipped = {Path(name).name for name in wheel.namelist() if name.startswith("lerobot_pad/configs/")}
     assert shipped == {p.name for p in CONFIGS_DIR.glob("*.json")} and "pad_metaworld_cpu.json" in shipped
     assert (ROOT / "configs").resolve() == CONFIGS_DIR  # the checkout's configs/ is the package's
+    # the lab (the comparison's harness, the recipe, CPU accounting) is not what a user installs
+    assert not [n for n in wheel.namelist() if n.startswith("lerobot_pad_lab/") or "/cli/benchmark" in n]
+    sources = [wheel.read(n).decode() for n in wheel.namelist() if n.endswith(".py")]
+    assert sources and not [s for s in sources if "lerobot_pad_lab" in s]  # nothing in the plugin imports it
 
 
 def test_dependencies_are_ranges_over_both_lerobot_lines(wheel):

@@ -2,7 +2,7 @@
 how many of an episode's frames have a mean pixel value below --threshold (a Meta-World view never
 does; depth frames are left out).
 
-    python docs/results/few_demo_fixed_check/black_frames.py /work/exp/audit/tuning /work/exp/audit/data3
+    python lab/studies/few_demo_fixed_check/black_frames.py /work/exp/audit/tuning /work/exp/audit/data3
 """
 
 from __future__ import annotations

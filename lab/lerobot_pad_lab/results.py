@@ -14,15 +14,15 @@ from pathlib import Path
 from typing import Any
 
 from lerobot_pad.atomic import replacing, write_text
-from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import of_checkpoint
-from lerobot_pad.evaluation.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad.evaluation.episode_log import read_episodes
-from lerobot_pad.evaluation.paired_difference import differences_markdown
-from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, sweeps
+from lerobot_pad_lab import few_demo
+from lerobot_pad_lab.cpu_time import LOAD_FIELDS, read_ledger
+from lerobot_pad_lab.jobs import of_checkpoint
+from lerobot_pad_lab.paired_difference import differences_markdown
+from lerobot_pad_lab.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
-# reference second (lerobot_pad.evaluation.cpu_speed), empty for a run on a machine that was not measured.
+# reference second (lerobot_pad_lab.cpu_speed), empty for a run on a machine that was not measured.
 # image_size: the side of the camera frames the policy was given (lerobot-pad-eval --image_size), the stored
 # demos'; empty for an evaluation on the env's own 480x480 frames, which does not count. scene: how the env
 # rendered (lerobot_pad.metaworld.scene); an episode counts in its split's scene only (empty: the default).
@@ -118,7 +118,7 @@ def redone_on_this_machine(layout: Any, runs: Iterable[TrainingRun], committed: 
     are compared on one machine: every complete run of a seed whose runs are not all complete on a single
     machine (or one whose own rows name several), but those made on this one. With an id, a run whose rows
     have none counts as another machine's: stamp those trained here first (`stamp_trained_here`). The
-    reference-second calibration (lerobot_pad.evaluation.cpu_speed) does not make two machines equal
+    reference-second calibration (lerobot_pad_lab.cpu_speed) does not make two machines equal
     (docs/results.md: 334 and 225 diffusion-policy steps at the same 10 reference minutes)."""
     groups: dict[tuple[str, int], list[TrainingRun]] = defaultdict(list)
     for run in runs:

@@ -22,18 +22,10 @@ from test_lerobot_eval import SHORT_EVAL, metaworld_checkpoint
 from tqdm import std as tqdm_std
 from tqdm import tqdm
 
-from lerobot_pad.cli.train import CHECK_SECONDS, BudgetSpent, CpuCadence, CpuMinutesBar, install, take_marks
-from lerobot_pad.evaluation import protocol
-from lerobot_pad.evaluation.benchmark import (
-    BenchmarkError,
-    Job,
-    Layout,
-    eval_jobs,
-    run_jobs,
-    train_job,
-    trainings_first,
-)
-from lerobot_pad.evaluation.cpu_time import (
+from lerobot_pad.evaluation.episode_log import read_episodes
+from lerobot_pad_lab import protocol
+from lerobot_pad_lab.cli.train import CHECK_SECONDS, BudgetSpent, CpuCadence, CpuMinutesBar, install, take_marks
+from lerobot_pad_lab.cpu_time import (
     CpuCheckpoint,
     ResumePoint,
     checkpoint_at,
@@ -43,16 +35,24 @@ from lerobot_pad.evaluation.cpu_time import (
     tree_cpu_seconds,
     write_ledger,
 )
-from lerobot_pad.evaluation.episode_log import read_episodes
-from lerobot_pad.evaluation.fair_results import (
+from lerobot_pad_lab.jobs import (
+    BenchmarkError,
+    Job,
+    Layout,
+    eval_jobs,
+    run_jobs,
+    train_job,
+    trainings_first,
+)
+from lerobot_pad_lab.protocol import HELDOUT, METHODS, SHARED_FLAGS, TUNING, Budget, TrainingRun
+from lerobot_pad_lab.recipe import DEFAULT_TASKS
+from lerobot_pad_lab.results import (
     gather,
     heldout_markdown,
     pairing_mismatches,
     winners,
     write_results,
 )
-from lerobot_pad.evaluation.protocol import HELDOUT, METHODS, SHARED_FLAGS, TUNING, Budget, TrainingRun
-from lerobot_pad.evaluation.recipe import DEFAULT_TASKS
 
 BIN = Path(sys.executable).parent
 
@@ -305,8 +305,8 @@ def test_on_a_slower_machine_a_mark_takes_more_of_its_cpu_seconds(tmp_path):
 
 
 def test_the_benchmark_measures_the_machine_once_and_passes_its_speed(tmp_path, monkeypatch):
-    from lerobot_pad.cli import benchmark as cli
-    from lerobot_pad.evaluation import cpu_speed
+    from lerobot_pad_lab import cpu_speed
+    from lerobot_pad_lab.cli import comparison as cli
 
     calls = []
     monkeypatch.setattr(cpu_speed, "measure_speed", lambda: calls.append(1) or
@@ -327,7 +327,7 @@ def test_the_benchmark_measures_the_machine_once_and_passes_its_speed(tmp_path, 
 def test_the_speed_is_measured_until_two_rounds_agree(monkeypatch, capsys):
     """A round slowed from end to end by load on the host does not set the speed: rounds go on until two
     agree, and the best counts; rounds that never agree are reported."""
-    from lerobot_pad.evaluation import cpu_speed
+    from lerobot_pad_lab import cpu_speed
 
     ref = cpu_speed.REFERENCE_SECONDS
     rounds = iter([1.65 * ref, 0.98 * ref, 1.02 * ref, 5.0 * ref])
@@ -754,7 +754,7 @@ def test_a_job_that_cannot_start_fails_alone_and_the_rest_run_on(tmp_path, capsy
 
 
 def test_a_stage_lists_the_data_its_jobs_need_and_only_that():
-    from lerobot_pad.evaluation.benchmark import with_their_data
+    from lerobot_pad_lab.jobs import with_their_data
 
     def job(name, *after):
         return Job(name, [name], Path(name), lambda: False, after=after)
@@ -919,7 +919,7 @@ def test_the_sweep_winner_is_the_best_at_the_last_tuning_mark_and_tables_show_me
 
 
 def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_path):
-    from lerobot_pad.evaluation.fair_results import read_csv
+    from lerobot_pad_lab.results import read_csv
 
     row = {"split": "tuning", "method": "pad", "config": "pad_32", "seed": 1000, "mark_minutes": 10.0, "step": 10,
            "cpu_s": 600.0, "cpu_speed": 1.0, "wall_s": 700.0, "data_s": 0.1, "update_s": 1.0}
@@ -942,7 +942,7 @@ def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_p
 def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path):
     """A new machine has none of the benchmark's folders: the rows committed in the results folder say which
     runs are done (kept as they are, not trained again); an incomplete committed run is redone."""
-    from lerobot_pad.evaluation.fair_results import gather, is_complete, read_results
+    from lerobot_pad_lab.results import gather, is_complete, read_results
 
     budget = Budget()
     layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
@@ -977,7 +977,7 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
     write_ledger(out, [10, 20], [CpuCheckpoint(10.0, 44, 600.5, 650.0, 0.01, 0.5, str(out / "checkpoints" / "x"))])
     assert not [r for r in gather(layout, [done, cut], committed)[1] if r["config"] == "act_96"]  # unmeasured
 
-    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad_lab.cli import comparison as cli
 
     started = []
     monkey = pytest.MonkeyPatch()
@@ -994,7 +994,7 @@ def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path
 def test_the_seeds_flag_runs_only_the_training_seeds_it_names(tmp_path, monkeypatch):
     """--seeds keeps the held-out and few-demo stages to the named training seeds (so a session can run one
     seed and end), and names the problem when a seed is not one of the protocol's."""
-    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad_lab.cli import comparison as cli
 
     started: list[str] = []
     monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
@@ -1023,7 +1023,7 @@ def test_the_seeds_flag_runs_only_the_training_seeds_it_names(tmp_path, monkeypa
 def test_a_seeds_runs_are_compared_on_one_machine(tmp_path):
     """A held-out seed whose methods ran on two machines is trained again on one: its runs complete on
     another machine are redone beside the runs still to do, and the tables leave such a seed out."""
-    from lerobot_pad.evaluation.fair_results import read_results, redone_on_this_machine, seeds_across_machines
+    from lerobot_pad_lab.results import read_results, redone_on_this_machine, seeds_across_machines
 
     budget = Budget()
     layout = Layout(tmp_path / "out", tmp_path / "cfg", BIN, budget)
@@ -1076,10 +1076,10 @@ def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, mon
     """A seed's runs made on two machines that measured the same CPU speed are redone and left out of the
     tables, once training rows carry machine ids; rows from before ids match a machine by speed, and get
     its id where its ledgers hold their checkpoints."""
-    from lerobot_pad.cli import benchmark as cli
-    from lerobot_pad.evaluation import cpu_speed
-    from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, write_ledger
-    from lerobot_pad.evaluation.fair_results import (
+    from lerobot_pad_lab import cpu_speed
+    from lerobot_pad_lab.cli import comparison as cli
+    from lerobot_pad_lab.cpu_time import CpuCheckpoint, write_ledger
+    from lerobot_pad_lab.results import (
         read_results,
         redone_on_this_machine,
         seeds_across_machines,
@@ -1152,10 +1152,10 @@ def test_two_machines_of_one_cpu_speed_are_told_apart_by_their_ids(tmp_path, mon
 def test_the_benchmark_names_the_rows_it_gathers_by_this_machines_id(tmp_path):
     """lerobot-pad-benchmark gives the training rows of this machine's ledgers, and the committed rows of
     the runs they hold, the id in machine.json; training.csv has no machine column before any row has an id."""
-    from lerobot_pad.cli import benchmark as cli
-    from lerobot_pad.evaluation import cpu_speed
-    from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, write_ledger
-    from lerobot_pad.evaluation.fair_results import read_csv
+    from lerobot_pad_lab import cpu_speed
+    from lerobot_pad_lab.cli import comparison as cli
+    from lerobot_pad_lab.cpu_time import CpuCheckpoint, write_ledger
+    from lerobot_pad_lab.results import read_csv
 
     budget = Budget()
     out, results = tmp_path / "out", tmp_path / "results"
@@ -1188,9 +1188,9 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
     """The held-out and the tuning demos and evaluations render the fast scene (the winners are chosen on the
     frames they are reported on); the env's own scene is asked for by no flag; an episode evaluated in
     another scene than its split's does not count."""
-    from lerobot_pad.evaluation import few_demo
-    from lerobot_pad.evaluation.benchmark import collect_job
-    from lerobot_pad.evaluation.fair_results import is_complete
+    from lerobot_pad_lab import few_demo
+    from lerobot_pad_lab.jobs import collect_job
+    from lerobot_pad_lab.results import is_complete
 
     layout = Layout(tmp_path, tmp_path / "cfg", BIN, Budget())
     held, tuning = collect_job(layout, HELDOUT).cmd, collect_job(layout, TUNING).cmd

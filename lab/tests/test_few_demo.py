@@ -1,4 +1,4 @@
-"""The few-demo experiment (lerobot_pad.evaluation.few_demo): its runs come from the sweep's winners and
+"""The few-demo experiment (lerobot_pad_lab.few_demo): its runs come from the sweep's winners and
 the held-out split, the robot runs train on the first demos of each task and the pretraining on a
 mixture's video episodes only, the adapted run starts from the pretraining's checkpoint with its CPU
 minutes counted, and the benchmark's fewdemo stage lists the jobs in the order they need."""
@@ -10,16 +10,16 @@ import sys
 from pathlib import Path
 
 import pytest
-from test_fair_protocol import FakeLeRobotTrain
+from test_comparison import FakeLeRobotTrain
 from test_mixing import make_source
 
-from lerobot_pad.cli.train import BudgetSpent, CpuCadence, install
 from lerobot_pad.datasets.mixing import MixConfig, SourceSpec, mix_datasets
-from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import BenchmarkError, Layout, chosen_episodes, mix_job, offline_jobs, train_job
-from lerobot_pad.evaluation.cpu_time import CpuCheckpoint, read_ledger, write_ledger
-from lerobot_pad.evaluation.fair_results import gather_offline, is_complete, read_results, write_results
-from lerobot_pad.evaluation.protocol import HELDOUT, TUNING, Budget, sweeps
+from lerobot_pad_lab import few_demo
+from lerobot_pad_lab.cli.train import BudgetSpent, CpuCadence, install
+from lerobot_pad_lab.cpu_time import CpuCheckpoint, read_ledger, write_ledger
+from lerobot_pad_lab.jobs import BenchmarkError, Layout, chosen_episodes, mix_job, offline_jobs, train_job
+from lerobot_pad_lab.protocol import HELDOUT, TUNING, Budget, sweeps
+from lerobot_pad_lab.results import gather_offline, is_complete, read_results, write_results
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning", "ignore::UserWarning")
 
@@ -205,7 +205,7 @@ def test_minutes_spent_before_a_run_count_towards_its_marks(tmp_path):
 def test_a_sweep_with_one_methods_winner_keeps_running_and_the_later_stages_wait(tmp_path, monkeypatch):
     """winners.json holds a method once its sweep is done; until every method's is, the held-out and
     few-demo stages refuse, and the tables are still written after each job."""
-    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad_lab.cli import comparison as cli
 
     results = tmp_path / "results"
     results.mkdir()
@@ -219,7 +219,7 @@ def test_a_sweep_with_one_methods_winner_keeps_running_and_the_later_stages_wait
 
 
 def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_path, monkeypatch):
-    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad_lab.cli import comparison as cli
 
     started: list[str] = []
     monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
@@ -257,7 +257,7 @@ def test_the_fewdemo_stage_lists_data_then_each_seeds_runs_and_its_tables(tmp_pa
 
 def test_every_job_a_stage_lists_comes_after_jobs_of_the_same_list(tmp_path, monkeypatch):
     """run_jobs counts a job missing from its list as done: each stage's list holds what its jobs need."""
-    from lerobot_pad.cli import benchmark as cli
+    from lerobot_pad_lab.cli import comparison as cli
 
     lists: list[list] = []
     monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: lists.append(list(jobs)) or {})

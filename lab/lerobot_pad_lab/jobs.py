@@ -1,4 +1,4 @@
-"""The fair comparison (lerobot_pad.evaluation.protocol) as jobs on pinned cores: collect each split's
+"""The fair comparison (lerobot_pad_lab.protocol) as jobs on pinned cores: collect each split's
 demos, train every run with lerobot-pad-train (checkpoints at CPU-time marks), evaluate every mark's
 checkpoint with lerobot-pad-eval on each task of the run's split (one lerobot-eval call per task, so a
 task's episodes start from the split's seed whatever else runs), and gather the rows.
@@ -20,10 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from lerobot_pad.atomic import write_text
-from lerobot_pad.evaluation.cpu_time import CADENCE_FLAGS, CpuCheckpoint, read_ledger, read_resume_point
 from lerobot_pad.evaluation.episode_log import read_episodes
-from lerobot_pad.evaluation.processes import Child, Launch, child_env, launch_process, stop
-from lerobot_pad.evaluation.protocol import (
+from lerobot_pad.metaworld.scene import recorded_scene
+from lerobot_pad_lab.cpu_time import CADENCE_FLAGS, CpuCheckpoint, read_ledger, read_resume_point
+from lerobot_pad_lab.processes import Child, Launch, child_env, launch_process, stop
+from lerobot_pad_lab.protocol import (
     TUNING,
     Budget,
     Split,
@@ -35,7 +36,6 @@ from lerobot_pad.evaluation.protocol import (
     split_folder,
     train_flags,
 )
-from lerobot_pad.metaworld.scene import recorded_scene
 
 
 class BenchmarkError(RuntimeError):
@@ -63,7 +63,7 @@ class Layout:
     configs_dir: Path
     bin_dir: Path
     budget: Budget = field(default_factory=Budget)
-    cpu_speed: float = 1.0  # this machine's CPU seconds per reference second (lerobot_pad.evaluation.cpu_speed)
+    cpu_speed: float = 1.0  # this machine's CPU seconds per reference second (lerobot_pad_lab.cpu_speed)
 
     @property
     def data_root(self) -> Path:

@@ -15,7 +15,7 @@ lerobot-train's own --save_freq is ignored; every other flag is lerobot-train's.
 the CPU minutes toward the last mark (`Training: 12.3/40 CPU-min ... step 1234`) instead of its --steps.
 
 --cpu_speed=F counts the CPU time in the reference machine's seconds: this machine's seconds / F, where
-F is what `python -m lerobot_pad.evaluation.cpu_speed` measures (lerobot-pad-benchmark passes it), so
+F is what `python -m lerobot_pad_lab.cpu_speed` measures (lerobot-pad-benchmark passes it), so
 that a mark buys the same compute on a faster or slower machine. Default 1: this machine's seconds.
 
 --cpu_minutes_before=M counts M reference CPU-minutes already spent on the policy before this run (a
@@ -39,7 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from lerobot_pad.cli.flags import answer_help, take_flag
-from lerobot_pad.evaluation.cpu_time import (
+from lerobot_pad_lab.cpu_time import (
     BEFORE_FLAG,
     MARKS_FLAG,
     RESUME_FLAG,

@@ -3,7 +3,7 @@ benchmark's own jobs (the data they train on, their training, their lerobot-eval
 figures), on one core, then their per-episode rows as CSV. The rows are not the benchmark's: they go to
 `--rows`, never into docs/results/fair.
 
-    PYTHONPATH=<a worktree of the code> python docs/results/few_demo_fixed_check/check_runs.py \
+    PYTHONPATH=<a worktree of the code> python lab/studies/few_demo_fixed_check/check_runs.py \
         --output_dir /work/exp/fixcheck --core 0 --seed 1 --runs pad_robot,act_robot \
         --rows docs/results/few_demo_fixed_check/episodes.csv
 """
@@ -16,11 +16,11 @@ import json
 import sys
 from pathlib import Path
 
-from lerobot_pad.cli.benchmark import few_demo_data, machine_speed
-from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import Layout, collect_job, eval_jobs, run_jobs, train_job, with_their_data
-from lerobot_pad.evaluation.protocol import HELDOUT, Budget
-from lerobot_pad.evaluation.recipe import CONFIGS_DIR
+from lerobot_pad_lab import few_demo
+from lerobot_pad_lab.cli.comparison import few_demo_data, machine_speed
+from lerobot_pad_lab.jobs import Layout, collect_job, eval_jobs, run_jobs, train_job, with_their_data
+from lerobot_pad_lab.protocol import HELDOUT, Budget
+from lerobot_pad_lab.recipe import CONFIGS_DIR
 
 COLUMNS = ("run", "seed", "mark_minutes", "step", "cpu_s", "cpu_speed", "task", "episode", "success", "steps",
            "initial_state")

@@ -1,12 +1,12 @@
 """lerobot-pad-benchmark: the fair comparison of PAD, LeRobot's diffusion policy and ACT on Meta-World
-(lerobot_pad.evaluation.protocol). Stages, each resumable (rerun the same command after a cut):
+(lerobot_pad_lab.protocol). Stages, each resumable (rerun the same command after a cut):
 
     collect  expert demos of the tuning and the held-out tasks (one split per core)
     tune     every configuration of every method on the tuning tasks: train to each tuning CPU mark,
              evaluate each mark's checkpoint on the tuning tasks with the tuning seed
     heldout  each method's winner (from the tuning rows, or --winners) on the held-out tasks, every
              training seed, evaluated at every CPU mark with the held-out seed
-    fewdemo  the few-demo experiment (lerobot_pad.evaluation.few_demo): the winners on 3 robot demos per
+    fewdemo  the few-demo experiment (lerobot_pad_lab.few_demo): the winners on 3 robot demos per
              held-out task, PAD also with action-free video (co-trained, or pretrained then adapted);
              lerobot-eval success and the offline figures (lerobot-pad-evaluate-dataset) of each checkpoint
     table    gather the raw rows into --results_dir (episodes.csv, training.csv, offline.csv), build winners.json,
@@ -37,8 +37,8 @@ import sys
 import uuid
 from pathlib import Path
 
-from lerobot_pad.evaluation import few_demo
-from lerobot_pad.evaluation.benchmark import (
+from lerobot_pad_lab import few_demo
+from lerobot_pad_lab.jobs import (
     BenchmarkError,
     Job,
     Layout,
@@ -51,17 +51,8 @@ from lerobot_pad.evaluation.benchmark import (
     trainings_first,
     with_their_data,
 )
-from lerobot_pad.evaluation.fair_results import (
-    gather,
-    gather_offline,
-    is_complete,
-    read_results,
-    redone_on_this_machine,
-    stamp_trained_here,
-    write_results,
-)
-from lerobot_pad.evaluation.processes import sigterm_as_interrupt
-from lerobot_pad.evaluation.protocol import (
+from lerobot_pad_lab.processes import sigterm_as_interrupt
+from lerobot_pad_lab.protocol import (
     FRAME_SIDES,
     HELDOUT,
     METHODS,
@@ -72,7 +63,16 @@ from lerobot_pad.evaluation.protocol import (
     sweeps,
     tuning_runs,
 )
-from lerobot_pad.evaluation.recipe import CONFIGS_DIR
+from lerobot_pad_lab.recipe import CONFIGS_DIR
+from lerobot_pad_lab.results import (
+    gather,
+    gather_offline,
+    is_complete,
+    read_results,
+    redone_on_this_machine,
+    stamp_trained_here,
+    write_results,
+)
 
 STAGES = ("collect", "tune", "heldout", "fewdemo", "table")
 
@@ -95,7 +95,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="comma-separated CPU cores, one job on each (default: every core this process may use)")
     p.add_argument("--cpu_speed", type=float, default=None,
                    help="this machine's CPU seconds per reference second (default: measured, kept in "
-                   "<output_dir>/machine.json; see lerobot_pad.evaluation.cpu_speed)")
+                   "<output_dir>/machine.json; see lerobot_pad_lab.cpu_speed)")
     p.add_argument("--configs_dir", type=Path, default=CONFIGS_DIR)
     p.add_argument("--bin_dir", type=Path, default=Path(sys.executable).parent,
                    help="where lerobot-pad-train, lerobot-pad-eval, lerobot-pad-collect-metaworld, "
@@ -145,7 +145,7 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
     `output_dir`/machine.json on the same processor, or measured now (2-5 rounds of about 7 s) and kept there (with the
     machine's id, `machine_id`, unless the file was another processor's)."""
     from lerobot_pad.atomic import write_text
-    from lerobot_pad.evaluation.cpu_speed import WORKLOAD_VERSION, cpu_name, measure_speed
+    from lerobot_pad_lab.cpu_speed import WORKLOAD_VERSION, cpu_name, measure_speed
 
     if given is not None:
         if not given > 0:
@@ -154,7 +154,7 @@ def machine_speed(output_dir: Path, given: float | None) -> float:
     path, known = _machine_file(output_dir)
     if known.get("cpu") == cpu_name() and known.get("workload_version") == WORKLOAD_VERSION:
         return float(known["cpu_speed"])
-    print("measuring this machine's CPU speed (lerobot_pad.evaluation.cpu_speed) ...", flush=True)
+    print("measuring this machine's CPU speed (lerobot_pad_lab.cpu_speed) ...", flush=True)
     measured = measure_speed()
     if known.get("machine_id") and known.get("cpu", measured["cpu"]) == measured["cpu"]:  # not another processor's
         measured["machine_id"] = known["machine_id"]

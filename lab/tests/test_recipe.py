@@ -15,9 +15,9 @@ from pathlib import Path
 
 import pytest
 
-from lerobot_pad.cli import collect_metaworld, evaluate_dataset
-from lerobot_pad.cli.recipe import parse_args
-from lerobot_pad.evaluation.recipe import CONFIGS_DIR, Recipe, Run, Settings, last_logged_step, merge_args
+from lerobot_pad.cli import evaluate_dataset
+from lerobot_pad_lab.cli.recipe import parse_args
+from lerobot_pad_lab.recipe import CONFIGS_DIR, Recipe, Run, Settings, last_logged_step, merge_args
 
 TASKS = "button-press-topdown-v3,drawer-close-v3"
 
@@ -222,8 +222,12 @@ def test_command_lines_of_every_stage(tmp_path: Path, bin_dir: Path) -> None:
     assert heldout[1:] == ["--tasks", TASKS, "--episodes_per_task", "2", "--dataset.root", str(out / "heldout"),
                            "--dataset.repo_id", "local/metaworld_cpu_heldout", "--image_size", "64", "--workers", "2",
                            "--seed", "100000"]
-    for cmd in (demos, heldout):  # flags the command takes
-        collect_metaworld._parser().parse_args(cmd[1:])
+    import draccus
+
+    from lerobot_pad.datasets.metaworld import CollectConfig
+
+    for cmd in (demos, heldout):  # flags the command takes (its settings dataclass, parsed as its CLI does)
+        assert draccus.parse(CollectConfig, args=cmd[1:]).episodes_per_task in (20, 2)
 
     train = {Path(_flag(c.cmd, "--output_dir")).name: c.cmd for c in launcher.of("lerobot-train")}
     assert list(train) == ["pad_action", "pad_pose", "diffusion"]
@@ -424,7 +428,7 @@ def test_ctrl_c_of_the_real_command_leaves_no_process(tmp_path: Path) -> None:
     out = tmp_path / "out"
     argv = ["--stages", "train", "--runs", "", "--extra_run", "a=--policy.type=x", "--output_dir", str(out),
             "--bin_dir", str(_fake_train_bin(tmp_path))]
-    recipe = subprocess.Popen([sys.executable, "-m", "lerobot_pad.cli.recipe", *argv], stdout=subprocess.PIPE,
+    recipe = subprocess.Popen([sys.executable, "-m", "lerobot_pad_lab.cli.recipe", *argv], stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True)
     facts = out / "train/a/facts.txt"
     for _ in range(600):
@@ -479,7 +483,7 @@ def test_a_two_stage_run_pretrains_then_adapts_within_the_same_wall_clock(tmp_pa
 def test_children_take_interrupts_even_when_the_recipe_ignores_them(tmp_path: Path) -> None:
     """A recipe started in a shell's background ignores SIGINT; its children must not inherit that, or the
     interrupt that ends their training never reaches them."""
-    from lerobot_pad.evaluation.recipe import launch_process
+    from lerobot_pad_lab.recipe import launch_process
 
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
@@ -496,7 +500,7 @@ def test_the_last_checkpoint_is_found_while_lerobot_moves_its_link(tmp_path):
     """LeRobot unlinks checkpoints/last, then links it to the new save: a look in between is no 'none yet'."""
     import threading
 
-    from lerobot_pad.evaluation.recipe import last_checkpoint
+    from lerobot_pad_lab.recipe import last_checkpoint
 
     checkpoints = tmp_path / "run" / "checkpoints"
     (checkpoints / "000100" / "pretrained_model").mkdir(parents=True)
@@ -508,3 +512,13 @@ def test_the_last_checkpoint_is_found_while_lerobot_moves_its_link(tmp_path):
     finally:
         relink.join()
     assert last_checkpoint(tmp_path / "run", wait_s=0.0) is not None
+
+
+@pytest.mark.parametrize(("argv", "new"), [(["--eval_episodes", "10"], "--eval.n_episodes"),
+                                           (["--dataset_root", "data"], "--dataset.root")])
+def test_an_old_recipe_flag_is_refused_with_the_new_one(argv, new, capsys):
+    from lerobot_pad_lab.cli.recipe import main
+
+    with pytest.raises(SystemExit) as end:
+        main(argv)
+    assert end.value.code == 2 and f"is now {new} " in capsys.readouterr().err

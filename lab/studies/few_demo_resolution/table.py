@@ -1,6 +1,6 @@
 """The resolution pilot's table: each run's offline figures per checkpoint, beside the experiment's 32 px run.
 
-    python docs/results/few_demo_resolution/table.py docs/results/few_demo_resolution
+    python lab/studies/few_demo_resolution/table.py docs/results/few_demo_resolution
 
 reads <folder>/<run>/cpu_time.json and <folder>/<run>/offline_<step>.json (lerobot-pad-evaluate-dataset
 --modes --json) for each run folder, and the 32 px reference (`pad_robot`, seed 3) from

@@ -5,7 +5,7 @@ positions (the coordinates that vary between the task's episodes), its distance 
 robot demos and to the nearest of all 20 demos (the other 17 are the co-training's video), and how many
 training seeds of each run solved it at `--mark` CPU-minutes, with the 20-demo held-out PAD run last.
 
-    python docs/results/few_demo/solved_by_state.py --data_root /work/exp/fair/data --mark 40 \
+    python lab/studies/few_demo/solved_by_state.py --data_root /work/exp/fair/data --mark 40 \
         [--results_dir docs/results/fair --results_dir docs/results/few_demo_black_demos]
 
 The demos are read from the benchmark's data root (`lerobot-pad-benchmark --stages fewdemo` collects them,
@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from lerobot_pad.evaluation.fair_results import read_results
 from lerobot_pad.metaworld.tasks import task_instruction
+from lerobot_pad_lab.results import read_results
 
 # observation.environment_state is Meta-World's 39-dim observation (this step's 18, the last step's 18, the
 # goal's 3); lerobot-eval logs an episode's initial state as this step's 18 and the goal's 3

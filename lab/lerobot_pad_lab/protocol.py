@@ -16,9 +16,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from lerobot_pad.evaluation.cpu_time import BEFORE_FLAG, MARKS_FLAG, RESUME_FLAG, SPEED_FLAG
+import lerobot_pad
+from lerobot_pad_lab.cpu_time import BEFORE_FLAG, MARKS_FLAG, RESUME_FLAG, SPEED_FLAG
 
-CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"  # the packaged configs
+CONFIGS_DIR = Path(lerobot_pad.__file__).resolve().parent / "configs"  # the plugin's packaged configs
 METHODS = ("pad", "diffusion", "act")
 POSE_ONLY = "pad_pose_only"  # the held-out runs' ablation: PAD's winner without its image half (`pose_only`)
 
@@ -186,7 +187,7 @@ def pose_only(config: str, budget: Budget) -> tuple[str, tuple[str, ...]]:
 @dataclass(frozen=True)
 class TrainingRun:
     """One lerobot-pad-train run of the protocol. The sweep's and the held-out runs set the first four
-    fields; an experiment built on them (lerobot_pad.evaluation.few_demo) also sets the others."""
+    fields; an experiment built on them (lerobot_pad_lab.few_demo) also sets the others."""
 
     split: Split  # evaluated on its tasks with its seed
     method: str
@@ -244,7 +245,7 @@ def train_flags(run: TrainingRun, budget: Budget, data_root: Path, configs_dir: 
     """lerobot-pad-train's flags for `run`: the configuration's (or, for a run with a `start`, the
     `start_checkpoint` to fine-tune, reached after `start_minutes`), then the shared ones from the budget,
     `episodes` of the dataset when given; the last two are the CPU marks and this machine's speed
-    (lerobot_pad.evaluation.cpu_speed)."""
+    (lerobot_pad_lab.cpu_speed)."""
     flags = list(run.flags if run.flags is not None else configuration_flags(run.method, run.config, budget))
     for name in (flag.split("=", 1)[0] for flag in flags):
         if name in SHARED_FLAGS:

@@ -1,11 +1,11 @@
-"""The paired difference in success between two runs (lerobot_pad.evaluation.paired_difference): the
+"""The paired difference in success between two runs (lerobot_pad_lab.paired_difference): the
 episodes are drawn once for both runs, each run's training seeds apart, and a run lacking a task has none."""
 
 from __future__ import annotations
 
 import pytest
 
-from lerobot_pad.evaluation.paired_difference import (
+from lerobot_pad_lab.paired_difference import (
     differences_markdown,
     paired_difference,
     permutation_p,

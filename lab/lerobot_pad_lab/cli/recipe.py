@@ -30,8 +30,9 @@ import sys
 from pathlib import Path
 
 from lerobot_pad.cli.flags import refuse_renamed
-from lerobot_pad.evaluation.processes import sigterm_as_interrupt
-from lerobot_pad.evaluation.recipe import (
+from lerobot_pad.model.sizes import CPU_PRESETS
+from lerobot_pad_lab.processes import sigterm_as_interrupt
+from lerobot_pad_lab.recipe import (
     CONFIGS_DIR,
     DEFAULT_RUNS,
     DEFAULT_TASKS,
@@ -42,7 +43,6 @@ from lerobot_pad.evaluation.recipe import (
     Settings,
     registered_runs,
 )
-from lerobot_pad.model.sizes import CPU_PRESETS
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -3,7 +3,7 @@ action-free video" repeats it): does action-free video help PAD when a task has 
 and does PAD then beat the diffusion policy and ACT trained on the same demos?
 
 It runs on the fair comparison's held-out tasks, after its sweep, with each method's winning configuration
-(lerobot_pad.evaluation.protocol): no setting is tuned on these tasks. Every run gets the fair
+(lerobot_pad_lab.protocol): no setting is tuned on these tasks. Every run gets the fair
 comparison's budget (batch, one data worker, one core, CPU-time checkpoints in reference minutes) and is
 evaluated with the held-out lerobot-eval seed, so its episodes are the ones the 20-demo held-out runs face.
 
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lerobot_pad.evaluation.protocol import HELDOUT, Budget, Split, TrainingRun, configuration_flags, dataset_repo_id
+from lerobot_pad_lab.protocol import HELDOUT, Budget, Split, TrainingRun, configuration_flags, dataset_repo_id
 
 FEW_DEMO = Split("few_demo", HELDOUT.tasks, eval_seed=HELDOUT.eval_seed, train_seeds=(1, 2, 3),
                  scene=HELDOUT.scene)

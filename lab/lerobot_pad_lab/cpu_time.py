@@ -19,7 +19,7 @@ from pathlib import Path
 from lerobot_pad.atomic import write_text
 
 LEDGER = "cpu_time.json"  # in a training run's output_dir
-# lerobot-pad-train's CPU-time flags (lerobot_pad.cli.train), named here for the commands that pass them
+# lerobot-pad-train's CPU-time flags (lerobot_pad_lab.cli.train), named here for the commands that pass them
 MARKS_FLAG = "--checkpoint_cpu_minutes"  # the CPU minutes at which checkpoints are cut
 SPEED_FLAG = "--cpu_speed"  # this machine's CPU seconds per reference second
 BEFORE_FLAG = "--cpu_minutes_before"  # CPU minutes spent before the run (a pretraining it starts from)
@@ -82,7 +82,7 @@ def machine_cpu_seconds(stat: Path = Path("/proc/stat")) -> tuple[float, float] 
 @dataclass(frozen=True)
 class CpuCheckpoint:
     """A checkpoint a run saved when its CPU time, counted in reference seconds
-    (lerobot_pad.evaluation.cpu_speed), passed `mark_minutes`.
+    (lerobot_pad_lab.cpu_speed), passed `mark_minutes`.
 
     `data_s`/`update_s`: mean wall seconds per step since the previous checkpoint waiting for the batch
     (loading, preprocessing, logging: everything outside the update) and in LeRobot's update_policy."""
