@@ -18,8 +18,8 @@ from lerobot_pad.evaluation.episode_log import read_episodes
 from lerobot_pad_lab import few_demo
 from lerobot_pad_lab.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad_lab.jobs import of_checkpoint
-from lerobot_pad_lab.paired_difference import differences_markdown
-from lerobot_pad_lab.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, sweeps
+from lerobot_pad_lab.paired_difference import differences_markdown, paired_difference
+from lerobot_pad_lab.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, pose_only, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad_lab.cpu_speed), empty for a run on a machine that was not measured.
@@ -341,10 +341,30 @@ def success_markdown(episodes: Sequence[dict], split: str, runs: Sequence[tuple[
     return "\n".join(lines) + "\n"
 
 
+def reported_runs(winning: dict[str, str]) -> list[tuple[str, str | None]]:
+    """(method, configuration) of the held-out tables: each method's winner, then PAD's winner without
+    its image half (`pose_only`) once PAD has one."""
+    runs = [(m, winning.get(m)) for m in METHODS]
+    if "pad" in winning:
+        runs.append(("pad", pose_only(winning["pad"], Budget())[0]))
+    return runs
+
+
+def compared_pairs(winning: dict[str, str]) -> list[tuple[str, str]]:
+    """(run, against) of the held-out paired differences: PAD's winner against each baseline's and against
+    itself without its image half, and that ablation against each baseline's."""
+    if "pad" not in winning:
+        return []
+    pad, ablation = winning["pad"], pose_only(winning["pad"], Budget())[0]
+    baselines = [winning[m] for m in METHODS if m != "pad" and m in winning]
+    return [*((pad, b) for b in baselines), (pad, ablation), *((ablation, b) for b in baselines)]
+
+
 def heldout_markdown(episodes: Sequence[dict], winning: dict[str, str], marks: Sequence[float],
                      tasks: Sequence[str]) -> str:
-    """Per method (its winning configuration) and CPU mark, on the held-out split (`success_markdown`)."""
-    return success_markdown(episodes, "heldout", [(m, winning.get(m)) for m in METHODS], marks, tasks)
+    """Per method (its winning configuration, and PAD's without its image half) and CPU mark, on the
+    held-out split (`success_markdown`)."""
+    return success_markdown(episodes, "heldout", reported_runs(winning), marks, tasks)
 
 
 def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs: Sequence[tuple[str, str]],
@@ -376,15 +396,16 @@ def few_demo_markdown(episodes: Sequence[dict], offline: Sequence[dict], configs
 
 
 def training_markdown(training: Sequence[dict]) -> str:
-    """Steps reached and seconds per step at each CPU mark, per configuration (mean over seeds), and the
-    cores other processes kept busy and the hypervisor took meanwhile (mean over the runs that measured
+    """Steps reached, steps per (reference) CPU-second and seconds per step at each CPU mark, per
+    configuration and machine (mean over seeds), and the cores other processes kept busy and the hypervisor took meanwhile (mean over the runs that measured
     it, with their number where not every run did; "-": none did)."""
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in training:
-        groups[(row["split"], row["method"], row["config"], row["mark_minutes"])].append(row)
-    lines = ["| split | method | configuration | CPU-min | runs | steps | wall min | data_s / step | update_s / step "
-             "| other cores busy | cores stolen |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        machine = row.get(MACHINE_FIELD) or f"{float(row.get('cpu_speed') or 0):g}"
+        groups[(row["split"], row["method"], row["config"], row["mark_minutes"], machine)].append(row)
+    lines = ["| split | method | configuration | CPU-min | machine | runs | steps | steps / CPU-s | wall min "
+             "| data_s / step | update_s / step | other cores busy | cores stolen |",
+             "|---|---|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
 
     def load(rows: list[dict], name: str) -> str:
         measured = [r[name] for r in rows if r.get(name) is not None]
@@ -393,11 +414,12 @@ def training_markdown(training: Sequence[dict]) -> str:
         mean = f"{statistics.mean(measured):.2f}"
         return mean if len(measured) == len(rows) else f"{mean} ({len(measured)} of {len(rows)} runs)"
 
-    for (split, method, config, mark), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], METHODS.index(
-            kv[0][1]), kv[0][2], kv[0][3])):
-        mean = {k: statistics.mean(r[k] for r in rows) for k in ("step", "wall_s", "data_s", "update_s")}
-        lines.append(f"| {split} | {method} | {config} | {mark:g} | {len(rows)} | {mean['step']:.0f} | "
-                     f"{mean['wall_s'] / 60:.1f} | {mean['data_s']:.3f} | {mean['update_s']:.3f} | "
+    for (split, method, config, mark, machine), rows in sorted(groups.items(), key=lambda kv: (
+            kv[0][0], METHODS.index(kv[0][1]), kv[0][2], kv[0][3], kv[0][4])):
+        mean = {k: statistics.mean(r[k] for r in rows) for k in ("step", "wall_s", "data_s", "update_s", "cpu_s")}
+        rate = mean["step"] / mean["cpu_s"] if mean["cpu_s"] else 0.0  # per reference CPU-second
+        lines.append(f"| {split} | {method} | {config} | {mark:g} | {machine} | {len(rows)} | {mean['step']:.0f} | "
+                     f"{rate:.3f} | {mean['wall_s'] / 60:.1f} | {mean['data_s']:.3f} | {mean['update_s']:.3f} | "
                      f"{load(rows, 'other_cores')} | {load(rows, 'stolen_cores')} |")
     return "\n".join(lines) + "\n"
 
@@ -416,10 +438,10 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
     table = success_by_seed(episodes)
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
     drawn = False
-    for method in METHODS:
+    for method, config in reported_runs(winning):
         points = []
         for mark in marks:
-            per_task = table.get(("heldout", winning.get(method), mark), {})
+            per_task = table.get(("heldout", config, mark), {})
             overall = list(overall_by_seed(per_task).values()) if set(per_task) == set(tasks) else []
             if overall:
                 points.append((mark, statistics.mean(overall), min(overall), max(overall), len(overall)))
@@ -427,7 +449,7 @@ def learning_curve(episodes: Sequence[dict], winning: dict[str, str], marks: Seq
             xs, mean, low, high, seeds = zip(*points, strict=True)
             counts = f"{min(seeds)}" if min(seeds) == max(seeds) else f"{min(seeds)}-{max(seeds)}"
             ax.plot(xs, [100 * m for m in mean], marker="o",
-                    label=f"{method} ({winning[method]}; {counts} seed{'s' if max(seeds) > 1 else ''})")
+                    label=f"{method} ({config}; {counts} seed{'s' if max(seeds) > 1 else ''})")
             ax.fill_between(xs, [100 * v for v in low], [100 * v for v in high], alpha=0.2)
             drawn = True
     if not drawn:
@@ -451,11 +473,29 @@ def _differences_section(episodes: Sequence[dict], split: str, pairs: Sequence[t
     table = differences_markdown(episodes, split, pairs, marks, tasks)
     if not table:
         return []
-    return ["Each run's success minus another's on the episodes both faced (the same initial states), in "
+    held = significant_differences(episodes, split, pairs, marks, tasks)
+    claims = ["Differences that hold at p < 0.05 by the seed-level permutation test: "
+              + ("; ".join(held) if held else "none") + ".", ""]
+    return [*claims, "Each run's success minus another's on the episodes both faced (the same initial states), in "
             "percentage points. The bootstrap resamples the episodes within each task, drawn once for both runs, "
             "and each run's training seeds, drawn apart: with one seed per run it holds the episodes' variation "
             "alone, and with few seeds it understates the seeds'. Welch's interval is on the training seeds' "
             "success rates alone (two seeds or more per run).", "", table]
+
+
+def significant_differences(episodes: Sequence[dict], split: str, pairs: Sequence[tuple[str, str]],
+                            marks: Sequence[float], tasks: Sequence[str], alpha: float = 0.05) -> list[str]:
+    """'a over b by D points at M CPU-min (p = P)' for each pair and mark whose seed-level permutation
+    test gives p < `alpha`; the README states these and nothing more."""
+    held = []
+    for a, b in pairs:
+        for mark in marks:
+            found = paired_difference(episodes, split, a, b, mark, tasks)
+            if found and found.p_permutation < alpha:
+                lead, trail = (a, b) if found.difference > 0 else (b, a)
+                held.append(f"{lead} over {trail} by {abs(100 * found.difference):.1f} points at {mark:g} CPU-min "
+                            f"(p = {found.p_permutation:.3f}, {found.seeds_a} and {found.seeds_b} seeds)")
+    return held
 
 
 def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequence[dict], budget: Budget,
@@ -502,9 +542,7 @@ def write_results(results_dir: Path, episodes: Sequence[dict], training: Sequenc
             "Winners: " + (", ".join(f"{m}: {c}" for m, c in winning.items()) or "not yet (sweep incomplete)"), "",
             "## Held-out tasks and seeds (mean over training seeds, range in brackets)", "",
             heldout_markdown(compared, winning, budget.cpu_minutes, heldout_tasks),
-            *_differences_section(compared, HELDOUT.name, [(winning["pad"], winning[m]) for m in METHODS
-                                                           if m != "pad" and {"pad", m} <= set(winning)],
-                                  budget.cpu_minutes, heldout_tasks),
+            *_differences_section(compared, HELDOUT.name, compared_pairs(winning), budget.cpu_minutes, heldout_tasks),
             "## Training: steps and seconds per step at each CPU mark", "", training_markdown(training)]
     if any(r["split"] == few_demo.FEW_DEMO.name for r in [*episodes, *training]):
         text[-3:-3] = [f"## Few demos plus action-free video ({few_demo.ROBOT_DEMOS_PER_TASK} robot demos per "

@@ -859,7 +859,9 @@ def test_episodes_are_logged_once_and_paired_whatever_the_policy_achieved(tmp_pa
 
 # -- the tables --------------------------------------------------------------------------------------
 def _episode(split, config, seed, mark, task, episode, success):
-    return {"split": split, "method": next(m for m, c in protocol.sweeps(Budget()).items() if config in c),
+    method = "pad" if config.startswith(protocol.POSE_ONLY) else next(
+        m for m, c in protocol.sweeps(Budget()).items() if config in c)
+    return {"split": split, "method": method,
             "config": config, "seed": seed, "mark_minutes": mark, "step": 100, "cpu_s": 60.0 * mark, "task": task,
             "episode": episode, "success": success, "steps": 50, "return": 1.0, "initial_state": f"[{episode}]",
             "image_size": protocol.frame_side(config, Budget()), "scene": protocol.SPLITS[split].scene}
@@ -1234,3 +1236,21 @@ def test_the_held_out_split_is_recorded_and_evaluated_in_its_own_scene(tmp_path)
         text = (tmp_path / "results" / "results.md").read_text()
         assert ("| pad | pad_32 | 40 | 1 | 100% |" in text[text.index("## Held-out"):]) == shown  # its scene only
         assert (tmp_path / "results" / "curve.png").exists() == shown
+
+
+def test_the_held_out_tables_carry_the_pose_only_ablation_and_state_only_significant_differences(tmp_path):
+    winning = {"pad": "pad_32", "diffusion": "dp_48", "act": "act_32"}
+    rate = {"pad_32": 0.9, "pad_pose_only_32": 0.1, "dp_48": 0.1, "act_32": 0.9}  # PAD level with ACT
+    rows = []
+    for config, r in rate.items():
+        for seed in HELDOUT.train_seeds:
+            hits = round(10 * (r + (0.1 if config == "act_32" and seed % 2 else 0)))  # ACT's seeds differ a little
+            rows += [_episode("heldout", config, seed, 40.0, task, e, int(e < min(hits, 10)))
+                     for task in HELDOUT.tasks for e in range(10)]
+    write_results(tmp_path, rows, [], Budget(), TUNING.tasks, HELDOUT.tasks, winning)
+    text = (tmp_path / "results.md").read_text()
+    assert "| pad | pad_pose_only_32 | 40 | 5 |" in text  # the ablation's row, five seeds
+    claims = text[text.index("Differences that hold at p < 0.05"):].split("\n")[0]
+    assert "pad_32 over pad_pose_only_32 by 80.0 points at 40 CPU-min (p = 0.008, 5 and 5 seeds)" in claims
+    assert "pad_32 over dp_48" in claims and "act_32 over pad_pose_only_32" in claims
+    assert "pad_32 over act_32" not in claims and "act_32 over pad_32" not in claims  # not established
