@@ -9,10 +9,12 @@ imports them from this module and from LeRobot's public paths, and never asks wh
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import inspect
 import json
+from collections.abc import Iterator
 from importlib.metadata import version
 from importlib.resources import files
 from typing import Any
@@ -184,3 +186,56 @@ def finish_dataset(dataset: Any) -> None:
         if getattr(dataset, "image_writer", None) is not None:  # 0.4.4; 0.5+ stops them in finalize()
             dataset.stop_image_writer()
         dataset.finalize()
+
+
+# Every LeRobot attribute this package replaces at run time, by what needs it: its places as (module,
+# attribute path), the newest line's first; a patch replaces every place the installed LeRobot has, and
+# needs one. `patched` is the one way the package replaces one; tests/test_patch_points.py checks every
+# entry on each supported line, so a LeRobot that moves a name fails there, not in a user's run.
+PATCH_POINTS: dict[str, tuple[tuple[str, str], ...]] = {
+    # lerobot-pad-eval --image_size: lerobot_eval's converters of the env's observations (0.5+ has both,
+    # the second for sim envs that give LeRobot's keys themselves; 0.4.4 the first)
+    "eval_camera_size": (("lerobot.scripts.lerobot_eval", "preprocess_observation"),
+                         ("lerobot.scripts.lerobot_eval", "prepare_canonical_observation")),
+    # lerobot-pad-eval / -collect-metaworld --scene: the render scene set before the env's first render
+    "metaworld_scene": (("lerobot.sim.integrations.metaworld", "MetaworldEnv.reset"),
+                        ("lerobot.envs.metaworld", "MetaworldEnv.reset")),
+}
+
+
+def patch_targets(point: str) -> list[tuple[Any, str]]:
+    """(object, attribute name) of each place of PATCH_POINTS[point] the installed LeRobot has.
+
+    Raises:
+        AttributeError: it has none of them (LeRobot moved the name: update PATCH_POINTS and the patch).
+    """
+    found = []
+    for module, path in PATCH_POINTS[point]:
+        if not _module_exists(module):
+            continue
+        owner: Any = importlib.import_module(module)
+        *parents, name = path.split(".")
+        for parent in parents:
+            owner = getattr(owner, parent, None)
+        if owner is not None and hasattr(owner, name):
+            found.append((owner, name))
+    if not found:
+        places = ", ".join(f"{m}.{p}" for m, p in PATCH_POINTS[point])
+        raise AttributeError(f"LeRobot {LEROBOT_VERSION} has none of {places}, which lerobot-pad patches "
+                             f"({point}): install the LeRobot version in pyproject.toml.")
+    return found
+
+
+@contextlib.contextmanager
+def patched(point: str, wrap: Any) -> Iterator[None]:
+    """While open, every place of PATCH_POINTS[point] holds `wrap(original)`; restored on exit, also after an
+    error."""
+    targets = patch_targets(point)
+    originals = [getattr(owner, name) for owner, name in targets]
+    for (owner, name), original in zip(targets, originals, strict=True):
+        setattr(owner, name, wrap(original))
+    try:
+        yield
+    finally:
+        for (owner, name), original in zip(targets, originals, strict=True):
+            setattr(owner, name, original)

@@ -9,7 +9,8 @@ import torch
 from lerobot.scripts import lerobot_eval
 
 from lerobot_pad.datasets.metaworld.recording import resize_image
-from lerobot_pad.evaluation.camera_size import CONVERTERS, resized_frames, stored_camera_size
+from lerobot_pad import compat
+from lerobot_pad.evaluation.camera_size import resized_frames, stored_camera_size
 
 
 def _frames(batch: int = 2, side: int = 120) -> np.ndarray:
@@ -30,7 +31,7 @@ def test_camera_frames_are_resized_as_the_collector_stores_them_and_nothing_else
     assert resized_frames(depth_like, 24) is depth_like
 
 
-@pytest.mark.parametrize("name", [n for n in CONVERTERS if hasattr(lerobot_eval, n)])
+@pytest.mark.parametrize("name", [n for _, n in compat.patch_targets("eval_camera_size")])
 def test_the_rollouts_converters_give_the_policy_the_stored_size_while_the_flag_is_on(name):
     """0.4.4's rollout converts with preprocess_observation; 0.5+ also with prepare_canonical_observation
     (Meta-World's frames already under LeRobot's keys)."""

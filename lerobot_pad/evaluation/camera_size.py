@@ -20,11 +20,6 @@ import numpy as np
 
 from lerobot_pad.datasets.metaworld.recording import resize_image
 
-# lerobot_eval's converters from the env's observations (NumPy, images uint8 B x H x W x 3) to the policy's
-# batch: 0.4.4 has the first; 0.5+ also the second, for sim envs that give LeRobot's keys themselves.
-CONVERTERS = ("preprocess_observation", "prepare_canonical_observation")
-
-
 def resized_frames(observations: Any, size: int) -> Any:
     """`observations` with every batch of camera frames (uint8, B x H x W x 3) resized to size x size as
     the collector stores them; everything else, nested dicts included, as it is."""
@@ -38,15 +33,12 @@ def resized_frames(observations: Any, size: int) -> Any:
 
 @contextlib.contextmanager
 def stored_camera_size(size: int) -> Iterator[None]:
-    """While open, lerobot-eval's rollouts give the policy camera frames of size x size."""
-    from lerobot.scripts import lerobot_eval
+    """While open, lerobot-eval's rollouts give the policy camera frames of size x size (lerobot_eval's
+    converters, compat.PATCH_POINTS["eval_camera_size"], resize the env's frames first)."""
+    from lerobot_pad import compat
 
     if size < 1:
         raise ValueError(f"the camera size must be a positive number of pixels, got {size}")
-    originals = {name: getattr(lerobot_eval, name) for name in CONVERTERS if hasattr(lerobot_eval, name)}
-    if not originals:
-        raise RuntimeError("This LeRobot's lerobot_eval has none of "
-                           f"{', '.join(CONVERTERS)}: install the LeRobot version in pyproject.toml.")
 
     def resizing(convert: Callable[..., Any]) -> Callable[..., Any]:
         @functools.wraps(convert)
@@ -55,10 +47,5 @@ def stored_camera_size(size: int) -> Iterator[None]:
 
         return convert_resized
 
-    for name, convert in originals.items():
-        setattr(lerobot_eval, name, resizing(convert))  # the rollout looks them up when it runs
-    try:
+    with compat.patched("eval_camera_size", resizing):  # the rollout looks them up when it runs
         yield
-    finally:
-        for name, convert in originals.items():
-            setattr(lerobot_eval, name, convert)
