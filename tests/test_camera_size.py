@@ -8,8 +8,8 @@ import pytest
 import torch
 from lerobot.scripts import lerobot_eval
 
-from lerobot_pad.datasets.metaworld.recording import resize_image
 from lerobot_pad import compat
+from lerobot_pad.datasets.metaworld.recording import resize_image
 from lerobot_pad.evaluation.camera_size import resized_frames, stored_camera_size
 
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from lerobot_pad.datasets.metaworld.recording import resize_image
 
+
 def resized_frames(observations: Any, size: int) -> Any:
     """`observations` with every batch of camera frames (uint8, B x H x W x 3) resized to size x size as
     the collector stores them; everything else, nested dicts included, as it is."""
