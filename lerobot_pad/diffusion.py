@@ -66,9 +66,10 @@ class Inpainting:
         return torch.lerp(sample, held, self.weight.to(sample.dtype))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class NoiseSchedule:
-    """The forward process, what the denoiser predicts and how noise levels are drawn (see PadConfig)."""
+    """The forward process, what the denoiser predicts and how noise levels are drawn (see PadConfig); built
+    by keywords only."""
 
     num_train_timesteps: int = 1000
     beta_schedule: str = "linear"
@@ -195,7 +196,9 @@ class PadDiffusion(nn.Module):
         self, clean: dict[str, Tensor], current: dict[str, Tensor], present: dict[str, Tensor], text: Tensor
     ) -> LossTerms:
         """clean / current / present keyed by modality (see `Modality` for shapes); text (B, text_dim)."""
+        # 1. noise levels per sample (and which modalities are fed clean or as pure noise)
         levels = self.draw_noise_levels(present)
+        # 2. the noised inputs
         noise = {n: torch.randn_like(v) for n, v in clean.items()}
         x = {}
         for n, v in clean.items():
@@ -203,13 +206,15 @@ class PadDiffusion(nn.Module):
             noisy = torch.where(_per_sample(levels.clean[n], v), v, noisy)
             noisy = torch.where(_per_sample(levels.pure_noise[n], v), noise[n], noisy)
             x[n] = _modality(n, noisy, current, present)
+        # 3. one joint denoiser call
         out = self.model(x, levels.image, text, pose_timesteps=levels.pose)
-        # a modality with nothing to predict (no future frame: PAD without its image half) has no loss
+        # 4. which samples have a loss for which modality; a modality with nothing to predict (no future frame: PAD without its image half) has no loss
         has_loss = {n: present[n] * ~(levels.clean[n] | levels.pure_noise[n]) * (clean[n][0].numel() > 0)
                     for n in clean}
         image_mask = image_loss_mask(self.spec, present.get(CAMERAS), out[IMAGE])  # (B, 1, 1, N*h) or None
         if image_mask is not None:  # a sample whose predicted cameras are all missing has no image loss
             has_loss[IMAGE] = has_loss[IMAGE] * (image_mask.flatten(1).sum(1) > 0)
+        # 5. the masked, weighted per-sample losses
         per_sample = {
             n: _mse(out[n], self._target(clean[n], noise[n], levels.of(n)), image_mask if n == IMAGE else None)
             * self._loss_weight(levels.of(n)) * has_loss[n]
@@ -264,6 +269,7 @@ class PadDiffusion(nn.Module):
         `w * value + (1 - w) * sample`, so elements of weight 1 come back exactly as given and the rest is
         denoised conditioned on them (Real-Time Chunking's committed actions, `PadPolicy.predict_action_chunk`).
         """
+        # 1. check what the mode needs
         if mode not in PREDICT_MODES:
             raise ValueError(f"Unknown prediction mode {mode!r}: choose one of {list(PREDICT_MODES)}.")
         given = dict(given or {})
@@ -274,6 +280,7 @@ class PadDiffusion(nn.Module):
         independent = self.schedule.noise_levels == "independent"
         held = {POSE} if mode == "video" and independent else set()  # pure noise at the last timestep
         denoiser = self.model if model is None else model
+        # 2. start from Gaussian noise, set the solvers' timesteps
         b, device, dtype = text.shape[0], text.device, text.dtype
         x = {n: torch.randn(b, *shape, device=device, dtype=dtype) for n, shape in shapes.items()}
         # an empty modality (no future frame) is only conditioning: nothing of it is denoised
@@ -287,6 +294,7 @@ class PadDiffusion(nn.Module):
         inpaint = inpaint or {}
         if unknown := sorted(set(inpaint) - set(denoised)):
             raise ValueError(f"Only denoised modalities can be inpainted; {unknown} are not denoised in mode {mode!r}.")
+        # 3. the denoising loop: inpaint, feed the given modalities at the step's level, denoise, step
         for t in self.samplers[denoised[0]].timesteps:
             t_b = t.expand(b)
             for n, part in inpaint.items():
@@ -299,6 +307,7 @@ class PadDiffusion(nn.Module):
             for n in denoised:
                 x0 = self._clean_estimate(n, out[n], x[n], t)
                 x[n] = self.samplers[n].step(x0, t, x[n]).prev_sample
+        # 4. the held elements exactly as given
         for n, part in inpaint.items():
             x[n] = part.blend(part.value, x[n])
         return x | given
