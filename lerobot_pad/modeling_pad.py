@@ -16,7 +16,7 @@ import os
 
 import torch
 from huggingface_hub import ModelCard
-from lerobot.configs.types import NormalizationMode
+from lerobot.configs.types import FeatureType, NormalizationMode
 from lerobot.policies.pretrained import PreTrainedPolicy
 from lerobot.processor import NormalizerProcessorStep, TransitionKey, UnnormalizerProcessorStep
 from lerobot.processor.converters import create_transition
@@ -375,6 +375,27 @@ class PadPolicy(PreTrainedPolicy):
         value[:, :known] = left_over
         weight = weights.to(left_over.device).view(1, horizon, 1).expand(1, horizon, dim)
         return Inpainting(value.flatten(1), weight.flatten(1))
+
+    def validate_chunk_input_features(self, features) -> None:
+        """LeRobot 0.7's serving contract (lerobot-policy-server's `--features`): exactly the inputs PAD reads
+        (`config.input_features`); a camera as HWC uint8 RGB of any size, since PAD resizes every camera to
+        `image_size`; the state and other tensors of the checkpoint's shape."""
+        expected = self.config.input_features or {}
+        supplied = {feature.name: feature for feature in features}
+        if supplied.keys() != expected.keys():
+            raise ValueError(
+                f"The served features {sorted(supplied)} must be the inputs this PAD checkpoint reads, {sorted(expected)} "
+                "(its config.json input_features; rename the robot's cameras to them on the rollout's side)."
+            )
+        for name, feature in expected.items():
+            given = supplied[name]
+            if feature.type is FeatureType.VISUAL:
+                if given.kind != "rgb" or len(given.shape) != 3 or given.shape[-1] != feature.shape[0]:
+                    raise ValueError(f"{name} must be served as an RGB image (H, W, {feature.shape[0]}) uint8 (any size: "
+                                     f"PAD resizes it to {self.config.image_size}), got {given.kind} {given.shape}.")
+            elif given.kind != "tensor" or tuple(given.shape) != tuple(feature.shape):
+                raise ValueError(f"{name} must be served as a tensor of shape {tuple(feature.shape)}, got "
+                                 f"{given.kind} {given.shape}.")
 
     def chunk_inference_spec(self):
         """What LeRobot 0.7's chunk runners (rtc, remote) may ask of PAD: plans of `chunk_size` actions from

@@ -28,10 +28,12 @@ INSTRUCTION = "Press the button from the top"
 REPO_ID = "local/metaworld_like"
 # LeRobot's sim robot names its camera like a real robot's, observation.images.<camera>; the collector
 # writes lerobot/metaworld_mt50's observation.image.
+# Plans of 48 actions, 0.6 s at Meta-World's 80 Hz: LeRobot's remote client counts the request's delay in
+# action steps from the turnaround (0.1-0.25 s here) and the server refuses one longer than the chunk.
 RENAME = {"observation.images.image": "observation.image"}
 TINY = ["--policy.type=pad", "--policy.model_size=tiny", "--policy.depth=2", "--policy.hidden_size=32",
         "--policy.num_heads=2", "--policy.image_size=16", "--policy.num_inference_steps=2",
-        "--policy.n_action_steps=4", "--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0",
+        "--policy.action_horizon=48", "--policy.n_action_steps=8", "--policy.device=cpu", "--policy.push_to_hub=false", "--num_workers=0",
         "--batch_size=4"]
 
 needs_rollout = pytest.mark.skipif(
@@ -49,11 +51,12 @@ def _env() -> dict[str, str]:
 
 def _run(cmd: list[str], cwd: Path, timeout: int = 600) -> subprocess.CompletedProcess:
     result = subprocess.run(cmd, check=False, cwd=cwd, env=_env(), capture_output=True, text=True, timeout=timeout)
-    assert result.returncode == 0, f"{' '.join(cmd)}\n--- stdout\n{result.stdout[-3000:]}\n--- stderr\n{result.stderr[-6000:]}"
+    quiet = "\n".join(line for line in result.stderr.splitlines() if "running slower" not in line)  # one per tick
+    assert result.returncode == 0, f"{' '.join(cmd)}\n--- stdout\n{result.stdout[-3000:]}\n--- stderr\n{quiet[-8000:]}"
     return result
 
 
-def write_metaworld_like_dataset(root: Path, episodes: int = 2, length: int = 20, image_size: int = 16) -> Path:
+def write_metaworld_like_dataset(root: Path, episodes: int = 2, length: int = 60, image_size: int = 16) -> Path:
     """Demos with the collector's features (lerobot-pad-collect-metaworld's, those of
     lerobot/metaworld_mt50: camera, 4-d state, 39-d environment state, 4-d action, reward, success, task
     id), their values generated: what the checkpoint declares is the point, not what it learned."""
@@ -182,7 +185,8 @@ def cadence(log: str) -> dict[str, float]:
     block = log[log.rindex("Cadence summary"):]
     ticks = re.search(r"(\d+) ticks, (\d+) judged", block)
     hz = re.search(r"effective cadence: ([\d.]+) Hz", block)
-    return {"ticks": int(ticks.group(1)), "hz": float(hz.group(1))}
+    sent = re.search(r"send +mean +[\d.]+ ms .*?(\d+) calls", block)
+    return {"ticks": int(ticks.group(1)), "hz": float(hz.group(1)), "sent": int(sent.group(1)) if sent else 0}
 
 
 @needs_rollout
@@ -191,17 +195,87 @@ def test_lerobot_rollout_sync_drives_the_sim_robot(checkpoint, tmp_path):
     log = result.stdout + result.stderr
     assert "Rollout finished" in log and "Traceback" not in log
     summary = cadence(log)
-    assert summary["ticks"] >= 2 and summary["hz"] > 0  # the loop ticked: PAD planned and the sim stepped
+    assert summary["ticks"] >= 2 and summary["hz"] > 0 and summary["sent"] >= 2  # PAD's actions reached the sim
     assert "infer" in log[log.rindex("Cadence summary"):]
 
 
 # --- 3. lerobot-rollout, RTC --------------------------------------------------------------------------
 @needs_rollout
 def test_lerobot_rollout_rtc_continues_the_committed_actions(checkpoint, tmp_path):
-    result = _run(rollout_command(checkpoint, ["--inference.type=rtc", "--inference.rtc.execution_horizon=8"]),
+    # queue_threshold: ask for the next plan as soon as one arrives (the loop, slowed by the sim, would not
+    # use up 48 actions in 3 s)
+    result = _run(rollout_command(checkpoint, ["--inference.type=rtc", "--inference.rtc.execution_horizon=8",
+                                               "--inference.queue_threshold=48"]),
                   cwd=tmp_path)
     log = result.stdout + result.stderr
     assert "Rollout finished" in log and "Fatal error in RTC thread" not in log and "Traceback" not in log
     # PAD's plans after the first continued the previous plan's left-over actions (predict_action_chunk's RTC)
-    assert "PAD RTC: a plan of 12 actions continues" in log
-    assert cadence(log)["ticks"] >= 2
+    assert "PAD RTC: a plan of 48 actions continues" in log
+    assert cadence(log)["sent"] >= 2
+
+
+# --- 4. remote: lerobot-policy-server serves the checkpoint, lerobot-rollout drives the sim through it --
+SEMANTICS = "metaworld-delta-v1"  # LeRobot's Meta-World sim descriptor's convention
+needs_remote = pytest.mark.skipif(
+    not (_module_exists("zenoh") and _module_exists("msgpack")),
+    reason="LeRobot 0.7's remote inference needs its [remote] extra (eclipse-zenoh, msgpack)",
+)
+
+
+def served_features() -> tuple[str, str]:
+    """lerobot-policy-server's --features and --action_feature for a PAD checkpoint of Meta-World demos on
+    LeRobot's sim robot: the inputs PAD reads under the checkpoint's names, with the sim descriptor's shapes,
+    component names and semantics (the rollout checks each against the robot after its --rename_map)."""
+    camera = {"name": "observation.image", "shape": [480, 480, 3], "dtype": "uint8", "kind": "rgb", "semantics": SEMANTICS}
+    state = {"name": "observation.state", "shape": [4], "dtype": "float32", "semantics": SEMANTICS,
+             "names": ["eef.x", "eef.y", "eef.z", "gripper.opening"]}
+    action = {"name": "action", "shape": [4], "dtype": "float32", "semantics": SEMANTICS,
+              "names": ["eef.delta.x", "eef.delta.y", "eef.delta.z", "gripper.command"]}
+    return json.dumps([camera, state]), json.dumps(action)
+
+
+def server_command(checkpoint: Path, endpoint: str) -> list[str]:
+    features, action = served_features()
+    return [str(BIN / "lerobot-policy-server"), "--deployment=pad_metaworld", f"--model.repo_or_path={checkpoint}",
+            "--model.device=cpu", f"--semantics={SEMANTICS}", "--robot_type=sawyer", "--execution.action_fps=80",
+            "--execution.warmup_calls=1", f"--features={features}", f"--action_feature={action}",
+            f"--zenoh.listen_endpoints={json.dumps([endpoint])}"]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@needs_rollout
+@needs_remote
+def test_lerobot_rollout_remote_through_lerobot_policy_server_on_loopback(checkpoint, tmp_path):
+    import time
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    log = tmp_path / "server.log"
+    with log.open("w") as out:
+        server = subprocess.Popen(server_command(checkpoint, endpoint), cwd=tmp_path, env=_env(), stdout=out,
+                                  stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 300
+        while "awaiting one client" not in log.read_text():
+            assert server.poll() is None, f"lerobot-policy-server exited:\n{log.read_text()[-5000:]}"
+            assert time.monotonic() < deadline, f"lerobot-policy-server not ready:\n{log.read_text()[-5000:]}"
+            time.sleep(1)
+        assert "modes=chunk" in log.read_text()  # the plugin was found and PAD warmed up
+        result = _run([str(BIN / "lerobot-rollout"), "--robot.type=sim", "--robot.env.type=metaworld",
+                       f"--robot.env.task={TASK}", "--strategy.type=base", "--duration=3", "--fps=80",
+                       "--inference.type=remote", "--inference.deployment=pad_metaworld",
+                       f"--inference.semantics={SEMANTICS}", f"--inference.endpoint={endpoint}", f"--task={INSTRUCTION}",
+                       f"--rename_map={json.dumps(RENAME)}"], cwd=tmp_path)
+        rollout_log = result.stdout + result.stderr
+        assert "Remote rollout admitted: deployment=pad_metaworld" in rollout_log and "Rollout finished" in rollout_log
+        assert cadence(rollout_log)["sent"] >= 2  # the server's actions reached the sim
+    finally:
+        server.terminate()
+        server.wait(timeout=60)
+    assert "Session admitted" in log.read_text() and "Session released" in log.read_text()
