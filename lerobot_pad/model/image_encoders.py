@@ -28,6 +28,13 @@ def side_by_side(frames: list[Tensor], size: int) -> Tensor:
     return torch.cat(squares, dim=-1)
 
 
+def full_precision(like: Tensor) -> torch.autocast:
+    """Autocast off on `like`'s device: a frozen encoder's output does not depend on the caller's mixed
+    precision (lerobot-eval --policy.use_amp=true, accelerate's bf16), so the latent of a frame at execution
+    is the one the latent cache stored for training, which is built in float32."""
+    return torch.autocast(like.device.type, enabled=False)
+
+
 class PixelEncoder(nn.Module):
     """No weights: latent = resized image in [-1, 1]."""
 
@@ -61,13 +68,15 @@ class VaeEncoder(nn.Module):
         self.scaling_factor = float(vae.config.scaling_factor)
 
     @torch.no_grad()
-    def encode(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1] -> (N, 4, size/8, size/8)
+    def encode(self, images: Tensor) -> Tensor:  # (N, 3, H, W) in [0, 1] -> (N, 4, size/8, size/8) float32
         x = resize(images, self.size) * 2 - 1
-        return self.vae.encode(x).latent_dist.mode() * self.scaling_factor
+        with full_precision(x):
+            return self.vae.encode(x.float()).latent_dist.mode().float() * self.scaling_factor
 
     @torch.no_grad()
-    def decode(self, latents: Tensor) -> Tensor:  # -> (N, 3, size, size) in [0, 1]
-        x = self.vae.decode(latents / self.scaling_factor).sample
+    def decode(self, latents: Tensor) -> Tensor:  # -> (N, 3, size, size) in [0, 1], float32
+        with full_precision(latents):
+            x = self.vae.decode(latents.float() / self.scaling_factor).sample.float()
         return ((x + 1) / 2).clamp(0, 1)
 
 

@@ -56,9 +56,11 @@ class TextEncoder(nn.Module):
         tokens = self.tokenizer(
             texts, padding=True, truncation=True, max_length=self.max_length, return_tensors="pt"
         ).to(device)
-        if self.is_clip:
-            return self.model(input_ids=tokens["input_ids"], attention_mask=tokens["attention_mask"]).text_embeds
-        hidden = self.model(**tokens).last_hidden_state  # (N, L, dim)
+        # Autocast off: an instruction's embedding, cached per string, is the same under any caller's precision.
+        with torch.autocast(device.type, enabled=False):
+            if self.is_clip:
+                return self.model(input_ids=tokens["input_ids"], attention_mask=tokens["attention_mask"]).text_embeds
+            hidden = self.model(**tokens).last_hidden_state  # (N, L, dim)
         weights = tokens["attention_mask"].unsqueeze(-1).to(hidden.dtype)
         return (hidden * weights).sum(1) / weights.sum(1).clamp(min=1e-9)
 
