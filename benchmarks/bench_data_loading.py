@@ -68,8 +68,8 @@ def measure(size: int, args, tmp: Path) -> list[dict]:
     from lerobot.datasets.factory import resolve_delta_timestamps
     from lerobot.datasets.lerobot_dataset import LeRobotDataset, LeRobotDatasetMetadata
 
+    from lerobot_pad.latents.training import TrainingLatents
     from lerobot_pad.model.image_encoders import PixelEncoder
-    from lerobot_pad.training_latents import TrainingLatents
 
     root = tmp / f"toy{size}"
     with contextlib.redirect_stderr(open(os.devnull, "w")):  # noqa: SIM115 - the writer's progress bars

@@ -185,7 +185,7 @@ def counted(args) -> dict:
     from lerobot.configs.types import FeatureType, PolicyFeature
 
     from lerobot_pad import PadConfig, PadPolicy
-    from lerobot_pad.training_latents import SampleLatents
+    from lerobot_pad.latents.training import SampleLatents
 
     with tempfile.TemporaryDirectory() as tmp:
         small_vae((8, 8, 8, 8)).save_pretrained(tmp)  # x8 like sd-vae: the DiT sees 32x32x4 latents at 256 px

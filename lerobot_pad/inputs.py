@@ -24,11 +24,11 @@ from torch import Tensor
 
 from lerobot_pad.configuration_pad import PadConfig
 from lerobot_pad.features import EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
+from lerobot_pad.latents.training import SampleLatents, TrainingLatents
 from lerobot_pad.model.augment import draw_shifts, shift_frames
 from lerobot_pad.model.dit import CAMERAS, EXTRA, IMAGE, POSE, JointDiTSpec, camera_columns
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
 from lerobot_pad.model.text_encoders import TextEncoder
-from lerobot_pad.training_latents import SampleLatents, TrainingLatents
 
 Bundle = dict[str, Tensor]  # {modality: tensor}
 

@@ -38,11 +38,11 @@ from lerobot_pad.control.executors import RobotUnits, make_executor
 from lerobot_pad.diffusion import Inpainting, NoiseSchedule, PadDiffusion, PadPrediction
 from lerobot_pad.feature_stats import FeatureStats, normalizer_step
 from lerobot_pad.inputs import FrozenEncoders, PadInputs
+from lerobot_pad.latents.training import TrainingLatents
 from lerobot_pad.model.dit import EXTRA, IMAGE, POSE, JointDiT, JointDiTSpec
 from lerobot_pad.model.ema import DenoiserEma
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder, load_image_encoder
 from lerobot_pad.model.text_encoders import load_text_encoder
-from lerobot_pad.training_latents import TrainingLatents
 
 
 class PadPolicy(PreTrainedPolicy):
@@ -96,8 +96,14 @@ class PadPolicy(PreTrainedPolicy):
         self.diffusion = PadDiffusion(
             JointDiT(self.spec),
             NoiseSchedule(
-                config.num_train_timesteps, config.beta_schedule, config.beta_start, config.beta_end,
-                config.prediction_type, config.noise_levels, dict(config.noise_level_mix), config.snr_gamma,
+                num_train_timesteps=config.num_train_timesteps,
+                beta_schedule=config.beta_schedule,
+                beta_start=config.beta_start,
+                beta_end=config.beta_end,
+                prediction_type=config.prediction_type,
+                noise_levels=config.noise_levels,
+                noise_mix=dict(config.noise_level_mix),
+                snr_gamma=config.snr_gamma,
             ),
             clip={
                 IMAGE: config.clip_sample and config.image_encoder == "pixels",

@@ -21,8 +21,8 @@ from conftest import config_for_dataset, randomize
 from lerobot_pad import PadPolicy, make_pad_pre_post_processors
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset, render, toy_episode, toy_features
 from lerobot_pad.features import DEPTH
+from lerobot_pad.latents.store import LatentCacheError
 from lerobot_pad.loading import frame_delta_timestamps, open_dataset
-from lerobot_pad.model.latent_cache import LatentCacheError
 
 ROOT = Path(__file__).resolve().parents[1]
 DEPTH_REPO_ID = "local/pad_toy_depth"

@@ -1,4 +1,4 @@
-"""The latent cache of the frozen image encoder (lerobot_pad.training_latents): it serves exactly the latents
+"""The latent cache of the frozen image encoder (lerobot_pad.latents.training): it serves exactly the latents
 of the frames a training batch holds, is keyed and checked so that it never serves another frame's,
 survives concurrent and cut-off builds, and lerobot-train builds and uses it on its own."""
 
@@ -19,8 +19,8 @@ from conftest import config_for_dataset, observation
 
 from lerobot_pad import PadPolicy
 from lerobot_pad.datasets.toy import TOY_REPO_ID, make_toy_dataset
-from lerobot_pad.model.latent_cache import COMPLETE, LatentCacheError, open_store, store_folder
-from lerobot_pad.training_latents import cache_key, cache_root, open_latent_cache
+from lerobot_pad.latents.store import COMPLETE, LatentCacheError, open_store, store_folder
+from lerobot_pad.latents.training import cache_key, cache_root, open_latent_cache
 
 BIN = Path(sys.executable).parent
 ROOT = Path(__file__).resolve().parents[1]
@@ -250,7 +250,7 @@ def test_rebuilt_when_the_dataset_changes(vae_dir, tmp_path):
 BUILDER = textwrap.dedent(
     """
     import sys, time, torch
-    from lerobot_pad.model.latent_cache import open_or_build
+    from lerobot_pad.latents.store import open_or_build
 
     root, n, delay = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
 

@@ -125,9 +125,9 @@ def test_the_robot_inference_step_gives_joint_actions_at_the_robot_rate(so100_ch
 def test_cache_latents_encodes_every_camera_in_one_pass(so100_root, tmp_path, monkeypatch):
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
-    from lerobot_pad import training_latents
     from lerobot_pad.cli.cache_latents import cache_latents, parse
-    from lerobot_pad.training_latents import TrainingLatents, open_latent_caches
+    from lerobot_pad.latents import training as training_latents
+    from lerobot_pad.latents.training import TrainingLatents, open_latent_caches
 
     passes = []
     one_pass = training_latents.encode_dataset_frames

@@ -1,6 +1,6 @@
 """Encode every stored frame of each camera a PAD policy sees once with its frozen image encoder (and of
 its extra modality, `--policy.extra_feature`, with the extra encoder), into the latent cache lerobot-train
-then reads (lerobot_pad.training_latents; the first training step builds it otherwise). The policy is
+then reads (lerobot_pad.latents.training; the first training step builds it otherwise). The policy is
 named as lerobot-train names it:
 
     lerobot-pad-cache-latents --dataset.repo_id=<repo> [--dataset.root=<dir>] --policy.path=<pretrained_model>
@@ -76,8 +76,8 @@ def cache_latents(cfg) -> list[Path]:
     from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
 
     from lerobot_pad.compat import dataset_to_policy_features
+    from lerobot_pad.latents.training import cache_root, open_latent_caches
     from lerobot_pad.model.image_encoders import PixelEncoder, load_image_encoder
-    from lerobot_pad.training_latents import cache_root, open_latent_caches
 
     config = cfg.policy
     meta = LeRobotDatasetMetadata(cfg.dataset.repo_id, root=cfg.dataset.root, revision=cfg.dataset.revision)

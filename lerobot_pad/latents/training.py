@@ -16,7 +16,7 @@ checked on all of them and served too (`TrainingLatents.latents`).
 
 Only training batches carry "index", and only a policy built with the dataset's metadata (LeRobot's
 make_policy during lerobot-train) has a cache: execution (select_action on env frames) never uses it.
-The key (`cache_key`) names everything the latents depend on; see lerobot_pad.model.latent_cache.
+The key (`cache_key`) names everything the latents depend on; see lerobot_pad.latents.store.
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor
 
 from lerobot_pad.configuration_pad import PadConfig, cache_root
-from lerobot_pad.datasets.latent_frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
+from lerobot_pad.latents.frames import EpisodeBounds, dataset_identity, encode_dataset_frames, read_column
+from lerobot_pad.latents.store import FORMAT, THUMBNAIL, LatentStore, module_fingerprint, open_or_build
 from lerobot_pad.model.image_encoders import PixelEncoder, VaeEncoder
-from lerobot_pad.model.latent_cache import FORMAT, THUMBNAIL, LatentStore, module_fingerprint, open_or_build
 
 
 def encoder_identity(encoder: PixelEncoder | VaeEncoder, name: str) -> dict:

@@ -1,6 +1,6 @@
 """The LeRobotDataset side of the latent cache: what identifies a dataset's frames, which stored frames a
 training sample holds, encoding every stored frame once (the encoder is a callable given by the caller;
-the store is lerobot_pad.model.latent_cache), and a vector column (observation.state) read once."""
+the store is lerobot_pad.latents.store), and a vector column (observation.state) read once."""
 
 from __future__ import annotations
 
