@@ -21,7 +21,7 @@ from typing import Any
 
 from packaging.version import Version
 
-from lerobot_pad.scheduling import scheduling_policy_kept
+from lerobot_pad.thread_priority import scheduling_policy_kept
 
 LEROBOT_VERSION: Version = Version(version("lerobot"))
 """The installed LeRobot's version."""
@@ -181,7 +181,7 @@ def resume_dataset(repo_id: str, root: Any, image_writer_threads: int) -> Any:
 
 def finish_dataset(dataset: Any) -> None:
     """Waits for `dataset`'s pending image writes, stops its writer threads and closes its files (and
-    encodes the videos still pending, keeping this thread's scheduling policy: lerobot_pad.scheduling)."""
+    encodes the videos still pending, keeping this thread's scheduling policy: lerobot_pad.thread_priority)."""
     with scheduling_policy_kept():
         if getattr(dataset, "image_writer", None) is not None:  # 0.4.4; 0.5+ stops them in finalize()
             dataset.stop_image_writer()

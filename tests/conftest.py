@@ -27,7 +27,7 @@ STATE_DIM, ACTION_DIM = 4, 3
 def _scheduling_policy_unchanged():
     """No test may leave the suite's process with another CPU scheduling policy: every later test's
     subprocesses would inherit it (LeRobot's AV1 encoder, run as root, makes it real-time; see
-    lerobot_pad.scheduling)."""
+    lerobot_pad.thread_priority)."""
     if not hasattr(os, "sched_getscheduler"):
         yield
         return

@@ -372,7 +372,7 @@ def test_encode_videos_writes_av1_that_loads(raw_tree, tmp_path):
     policy = (os.sched_getscheduler(0), os.sched_getparam(0)) if hasattr(os, "sched_getscheduler") else None
     summary = _convert(raw_tree, root, video_only=True, image_size=64, encode_videos=True, max_trajectories=2)
     assert summary.episodes_saved == 2
-    if policy is not None:  # run as root, SVT-AV1 leaves the thread at SCHED_FIFO 99 (lerobot_pad.scheduling)
+    if policy is not None:  # run as root, SVT-AV1 leaves the thread at SCHED_FIFO 99 (lerobot_pad.thread_priority)
         assert (os.sched_getscheduler(0), os.sched_getparam(0)) == policy
     dataset = LeRobotDataset("local/bridge_test", root=root, video_backend="pyav")
     assert dataset.meta.features["observation.image"]["dtype"] == "video"

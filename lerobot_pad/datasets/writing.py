@@ -16,7 +16,7 @@ from lerobot.utils.utils import SuppressProgressBars
 from tqdm import tqdm
 
 from lerobot_pad.compat import DEFAULT_FEATURES, load_info
-from lerobot_pad.scheduling import scheduling_policy_kept
+from lerobot_pad.thread_priority import scheduling_policy_kept
 
 
 def feature_signature(features: dict[str, dict[str, Any]]) -> dict[str, tuple]:
@@ -57,7 +57,7 @@ def existing_info(root: Path, error: type[Exception]) -> dict[str, Any] | None:
 
 def save_episode(dataset: LeRobotDataset) -> None:
     """`dataset.save_episode()` without the per-episode "Map" bars of `datasets`, which garble ours, and
-    without the real-time scheduling its video encoder can leave behind (lerobot_pad.scheduling)."""
+    without the real-time scheduling its video encoder can leave behind (lerobot_pad.thread_priority)."""
     with SuppressProgressBars(), scheduling_policy_kept():
         dataset.save_episode()
 

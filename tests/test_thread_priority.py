@@ -1,4 +1,4 @@
-"""lerobot_pad.scheduling: the calling thread's scheduling policy survives code that changes it."""
+"""lerobot_pad.thread_priority: the calling thread's scheduling policy survives code that changes it."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from lerobot_pad.scheduling import scheduling_policy_kept
+from lerobot_pad.thread_priority import scheduling_policy_kept
 
 pytestmark = pytest.mark.skipif(sys.platform != "linux", reason="SCHED_BATCH is Linux's")
 
