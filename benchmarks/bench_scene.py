@@ -2,7 +2,8 @@
 """What an env step of LeRobot's Meta-World env costs in each scene (lerobot_pad.metaworld.scene), side by
 side in one run: the env lerobot-eval builds (`lerobot.envs.factory.make_env`), stepped with zero actions,
 each step rendering its 480x480 observation; CPU seconds of this process (Mesa's EGL renders on the CPU,
-in this process's threads) and wall seconds, per step, and each scene's cost over the default scene's.
+in this process's threads) and wall seconds, per step, and each scene's cost over the default scene's and
+over the fast scene's (the recoloured and moved-camera scenes are the fast one in another place).
 
 Usage (from the repo root):
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_scene.py [--task button-press-v3] [--steps 100]
@@ -48,10 +49,13 @@ def main() -> None:
     args = parser.parse_args()
     costs = {scene: step_costs(args.task, args.steps, scene) for scene in SCENES}
     base_cpu, base_wall = costs["default"]
+    fast_cpu = costs["fast"][0]
     print(f"{args.task}, {args.steps} env steps per scene")
-    print(f"{'scene':<8} {'CPU ms/step':>12} {'wall ms/step':>13} {'CPU / default':>14} {'wall / default':>15}")
+    print(f"{'scene':<18} {'CPU ms/step':>12} {'wall ms/step':>13} {'CPU / default':>14} {'wall / default':>15} "
+          f"{'CPU / fast':>11}")
     for scene, (cpu, wall) in costs.items():
-        print(f"{scene:<8} {1000 * cpu:>12.1f} {1000 * wall:>13.1f} {cpu / base_cpu:>14.2f} {wall / base_wall:>15.2f}")
+        print(f"{scene:<18} {1000 * cpu:>12.1f} {1000 * wall:>13.1f} {cpu / base_cpu:>14.2f} {wall / base_wall:>15.2f} "
+              f"{cpu / fast_cpu:>11.2f}")
 
 
 if __name__ == "__main__":

@@ -18,8 +18,10 @@ the env's camera frames resized to N x N exactly as lerobot-pad-collect-metaworl
 its demos (LeRobot's Meta-World env renders 480x480, and a policy that does not resize, such as ACT, would
 otherwise see other frames than in training; lerobot_pad.evaluation.camera_size). --scene=fast renders the
 env's fast scene, as lerobot-pad-collect-metaworld --scene fast recorded its demos (no shadows, reflections
-or multisampling: several times cheaper; lerobot_pad.metaworld.scene). The episode log records both. Every
-other flag is lerobot-eval's.
+or multisampling: several times cheaper; lerobot_pad.metaworld.scene); --scene=fast_recolored and
+--scene=fast_moved_camera render the fast scene in another place (other colours, a moved camera) for a
+policy deployed where its demos were not recorded. The episode log records both. Every other flag is
+lerobot-eval's.
 """
 
 from __future__ import annotations

@@ -44,7 +44,9 @@ class CollectConfig:
     # [0, 1] (clipped), 8 bits, as PNG frames (also with --video) repeated in 3 channels.
     depth: bool = switch()
     # How the env renders: 'default', its own scene; 'fast', without shadows, reflections and multisampling (several
-    # times cheaper to render, other pictures: evaluate with lerobot-pad-eval --scene=fast).
+    # times cheaper to render, other pictures: evaluate with lerobot-pad-eval --scene=fast); 'fast_recolored' and
+    # 'fast_moved_camera', the fast scene in another place (other table, floor, wall and sky colours; the camera
+    # turned 12 degrees about the table's centre), the same episodes (lerobot_pad.metaworld.scene).
     scene: str = "default"
     # Task strings: 'env' = the env's task description, what lerobot-eval gives the policy (and
     # lerobot/metaworld_mt50 holds); 'paper' = the PAD paper's short instructions (lerobot-eval will still give the
