@@ -1254,3 +1254,24 @@ def test_the_held_out_tables_carry_the_pose_only_ablation_and_state_only_signifi
     assert "pad_32 over pad_pose_only_32 by 80.0 points at 40 CPU-min (p = 0.008, 5 and 5 seeds)" in claims
     assert "pad_32 over dp_48" in claims and "act_32 over pad_pose_only_32" in claims
     assert "pad_32 over act_32" not in claims and "act_32 over pad_32" not in claims  # not established
+
+
+def test_the_sweep_evaluates_each_run_right_after_its_training(tmp_path, monkeypatch):
+    """A sweep run's rows are complete (and carried to the next machine) once it is evaluated: its
+    evaluations follow its training in the job list, before the next run's training; the held-out stage
+    keeps a seed's trainings first."""
+    from lerobot_pad_lab.cli import comparison as cli
+
+    started: list[str] = []
+    monkeypatch.setattr(cli, "run_jobs", lambda jobs, cores, **kw: started.extend(j.name for j in jobs) or {})
+    args = ["--output_dir", str(tmp_path / "out"), "--results_dir", str(tmp_path / "results"), "--bin_dir", str(BIN),
+            "--cpu_speed", "1.0"]
+    assert cli.main(["--stages", "tune", *args]) == 0
+    jobs = [n for n in started if not n.startswith("data/")]
+    first = protocol.tuning_runs(Budget())[0]
+    evals = [f"eval/{first.name}/cpu20min/{task}" for task in TUNING.tasks]
+    assert jobs[:4] == [f"train/{first.name}", *evals]
+    started.clear()
+    assert cli.main(["--stages", "heldout", *args, "--winners", "pad=pad_32,diffusion=dp_48,act=act_32"]) == 0
+    jobs = [n for n in started if not n.startswith("data/")]
+    assert all(n.startswith("train/") for n in jobs[:4]) and jobs[4].startswith("eval/")

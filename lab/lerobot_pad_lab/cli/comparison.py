@@ -249,11 +249,13 @@ def main(argv: list[str] | None = None) -> int:
                                  "tune stage to the end first, or name them with --winners")
         return winning
 
-    def jobs_of(runs: list, offline_folder: str | None = None) -> list:
+    def jobs_of(runs: list, offline_folder: str | None = None, seed_by_seed: bool = True) -> list:
         """Each run's training and evaluations (and offline figures on the demos in `offline_folder`), but
-        for runs whose rows are complete in the results folder, a seed's trainings before its other jobs; a
-        run that starts from another's checkpoint brings that run's training along (done already where its
-        checkpoint is on this machine)."""
+        for runs whose rows are complete in the results folder; with `seed_by_seed` (the compared seeds) a
+        seed's trainings before its other jobs, else each run's evaluations right after its training (the
+        sweep: a run's rows are complete, and carried to the next machine, as soon as it is evaluated,
+        instead of after every training of its seed); a run that starts from another's checkpoint brings
+        that run's training along (done already where its checkpoint is on this machine)."""
         seeded: list[tuple[int, Job]] = []
         for run in runs:
             if run.name in redone:
@@ -266,14 +268,14 @@ def main(argv: list[str] | None = None) -> int:
             jobs += offline_jobs(layout, run, offline_folder) if offline_folder and run.offline else []
             names = {job.name for _, job in seeded}
             seeded += [(run.seed, job) for job in jobs if job.name not in names]
-        return trainings_first(seeded)
+        return trainings_first(seeded) if seed_by_seed else [job for _, job in seeded]
 
     try:
         if "collect" in stages:
             codes = run_jobs([*demos(TUNING), *demos(HELDOUT)], cores)
             failed += [n for n, c in codes.items() if c]
         if "tune" in stages:
-            jobs = with_their_data(demos(TUNING), jobs_of(tuning_runs(budget)))
+            jobs = with_their_data(demos(TUNING), jobs_of(tuning_runs(budget), seed_by_seed=False))
             codes = run_jobs(jobs, cores, finished=lambda name, ok: results(chosen()))
             failed += [n for n, c in codes.items() if c]
             results(chosen())
