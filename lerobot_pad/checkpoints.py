@@ -47,8 +47,21 @@ def dataset_fingerprint(meta, keys: tuple[str, ...]) -> str:
 
 
 def _shapes(model_file: str | Path) -> dict[str, tuple[int, ...]]:
-    with safe_open(str(model_file), framework="pt") as f:
-        return {key: tuple(f.get_slice(key).get_shape()) for key in f.keys()}  # noqa: SIM118
+    try:
+        with safe_open(str(model_file), framework="pt") as f:
+            return {key: tuple(f.get_slice(key).get_shape()) for key in f.keys()}  # noqa: SIM118
+    except Exception as error:  # safetensors' SafetensorError names neither the file nor the cause
+        raise unreadable(model_file, error) from error
+
+
+def unreadable(model_file: str | Path, error: Exception) -> ValueError:
+    """The error of a model.safetensors that does not load: the file, its size, the likely cause, the fix."""
+    path = Path(model_file)
+    size = f"{path.stat().st_size} bytes" if path.is_file() else "missing"
+    return ValueError(
+        f"{path} ({size}) is not a readable safetensors file: {error}. It is probably truncated or corrupt (an "
+        "interrupted copy, download or save): copy or download the checkpoint again, or save it anew."
+    )
 
 
 def check_checkpoint_shapes(model: nn.Module, model_file: str | Path, features: dict[str, tuple]) -> None:
@@ -86,7 +99,10 @@ def load_matching_tensors(model: nn.Module, model_file: str | Path, device: str)
     `initialised` are the model's tensors the checkpoint did not fill (absent or of another shape): they
     keep the model's fresh initialisation.
     """
-    state = load_file(str(model_file), device=device)
+    try:
+        state = load_file(str(model_file), device=device)
+    except Exception as error:
+        raise unreadable(model_file, error) from error
     own = model.state_dict()
     matching = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
     model.load_state_dict(matching, strict=False)

@@ -375,6 +375,37 @@ class PadConfig(PreTrainedConfig):
         self.fps = fps
         self._frames_from_seconds(keep_horizon=previous is not None and self.action_horizon is not None)
         self._check_horizon()
+        # LeRobot prints the config before the policy sees the dataset: say what the counts became.
+        logging.info("PAD at %g fps: %s", fps, self.describe_horizons())
+
+    def describe_horizons(self) -> str:
+        """The frame counts in use, with their seconds when the fps is known: 'k=3 frames every 6 (0.2 s), so
+        0.6 s ahead; 24 actions per plan (0.8 s), 8 executed'."""
+        def seconds(frames: int) -> str:
+            return f" ({frames / self.fps:.3g} s)" if self.fps else ""
+
+        ahead = self.n_future_frames * self.frame_interval
+        text = f"k={self.n_future_frames} frames every {self.frame_interval}{seconds(self.frame_interval)}, so {ahead}{seconds(ahead)} ahead"
+        if self.pose_target == "action":
+            text += f"; {self.action_horizon} actions per plan{seconds(self.action_horizon)}, {self.n_action_steps} executed"
+        return text
+
+    def check_episode_lengths(self, lengths: list[int]) -> None:
+        """Warns when a training sample reaches past the end of the dataset's shortest episodes: those frames
+        and actions are LeRobot's padding (the last frame repeated), which the model then learns as the future."""
+        if not lengths:
+            return
+        span = max(self.n_future_frames * self.frame_interval, (self.action_horizon or 1) - 1 if self.pose_target == "action" else 0)
+        shortest = min(lengths)
+        if span >= shortest:
+            short = sum(length <= span for length in lengths)
+            logging.warning(
+                "PAD: a training sample spans %d frames (%s) but %d of the dataset's %d episodes are %d frames or "
+                "shorter (the shortest %d%s): every sample of those reaches past the episode's end, into padding. "
+                "Shorten the horizons (--policy.frame_interval_s / --policy.action_horizon_s, or the frame counts) "
+                "or record longer episodes.", span + 1, self.describe_horizons(), short, len(lengths), span, shortest,
+                f", {shortest / self.fps:.3g} s" if self.fps else "",
+            )
 
     def _frames_from_seconds(self, keep_horizon: bool = False) -> None:
         if self.frame_interval_s is not None:

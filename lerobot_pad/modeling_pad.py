@@ -56,6 +56,7 @@ class PadPolicy(PreTrainedPolicy):
         if dataset_meta is not None:
             take_dataset_features(config, dataset_meta)
             config.use_fps(dataset_meta.fps)
+            config.check_episode_lengths(_episode_lengths(dataset_meta))
         config.require_frames()
         config.validate_features()
         self.config = config
@@ -329,6 +330,8 @@ class PadPolicy(PreTrainedPolicy):
                 "With pose_target='state' PAD predicts future poses, not actions: use select_action, whose "
                 "executor turns them into actions, or predict() for the raw poses."
             )
+        if _is_compiling():
+            _say_compiling()
         inpaint = None
         if prev_chunk_left_over is not None and prev_chunk_left_over.numel():
             inpaint = {POSE: self.committed_actions(prev_chunk_left_over, inference_delay, len(batch[OBS_STATE]))}
@@ -465,6 +468,37 @@ class PadPolicy(PreTrainedPolicy):
         card = super().generate_model_card(dataset_repo_id, model_type, license, tags)
         card.text = model_card_text(self.config) + card.text
         return card
+
+
+def _episode_lengths(dataset_meta) -> list[int]:
+    """The frame count of each episode of a LeRobotDatasetMetadata (none for a stand-in without episodes)."""
+    episodes = getattr(dataset_meta, "episodes", None)
+    try:
+        return [int(length) for length in episodes["length"]] if episodes is not None else []
+    except (KeyError, TypeError, IndexError):
+        return []
+
+
+def _is_compiling() -> bool:
+    is_compiling = getattr(getattr(torch, "compiler", None), "is_compiling", None)
+    return bool(is_compiling and is_compiling())
+
+
+_COMPILE_NOTE = (
+    "PAD: torch.compile (--use_torch_compile=true) traces the whole plan, the text encoder and every solver step: "
+    "the first plans (with and without RTC's left-over) compile for one to three minutes on a CPU (the tiny "
+    "preset here: 52-187 s, then 10 ms a plan instead of 19-27 ms); give lerobot-rollout --inference.startup_timeout_s=600 and a "
+    "--duration past the compilation, or drop the flag."
+)
+
+
+@torch.compiler.disable
+def _say_compiling() -> None:
+    """One log line when torch.compile starts tracing PAD's plan (once per process)."""
+    global _COMPILE_NOTE
+    if _COMPILE_NOTE:
+        logging.warning(_COMPILE_NOTE)
+        _COMPILE_NOTE = ""
 
 
 def _check_patch_size(config: PadConfig, image: PixelEncoder | VaeEncoder) -> None:
