@@ -74,7 +74,7 @@ if [ "$LINE" = 0.4 ]; then
     LEROBOT='lerobot>=0.4.4,<0.5'
     PY=${PY:-$(find_python 310 399)} || { echo "LeRobot 0.4.4 needs Python 3.10 or 3.11; none found (set PYTHON)." >&2; exit 1; }
 else
-    LEROBOT='lerobot[training]>=0.7,<0.8'
+    LEROBOT='lerobot[training,remote]>=0.7,<0.8'  # remote: lerobot-policy-server and --inference.type=remote
     PY=${PY:-$(find_python 312 399)} || {
         echo "LeRobot 0.7 needs Python >= 3.12; none found on PATH or under pyenv (set PYTHON=<python3.12>)." >&2
         exit 1
