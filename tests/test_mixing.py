@@ -545,6 +545,27 @@ def test_sources_of_two_scenes_are_refused_and_the_mixture_records_theirs(source
         MixJob(config(robot, [video], tmp_path / "other"))
 
 
+def test_video_of_another_place_is_mixed_on_purpose_and_the_mixture_records_both(sources, tmp_path):
+    import shutil
+
+    from lerobot_pad.metaworld.scene import SCENE_FILE, record_scene, scene_record
+
+    robot, video = (Path(shutil.copytree(s, tmp_path / s.name)) for s in sources)
+    record_scene(robot, "fast")
+    with pytest.raises(MixingError, match=f"{video} records none"):  # real video, say: not a Meta-World scene
+        MixJob(config(robot, [video], tmp_path / "none", video_in_another_scene=True))
+    record_scene(video, "fast")
+    with pytest.raises(MixingError, match=r"the robot demos' scene \(fast\); drop the flag"):
+        MixJob(config(robot, [video], tmp_path / "same", video_in_another_scene=True))
+    record_scene(video, "fast_recolored")  # demos of one place, video of the place the policy is deployed in
+    summary = mix_datasets(config(robot, [video], tmp_path / "mix", video_in_another_scene=True))
+    assert summary.episodes_written == len(summary.plan.episodes)
+    assert scene_record(tmp_path / "mix") == "fast_recolored"  # the scene to evaluate in
+    assert json.loads((tmp_path / "mix" / SCENE_FILE).read_text())["robot_scene"] == "fast"
+    with pytest.raises(MixingError, match="rendered in different scenes"):  # never without the flag
+        MixJob(config(robot, [video], tmp_path / "mix"))
+
+
 def _parsed(argv: list[str]):
     """The `MixDatasetsConfig` lerobot-pad-mix-datasets parses from `argv` (LeRobot's parser), not run."""
     from lerobot_pad.cli.flags import run

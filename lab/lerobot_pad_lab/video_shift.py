@@ -143,14 +143,13 @@ def shift_runs(winners: dict[str, str], budget: Budget, targets: tuple[Split, ..
 
 def mix_flags(split: Split, side: int, data_root: Path) -> list[str]:
     """lerobot-pad-mix-datasets' flags for `split`'s co-training mixture at side `side`: the source robot
-    demos and, taken action-free, all of the target's video.
-
-    The mixer refuses sources rendered in different scenes today (lerobot_pad.metaworld.scene.common_scene);
-    this mixture needs it to take them on purpose (docs/experiments/video_shift.md, "What is missing")."""
+    demos and, taken action-free, all of the target's video, in another scene on purpose (the mixer refuses
+    two scenes otherwise); the mixture records the target's scene and the robot demos' beside it."""
     from lerobot_pad_lab.protocol import dataset_repo_id
 
     robot, video, mix = (data_folder(kind, split, side) for kind in ("robot", "video", "mix"))
     return ["--robot", f"{data_root / robot}={dataset_repo_id(robot)}",
             "--video", f"{data_root / video}={dataset_repo_id(video)}", "--video_skip_episodes_per_task", "0",
             "--robot_fraction", f"{ROBOT_FRACTION:g}", "--max_robot_repeats", str(MAX_ROBOT_REPEATS),
-            "--dataset.root", str(data_root / mix), "--dataset.repo_id", dataset_repo_id(mix), "--no_progress"]
+            "--video_in_another_scene", "--dataset.root", str(data_root / mix),
+            "--dataset.repo_id", dataset_repo_id(mix), "--no_progress"]

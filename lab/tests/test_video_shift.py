@@ -85,6 +85,7 @@ def test_the_data_robot_demos_in_the_source_only_video_from_other_seeds():
     mix = vs.mix_flags(colors, 32, Path("/data"))
     assert flag(mix, "--robot").startswith("/data/shift_source_robot_32=")
     assert flag(mix, "--video").startswith("/data/shift_colors_video_32=") and flag(mix, "--robot_fraction") == "0.7"
+    assert "--video_in_another_scene" in mix
 
 
 def test_the_declaration_states_what_the_code_declares():

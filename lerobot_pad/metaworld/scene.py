@@ -116,11 +116,14 @@ def common_scene(roots: Sequence[Path]) -> str | None:
     return next(iter(found.values()), None)
 
 
-def record_scene(root: Path, scene: str) -> Path:
+def record_scene(root: Path, scene: str, robot_scene: str | None = None) -> Path:
     """Writes, in one step, that the dataset at `root` holds demos recorded in `scene`, with what the scene
-    changes (`SceneSpec.record`), so that the dataset says which domain its frames show."""
-    spec = _check_scene(scene)
-    return write_text(Path(root) / SCENE_FILE, json.dumps({"scene": scene, "changes": spec.record()}) + "\n")
+    changes (`SceneSpec.record`), so that the dataset says which domain its frames show; for a co-training
+    mixture of robot demos from one scene and video from `scene`, also the robot demos' `robot_scene`."""
+    record = {"scene": scene, "changes": _check_scene(scene).record()}
+    if robot_scene is not None:
+        record |= {"robot_scene": robot_scene, "robot_changes": _check_scene(robot_scene).record()}
+    return write_text(Path(root) / SCENE_FILE, json.dumps(record) + "\n")
 
 
 def apply_scene(env: Any, scene: str) -> None:

@@ -33,7 +33,10 @@ writing, `meta/stats.json` is rewritten (atomically) from LeRobot's own per-epis
 episodes. Repeating robot episodes changes only the counts, not min/max/mean/std.
 
 Scenes. Meta-World sources rendered in different scenes (lerobot_pad.metaworld.scene, as their
-datasets record) are refused; the mixture records the scene its sources record.
+datasets record) are refused; the mixture records the scene its sources record. With
+`video_in_another_scene` the video sources (all of one scene) may be of another scene than the robot
+demos, on purpose: demos of one place, video of the place the policy is deployed in. The mixture then
+records the video's scene, the one to evaluate in, and the robot demos' beside it.
 
 Resuming. `meta/pad_mix.json` records the request (sources, their sizes, the settings) and the plan:
 which source episode (and repeat) each output episode is. The plan is deterministic given the seed, so
@@ -76,7 +79,7 @@ from lerobot_pad.datasets.mixing.plan import (
 from lerobot_pad.datasets.mixing.sources import Source, main_camera
 from lerobot_pad.datasets.writing import existing_info, feature_signature, save_episode
 from lerobot_pad.features import DEPTH, EXTRA_IS_PAD, POSE_IS_PAD, camera_is_pad
-from lerobot_pad.metaworld.scene import common_scene, record_scene
+from lerobot_pad.metaworld.scene import common_scene, record_scene, scene_record
 
 MIX_INFO = Path("meta") / "pad_mix.json"
 PLAN_COLUMNS = ["source", "source_episode", "repeat", "frames"]
@@ -172,10 +175,7 @@ class MixJob:
                     "would be both robot demos and video: skip them in the video with "
                     "--video_skip_episodes_per_task (at least --robot_episodes_per_task)."
                 )
-        try:
-            self.scene = common_scene([source.spec.root for source in self.sources])
-        except ValueError as err:
-            raise MixingError(f"Cannot mix: {err}.") from None
+        self.scene, self.robot_scene = self._scenes(config)
         height, width = self.robot.meta.features[self.robot.camera]["shape"][:2]
         if config.image_size is None and height != width:
             raise MixingError(
@@ -198,6 +198,8 @@ class MixJob:
                 "max_robot_repeats": config.max_robot_repeats,
                 "seed": config.seed,
                 "image_size": self.image_size,
+                # only when set, so that the requests of mixtures written before the option stay the same
+                **({"video_in_another_scene": True} if config.video_in_another_scene else {}),
             },
             "plan": {
                 "fps": self.robot.fps,
@@ -211,6 +213,25 @@ class MixJob:
             },
         }
         self.episodes_done = self._examine_output()
+
+    def _scenes(self, config: MixConfig) -> tuple[str | None, str | None]:
+        """(the mixture's scene, the robot demos' when it is another): the scene its sources record, or with
+        `video_in_another_scene` the video's, with the robot's beside it."""
+        try:
+            if not config.video_in_another_scene:
+                return common_scene([source.spec.root for source in self.sources]), None
+            video = common_scene([source.spec.root for source in self.videos])
+        except ValueError as err:
+            raise MixingError(f"Cannot mix: {err}.") from None
+        robot = scene_record(self.robot.spec.root)
+        if robot is None or video is None:
+            missing = self.robot.spec.root if robot is None else ", ".join(str(v.spec.root) for v in self.videos)
+            raise MixingError(f"--video_in_another_scene mixes two Meta-World scenes, and {missing} records none "
+                              "(meta/metaworld_scene.json); collect it with lerobot-pad-collect-metaworld --scene.")
+        if robot == video:
+            raise MixingError(f"--video_in_another_scene: the video is rendered in the robot demos' scene ({robot}); "
+                              "drop the flag.")
+        return video, robot
 
     def _examine_output(self) -> int:
         """Episodes the output already holds of this plan (0: none, or no dataset yet).
@@ -317,7 +338,7 @@ class MixJob:
             )
             write_text(root / MIX_INFO, _record_json(self.record))
             if self.scene is not None:  # the sources' render scene (lerobot_pad.metaworld.scene)
-                record_scene(root, self.scene)
+                record_scene(root, self.scene, robot_scene=self.robot_scene)
         start = time.perf_counter()
         todo = self.plan.episodes[self.episodes_done :]
         with (

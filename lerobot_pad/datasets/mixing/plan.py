@@ -74,6 +74,10 @@ class MixSettings:
     match_fps: bool = switch()
     # Most times a robot episode is written.
     max_robot_repeats: int = 10
+    # Take video rendered in another Meta-World scene than the robot demos (demos recorded in one place, video of
+    # the place the policy is deployed in; lerobot_pad.metaworld.scene): the mixture records the video's scene, the
+    # one to evaluate in, and the robot demos' beside it. Without it, sources of two scenes are refused.
+    video_in_another_scene: bool = switch()
     # Seed of the video episodes' order.
     seed: int = 0
     # Decoder of video-stored sources (pyav or torchcodec; torchcodec, LeRobot's default, cannot load FFmpeg on some
