@@ -935,10 +935,10 @@ def test_training_csv_has_the_load_columns_once_a_checkpoint_measured_them(tmp_p
     rows = read_csv(tmp_path / "new" / "training.csv")
     assert [(r["other_cores"], r["stolen_cores"]) for r in rows] == [(0.5, 0.06), (None, None)]
     table = (tmp_path / "new" / "results.md").read_text()
-    assert "| 2 | 10 | 11.7 | 0.100 | 1.000 | 0.50 (1 of 2 runs) | 0.06 (1 of 2 runs) |" in table
+    assert "| 2 | 10 | 0.017 | 11.7 | 0.100 | 1.000 | 0.50 (1 of 2 runs) | 0.06 (1 of 2 runs) |" in table
     write_results(tmp_path / "all", [], [dict(row, other_cores=0.5, stolen_cores=0.06)], Budget(), TUNING.tasks,
                   HELDOUT.tasks)
-    assert "| 1 | 10 | 11.7 | 0.100 | 1.000 | 0.50 | 0.06 |" in (tmp_path / "all" / "results.md").read_text()
+    assert "| 1 | 10 | 0.017 | 11.7 | 0.100 | 1.000 | 0.50 | 0.06 |" in (tmp_path / "all" / "results.md").read_text()
 
 
 def test_runs_complete_in_the_committed_rows_are_kept_and_not_run_again(tmp_path):
