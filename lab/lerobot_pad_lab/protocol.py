@@ -1,12 +1,15 @@
 """The fair comparison of PAD with LeRobot's diffusion policy and ACT on Meta-World, declared as data
-before it runs (docs/results.md, "The fair comparison" repeats it):
+before it runs (docs/experiments/comparison.md repeats it):
 
 - two splits that share no task, lerobot-eval seed or training seed: every configuration of every method
-  is tried on the tuning split; each method's winner is reported on the held-out split only;
-- one budget for all: the same demos (stored at `image_size`), batch size, data workers, CPU-time
-  checkpoints (lerobot-pad-train --checkpoint_cpu_minutes) and evaluation episodes;
-- the same number of configurations per method (`SWEEPS`), each a few lerobot-train flags that matter
-  for that method; what every method shares comes from `Budget` and no configuration may set it.
+  is tried on the tuning split with two training seeds; each method's winner, and PAD's without its image
+  half (`pose_only`), is reported on the held-out split only, with five;
+- one budget for all: the same demos (stored at each configuration's own side, `frame_side`), batch size,
+  data workers, CPU-time checkpoints (lerobot-pad-train --checkpoint_cpu_minutes) and evaluation episodes;
+- the same number of configurations per method (`sweeps`), each a few lerobot-train flags that matter
+  for that method; what every method shares comes from `Budget` and no configuration may set it;
+- the methods' order rotates from seed to seed (`rotated`), and each PAD run builds its own latent cache
+  (`latent_cache_dir`).
 """
 
 from __future__ import annotations
