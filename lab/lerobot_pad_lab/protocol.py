@@ -170,6 +170,12 @@ def configuration_flags(method: str, config: str, budget: Budget) -> tuple[str, 
     raise KeyError(f"{method} has no configuration {config!r}; the sweep's: {', '.join(sweeps(budget)[method])}")
 
 
+def pose_only_name(config: str, budget: Budget) -> str:
+    """The name of PAD's configuration `config` without its image half, at its frames' side
+    (`pad_pose_only_32` for the 32 px `pad_32`)."""
+    return f"{POSE_ONLY}_{frame_side(config, budget)}"
+
+
 def pose_only(config: str, budget: Budget) -> tuple[str, tuple[str, ...]]:
     """(name, flags) of PAD's configuration `config` without its image half: the same DiT predicting no
     future frame (it denoises the poses from the current frame, the state and the instruction), with the
@@ -183,8 +189,7 @@ def pose_only(config: str, budget: Budget) -> tuple[str, tuple[str, ...]]:
         elif name.startswith("--policy."):
             settings[name.removeprefix("--policy.")] = value
     horizon = settings.get("action_horizon") or int(settings["n_future_frames"]) * int(settings["frame_interval"])
-    return (f"{POSE_ONLY}_{frame_side(config, budget)}",
-            (*flags, "--policy.n_future_frames=0", f"--policy.action_horizon={horizon}"))
+    return pose_only_name(config, budget), (*flags, "--policy.n_future_frames=0", f"--policy.action_horizon={horizon}")
 
 
 @dataclass(frozen=True)

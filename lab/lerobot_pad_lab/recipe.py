@@ -19,10 +19,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import lerobot_pad
 from lerobot_pad.atomic import write_text
 from lerobot_pad.evaluation.suite import per_task_success
 from lerobot_pad_lab.processes import Child, Launch, child_env, launch_process, stop
+from lerobot_pad_lab.protocol import CONFIGS_DIR
 
 STAGES = ("collect", "train", "eval", "diagnose", "table")
 DEFAULT_TASKS = "button-press-topdown-v3,drawer-close-v3,door-close-v3"
@@ -31,7 +31,6 @@ TRAIN_STEPS = 1_000_000  # never reached: the wall clock ends training
 HELDOUT_EPISODES, HELDOUT_SEED = 2, 100_000  # per task, for the offline figures
 RECIPE_FLAGS = ("--save_freq", "--output_dir")  # the same for every run: set by the recipe only
 # The shipped train configs (package data; `configs/` in a checkout links here).
-CONFIGS_DIR = Path(lerobot_pad.__file__).resolve().parent / "configs"  # the plugin's packaged configs
 
 
 class RecipeError(RuntimeError):

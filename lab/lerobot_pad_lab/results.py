@@ -19,7 +19,7 @@ from lerobot_pad_lab import few_demo
 from lerobot_pad_lab.cpu_time import LOAD_FIELDS, read_ledger
 from lerobot_pad_lab.jobs import of_checkpoint
 from lerobot_pad_lab.paired_difference import differences_markdown, paired_difference
-from lerobot_pad_lab.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, pose_only, sweeps
+from lerobot_pad_lab.protocol import HELDOUT, METHODS, TUNING, Budget, TrainingRun, frame_side, pose_only_name, sweeps
 
 # cpu_s and mark_minutes are in reference CPU seconds and minutes; cpu_speed is the machine's seconds per
 # reference second (lerobot_pad_lab.cpu_speed), empty for a run on a machine that was not measured.
@@ -346,7 +346,7 @@ def reported_runs(winning: dict[str, str]) -> list[tuple[str, str | None]]:
     its image half (`pose_only`) once PAD has one."""
     runs = [(m, winning.get(m)) for m in METHODS]
     if "pad" in winning:
-        runs.append(("pad", pose_only(winning["pad"], Budget())[0]))
+        runs.append(("pad", pose_only_name(winning["pad"], Budget())))
     return runs
 
 
@@ -355,7 +355,7 @@ def compared_pairs(winning: dict[str, str]) -> list[tuple[str, str]]:
     itself without its image half, and that ablation against each baseline's."""
     if "pad" not in winning:
         return []
-    pad, ablation = winning["pad"], pose_only(winning["pad"], Budget())[0]
+    pad, ablation = winning["pad"], pose_only_name(winning["pad"], Budget())
     baselines = [winning[m] for m in METHODS if m != "pad" and m in winning]
     return [*((pad, b) for b in baselines), (pad, ablation), *((ablation, b) for b in baselines)]
 
